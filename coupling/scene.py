@@ -1,0 +1,227 @@
+"""Scenes: one TOML format for every experiment; the listed effects decide which keys exist and what is built.
+
+A scene names its effects (`membrane`, `area`, `bending`, `volume`, `tweezers`, `electric`). Each key below belongs to
+one section and is read by the effects named beside it; a key that no listed effect reads, an unknown key or a value
+out of range is a `SceneError` whose one-line message names the key and the value.
+"""
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+EFFECTS = ("membrane", "area", "bending", "volume", "tweezers", "electric")
+MECHANICS = ("membrane", "area", "bending", "volume")
+ANY = EFFECTS  # read whatever the scene lists
+
+
+class SceneError(ValueError):
+    """Bad scene input; the message is one line naming the key and value."""
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: type | tuple[type, ...]
+    default: Any
+    effects: tuple[str, ...] = ANY
+    check: Callable[[Any], str | None] | None = None  # returns a complaint or None
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _at_least(n):
+    return lambda v: None if v >= n else f"must be >= {n}"
+
+
+def _one_of(*options):
+    return lambda v: None if v in options else f"must be one of {', '.join(map(str, options))}"
+
+
+def _box(v):
+    if len(v) != 3 or any(not isinstance(c, (int, float)) or c <= 0 for c in v):
+        return "must be three positive lengths [Lx, Ly, Lz]"
+    return None
+
+
+_ELECTRIC = ("electric",)
+_MECH = MECHANICS + ("tweezers",)
+_NUM = (int, float)
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scene": {
+        "name": Key(str, None),
+        "effects": Key(list, None),
+        "description": Key(str, ""),
+    },
+    "geometry": {
+        "shape": Key(str, "rbc", check=_one_of("rbc", "sphere")),
+        "radius_um": Key(_NUM, 3.91, check=_positive),
+    },
+    "discretization": {
+        "degree": Key(int, 3, check=_at_least(2)),
+        "ctrl_per_dir": Key(int, 24, check=_at_least(3)),
+    },
+    "material": {
+        "parameter_set": Key(str, "set1", MECHANICS, _one_of("set1", "set2", "set3", "set4")),
+        # Overrides of single Table 2 entries (studies, hard cases); unset means the set's value.
+        "Lmax_nm": Key(_NUM, None, MECHANICS, _positive),
+        "L0_nm": Key(_NUM, None, MECHANICS, _positive),
+        "persistence_nm": Key(_NUM, None, MECHANICS, _positive),
+        "temperature_K": Key(_NUM, None, MECHANICS, _positive),
+        "kc_kBT": Key(_NUM, None, ("bending",), _non_negative),
+        "kg_over_kc": Key(_NUM, None, ("bending",)),
+        "ks_Atp_kBT": Key(_NUM, None, ("area",), _non_negative),
+        "kv_V_kBT": Key(_NUM, None, ("volume",), _non_negative),
+        # 3/2: each spectrin link shared by two triangles (stress-free, Fedosov's C_q); 3: eq. 20 read literally.
+        "links_per_triangle": Key(_NUM, 1.5, ("membrane",), _one_of(1.5, 3, 3.0)),
+    },
+    "tweezers": {
+        "force_pN": Key(_NUM, 200.0, ("tweezers",), _non_negative),
+        "steps": Key(int, 16, ("tweezers",), _at_least(1)),
+        "contact_diameter_um": Key(_NUM, 1.1, ("tweezers",), _positive),
+    },
+    "electric": {
+        "applied": Key(str, "electrodes", _ELECTRIC, _one_of("electrodes", "uniform")),
+        "voltage_V": Key(_NUM, 2.0, _ELECTRIC, _non_negative),
+        "field_V_per_m": Key(_NUM, 1e5, _ELECTRIC, _non_negative),
+        "steps": Key(int, 16, _ELECTRIC, _at_least(1)),
+        "frequency_Hz": Key(_NUM, 5e5, _ELECTRIC, _positive),
+        "sigma_in_S_per_m": Key(_NUM, 0.5, _ELECTRIC, _positive),
+        "eps_in": Key(_NUM, 60.0, _ELECTRIC, _positive),
+        "sigma_out_S_per_m": Key(_NUM, 0.05, _ELECTRIC, _positive),
+        "eps_out": Key(_NUM, 80.0, _ELECTRIC, _positive),
+        "membrane_C_F_per_m2": Key(_NUM, 0.01, _ELECTRIC, _non_negative),
+        "membrane_G_S_per_m2": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
+        "electrode_C_F_per_m2": Key(_NUM, 0.144, _ELECTRIC, _non_negative),
+        "electrode_G_S_per_m2": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
+    },
+    "field_mesh": {
+        "box_um": Key(list, [25.0, 25.0, 10.0], _ELECTRIC, _box),
+        "membrane_size_um": Key(_NUM, 0.5, _ELECTRIC, _positive),
+        "growth": Key(_NUM, 0.3, _ELECTRIC, _positive),
+        "max_size_um": Key(_NUM, 4.0, _ELECTRIC, _positive),
+        "element": Key(str, "P2", _ELECTRIC, _one_of("P1", "P2")),
+        "geometry_order": Key(int, 2, _ELECTRIC, _one_of(1, 2)),
+        "solver": Key(str, "gamg", _ELECTRIC, _one_of("gamg", "mumps")),
+    },
+    "coupling": {
+        "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),
+        "max_iterations": Key(int, 12, _ELECTRIC, _at_least(1)),
+    },
+    "solver": {
+        "tolerance": Key(_NUM, 1e-8, _MECH, _positive),
+        "max_iterations": Key(int, 30, _MECH, _at_least(1)),
+        "max_cuts": Key(int, 8, _MECH, _non_negative),
+    },
+}
+
+
+def _complain(key: str, value: Any, why: str) -> SceneError:
+    return SceneError(f"{key} = {value!r}: {why}")
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """`section.key=value` with value in TOML syntax (bare words are strings)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise SceneError(f"--set {text!r}: expected section.key=value")
+    path, raw = text.split("=", 1)
+    section, key = path.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, key, value
+
+
+def resolve(raw: dict, overrides: list[str] = ()) -> dict:
+    """Validate a raw scene (plus `--set` overrides) and fill defaults; returns a plain nested dict."""
+    raw = copy.deepcopy(raw)
+    for text in overrides:
+        section, key, value = parse_override(text)
+        raw.setdefault(section, {})[key] = value
+
+    head = raw.get("scene", {})
+    effects = head.get("effects")
+    if not isinstance(effects, list) or not effects:
+        raise _complain("scene.effects", effects, "must list at least one effect")
+    for e in effects:
+        if e not in EFFECTS:
+            raise _complain("scene.effects", e, f"unknown effect (known: {', '.join(EFFECTS)})")
+    if not isinstance(head.get("name"), str):
+        raise _complain("scene.name", head.get("name"), "must be a string")
+    if "tweezers" in effects and "electric" in effects:
+        raise _complain("scene.effects", effects, "tweezers and electric together are not a supported experiment")
+    if ("tweezers" in effects) and not set(MECHANICS) & set(effects):
+        raise _complain("scene.effects", effects, "tweezers need at least one membrane energy term")
+
+    resolved: dict[str, dict] = {}
+    for section, values in raw.items():
+        if section not in SCHEMA:
+            raise _complain(section, "...", f"unknown section (known: {', '.join(SCHEMA)})")
+        if not isinstance(values, dict):
+            raise _complain(section, values, "must be a table")
+        for key, value in values.items():
+            if value is None:  # a resolved scene (results.json) stores unset overrides as null
+                continue
+            spec = SCHEMA[section].get(key)
+            name = f"{section}.{key}"
+            if spec is None:
+                raise _complain(name, value, f"unknown key (known: {', '.join(SCHEMA[section])})")
+            if not set(spec.effects) & set(effects):
+                raise _complain(name, value, f"read only by effects {list(spec.effects)}, none listed")
+            if isinstance(value, bool) or not isinstance(value, spec.kind):
+                raise _complain(name, value, f"must be of type {_type_name(spec.kind)}")
+            if spec.check is not None and (why := spec.check(value)) is not None:
+                raise _complain(name, value, why)
+    for section, keys in SCHEMA.items():
+        out = {}
+        for key, spec in keys.items():
+            if not set(spec.effects) & set(effects):
+                continue
+            value = raw.get(section, {}).get(key)
+            out[key] = spec.default if value is None else value
+        if out:
+            resolved[section] = out
+    _check_relations(resolved)
+    return resolved
+
+
+def _type_name(kind) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join({int: "integer", float: "number", str: "string", list: "list"}[k] for k in kinds)
+
+
+def _check_relations(s: dict) -> None:
+    p, n = s["discretization"]["degree"], s["discretization"]["ctrl_per_dir"]
+    if n < p + 1:
+        raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
+    if "material" in s:
+        from coupling.materials import parameter_set  # raises SceneError naming the key
+
+        parameter_set(s["material"])
+    box = s.get("field_mesh", {}).get("box_um")
+    if box is not None and s["geometry"]["shape"] == "rbc" and box[2] <= s["geometry"]["radius_um"]:
+        raise _complain("field_mesh.box_um", box, "the top electrode must lie beyond the cell (Lz > radius)")
+
+
+def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SceneError(f"scene = {str(path)!r}: no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"scene = {str(path)!r}: not valid TOML ({err})") from None
+    return resolve(raw, overrides)
+
+
+def effects(scene: dict) -> set[str]:
+    return set(scene["scene"]["effects"])

@@ -1,0 +1,265 @@
+"""The one place that calls dolfinx 0.5.2, UFL, basix and PETSc, so that a port to dolfinx 0.9 changes this file only.
+
+Everything else in field_fem works on the plain arrays these functions return.
+"""
+import functools
+
+import basix
+import numpy as np
+import ufl
+from dolfinx import cpp, fem
+from dolfinx import mesh as dmesh
+from dolfinx.fem import petsc as fem_petsc
+from dolfinx.io import XDMFFile
+from mpi4py import MPI
+from petsc4py import PETSc
+
+TETRAHEDRON_NODES = {4: 1, 10: 2}
+
+
+def distributed_mesh(comm, points, cells, cell_tags, facets, facet_tags):
+    """Rank-0 gmsh-ordered arrays -> distributed mesh with cell and facet meshtags (as dolfinx.io.gmshio does).
+
+    Only rank 0's arrays are read; the node count per cell is broadcast, so other ranks may pass empty arrays.
+    """
+    n_nodes, n_facet_nodes = comm.bcast((np.shape(cells)[1], np.shape(facets)[1]) if comm.rank == 0 else None)
+    if comm.rank == 0:
+        points = np.asarray(points, dtype=np.float64)
+        cells, facets = np.asarray(cells, dtype=np.int64), np.asarray(facets, dtype=np.int64)
+        cell_tags, facet_tags = np.asarray(cell_tags, np.int32), np.asarray(facet_tags, np.int32)
+    else:
+        points, cells, facets = np.zeros((0, 3)), np.zeros((0, n_nodes), np.int64), np.zeros((0, n_facet_nodes), np.int64)
+        cell_tags, facet_tags = np.zeros(0, np.int32), np.zeros(0, np.int32)
+    order = TETRAHEDRON_NODES[n_nodes]
+    cell = ufl.Cell("tetrahedron", geometric_dimension=3)
+    domain = ufl.Mesh(ufl.VectorElement(ufl.FiniteElement("Lagrange", cell, order, variant="equispaced")))
+    cells = cells[:, cpp.io.perm_gmsh(dmesh.CellType.tetrahedron, n_nodes)]
+    facets = facets[:, cpp.io.perm_gmsh(dmesh.CellType.triangle, n_facet_nodes)]
+    msh = dmesh.create_mesh(comm, cells, points, domain)
+    tags = []
+    for dim, entities, values in ((3, cells, cell_tags), (2, facets, facet_tags)):
+        local_entities, local_values = cpp.io.distribute_entity_data(msh._mesh, dim, entities, values)
+        msh.topology.create_connectivity(dim, 0)
+        msh.topology.create_connectivity(dim, 3)
+        adjacency = cpp.graph.AdjacencyList_int32(local_entities)
+        tags.append(dmesh.meshtags_from_entities(msh, dim, adjacency, local_values.astype(np.int32)))
+    return msh, tags[0], tags[1]
+
+
+def two_field_space(msh, degree):
+    """Lagrange P_degree x P_degree on the whole mesh; field 0 lives in Omega_1, field 1 in Omega_2."""
+    element = ufl.FiniteElement("Lagrange", msh.ufl_cell(), degree)
+    space = fem.FunctionSpace(msh, ufl.MixedElement([element, element]))
+    collapsed = [space.sub(k).collapse() for k in range(2)]
+    return space, [(sub_space, np.asarray(to_parent, dtype=np.int32)) for sub_space, to_parent in collapsed]
+
+
+def region_indicator(collapsed, cell_tags, tag):
+    """1 on every (owned or ghost) dof of a cell tagged `tag`, summed over ranks so that all copies agree."""
+    space = collapsed[0]
+    indicator = fem.Function(space)
+    dofs = fem.locate_dofs_topological(space, 3, cell_tags.indices[cell_tags.values == tag])
+    indicator.x.array[dofs] = 1.0
+    indicator.x.scatter_reverse(cpp.la.ScatterMode.add)
+    indicator.x.scatter_forward()
+    return indicator.x.array.real > 0.5
+
+
+def pinned_dofs_bc(space, field, collapsed, active):
+    """Phi_field = 0 on the dofs outside the field's region, which no integral touches."""
+    sub_space, to_parent = collapsed
+    local = np.flatnonzero(~active).astype(np.int32)
+    zero = fem.Function(sub_space)
+    return fem.dirichletbc(zero, [to_parent[local].astype(np.int32), local], space.sub(field))
+
+
+def _links(adjacency, entities):
+    """All links of the given entities of an adjacency list, concatenated (vectorised links())."""
+    offsets = adjacency.offsets
+    starts, counts = offsets[entities], offsets[np.asarray(entities) + 1] - offsets[entities]
+    first = np.repeat(starts - (np.cumsum(counts) - counts), counts)
+    return adjacency.array[first + np.arange(counts.sum())]
+
+
+def _cells_at_facets(msh, facets):
+    msh.topology.create_connectivity(2, 3)
+    return np.unique(_links(msh.topology.connectivity(2, 3), facets)).astype(np.int32)
+
+
+def facet_dirichlet_bc(space, field, collapsed, active, facet_tags, tag, values):
+    """Phi_field = values(x) on the facets tagged `tag` (only the dofs of the field's own region)."""
+    sub_space, to_parent = collapsed
+    facets = facet_tags.indices[facet_tags.values == tag]
+    parent, local = fem.locate_dofs_topological((space.sub(field), sub_space), 2, facets)
+    keep = active[local]
+    data = fem.Function(sub_space)
+    # only the cells at these facets: the data need not exist elsewhere (the exact sphere's is singular at r = 0)
+    data.interpolate(lambda x: np.asarray(values(x.T), dtype=np.complex128) * np.ones(x.shape[1]),
+                     cells=_cells_at_facets(space.mesh, facets))
+    return fem.dirichletbc(data, [parent[keep].astype(np.int32), local[keep].astype(np.int32)], space.sub(field))
+
+
+def jump_forms(space, cell_tags, facet_tags, tags, sigma_in, sigma_out, membrane_admittance, electrodes):
+    """Sesquilinear and linear forms of eq. (39) with a zero-thickness membrane.
+
+    electrodes: [(facet tag, Y_e, Phi_i)], each on the fluid side (field 1). u('+') of a continuous field is the
+    same on both sides of the membrane facet, so the restriction only satisfies UFL and needs no orientation.
+    """
+    msh = space.mesh
+    u_in, u_out = ufl.TrialFunctions(space)
+    v_in, v_out = ufl.TestFunctions(space)
+    dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags)
+    dS = ufl.Measure("dS", domain=msh, subdomain_data=facet_tags)
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags)
+
+    def constant(value):
+        return fem.Constant(msh, PETSc.ScalarType(value))
+
+    a = (constant(sigma_in) * ufl.inner(ufl.grad(u_in), ufl.grad(v_in)) * dx(tags["cell"])
+         + constant(sigma_out) * ufl.inner(ufl.grad(u_out), ufl.grad(v_out)) * dx(tags["fluid"])
+         + constant(membrane_admittance) * ufl.inner(u_out("+") - u_in("+"), v_out("+") - v_in("+"))
+         * dS(tags["membrane"]))
+    L = ufl.inner(constant(0.0), v_out) * ds
+    for tag, admittance, potential in electrodes:  # eq. (38) as a Robin term
+        a += constant(admittance) * ufl.inner(u_out, v_out) * ds(tag)
+        L += constant(admittance * potential) * ufl.conj(v_out) * ds(tag)
+    return fem.form(a), fem.form(L)
+
+
+def near_nullspace(space, collapsed, actives):
+    """One normalised indicator vector per field: the constants that GAMG must keep on its coarse levels."""
+    vectors = []
+    for (sub_space, to_parent), active in zip(collapsed, actives):
+        w = fem.Function(space)
+        w.x.array[to_parent[active]] = 1.0
+        vector = w.vector.copy()  # w.vector only wraps w's array, which dies with w
+        vector.normalize()
+        vectors.append(vector)
+    return PETSc.NullSpace().create(vectors=vectors, comm=space.mesh.comm)
+
+
+def solve_linear(space, a, L, bcs, nullspace, solver, rtol):
+    """Assemble and solve A w = b; solver 'gamg' (GMRES + smoothed aggregation) or 'mumps' (direct LU)."""
+    A = fem_petsc.assemble_matrix(a, bcs=bcs)
+    A.assemble()
+    A.setNearNullSpace(nullspace)
+    b = fem_petsc.assemble_vector(L)
+    fem_petsc.apply_lifting(b, [a], [bcs])
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    fem_petsc.set_bc(b, bcs)
+    ksp = PETSc.KSP().create(space.mesh.comm)
+    ksp.setOperators(A)
+    if solver == "mumps":
+        ksp.setType("preonly")
+        ksp.getPC().setType("lu")
+        ksp.getPC().setFactorSolverType("mumps")
+    else:
+        ksp.setType("gmres")
+        ksp.setGMRESRestart(200)
+        ksp.setTolerances(rtol=rtol, atol=0.0, max_it=1000)
+        ksp.getPC().setType("gamg")
+    ksp.setOptionsPrefix("field_")  # PETSc options -field_... may override, e.g. for a solver study
+    ksp.setFromOptions()
+    w = fem.Function(space)
+    ksp.solve(b, w.vector)
+    if ksp.getConvergedReason() <= 0:
+        raise RuntimeError(f"linear solver {solver} did not converge (reason {ksp.getConvergedReason()})")
+    w.x.scatter_forward()
+    iterations = ksp.getIterationNumber()
+    n_dofs = A.getSize()[0]
+    for petsc_object in (ksp, A, b):
+        petsc_object.destroy()
+    return [w.sub(k).collapse() for k in range(2)], iterations, n_dofs
+
+
+def owned_cells_near(cell_tags, facet_tags, region_tag, facet_tag):
+    """Owned cells of a region that share at least one vertex with the facets tagged facet_tag."""
+    msh = cell_tags.mesh
+    msh.topology.create_connectivity(2, 0)
+    msh.topology.create_connectivity(0, 3)
+    facets = facet_tags.indices[facet_tags.values == facet_tag]
+    f2v, v2c = msh.topology.connectivity(2, 0), msh.topology.connectivity(0, 3)
+    touching = np.unique(_links(v2c, np.unique(_links(f2v, facets))))
+    region = cell_tags.indices[cell_tags.values == region_tag]
+    n_owned = msh.topology.index_map(3).size_local
+    cells = np.intersect1d(touching, region)
+    return cells[cells < n_owned].astype(np.int32)
+
+
+def cell_polynomials(u, cells):
+    """Geometry nodes (n_c, n_g, 3) and dof values (n_c, n_d) of u on the given local cells (basix order)."""
+    msh = u.function_space.mesh
+    x_dofs = msh.geometry.dofmap.array.reshape(msh.geometry.dofmap.num_nodes, -1)
+    dofs = u.function_space.dofmap.list.array.reshape(-1, u.function_space.dofmap.dof_layout.num_dofs)
+    return msh.geometry.x[x_dofs[cells]], u.x.array[dofs[cells]]
+
+
+@functools.lru_cache(maxsize=None)
+def _lagrange_element(degree):
+    return basix.create_element(basix.ElementFamily.P, basix.CellType.tetrahedron, degree,
+                                basix.LagrangeVariant.equispaced)
+
+
+def lagrange_tabulate(degree, X):
+    """Lagrange basis on the reference tetrahedron at X (n, 3): values (n, n_b) and gradients (n, n_b, 3)."""
+    table = _lagrange_element(degree).tabulate(1, np.ascontiguousarray(X, dtype=np.float64))[..., 0]
+    return table[0], np.moveaxis(table[1:4], 0, -1)
+
+
+def region_l2_error(u, cell_tags, tag, exact, raise_degree=2):
+    """(int_{Omega_tag} |u - exact|^2 dx)^(1/2), exact(points (n, 3)) interpolated at degree + raise_degree."""
+    msh = u.function_space.mesh
+    degree = u.function_space.ufl_element().degree() + raise_degree
+    exact_h = fem.Function(fem.FunctionSpace(msh, ("Lagrange", degree)))
+    cells = cell_tags.indices[cell_tags.values == tag]  # exact need only exist on its own side
+    exact_h.interpolate(lambda x: np.asarray(exact(x.T), dtype=np.complex128), cells=cells)
+    dx = ufl.Measure("dx", domain=msh, subdomain_data=cell_tags)
+    error = fem.form(ufl.inner(u - exact_h, u - exact_h) * dx(tag))
+    return np.sqrt(abs(msh.comm.allreduce(fem.assemble_scalar(error), op=MPI.SUM)))
+
+
+def membrane_l2_error(u_in, u_out, facet_tags, tag, exact_jump, raise_degree=2):
+    """(int_gamma_h |(u_out - u_in) - exact_jump|^2 dS)^(1/2) over the FEM membrane facets."""
+    msh = u_in.function_space.mesh
+    degree = u_in.function_space.ufl_element().degree() + raise_degree
+    exact_h = fem.Function(fem.FunctionSpace(msh, ("Lagrange", degree)))
+    exact_h.interpolate(lambda x: np.asarray(exact_jump(x.T), dtype=np.complex128),
+                        cells=_cells_at_facets(msh, facet_tags.indices[facet_tags.values == tag]))
+    dS = ufl.Measure("dS", domain=msh, subdomain_data=facet_tags)
+    e = (u_out - u_in - exact_h)("+")
+    error = fem.form(ufl.inner(e, e) * dS(tag))
+    return np.sqrt(abs(msh.comm.allreduce(fem.assemble_scalar(error), op=MPI.SUM)))
+
+
+def write_xdmf(path, msh, functions, names):
+    """Write Lagrange functions of the geometry's degree to XDMF (real and imaginary parts), collectively."""
+    with XDMFFile(msh.comm, str(path), "w") as xdmf:
+        xdmf.write_mesh(msh)
+        for function, name in zip(functions, names):
+            function.name = name
+            xdmf.write_function(function)
+
+
+def geometry_space_copy(u):
+    """u interpolated into Lagrange of the geometry's degree (what XDMF can store)."""
+    msh = u.function_space.mesh
+    degree = msh.ufl_domain().ufl_coordinate_element().degree()
+    if u.function_space.ufl_element().degree() == degree:
+        return u
+    target = fem.Function(fem.FunctionSpace(msh, ("Lagrange", degree)))
+    target.interpolate(u)
+    return target
+
+
+def tagged_measure(field_mesh, dim, tag):
+    """Volume (dim 3), interior-facet area or boundary-facet area (dim 2) of the entities tagged `tag`."""
+    msh = field_mesh.mesh
+    one = fem.Constant(msh, PETSc.ScalarType(1.0))
+    if dim == 3:
+        measure = ufl.Measure("dx", domain=msh, subdomain_data=field_mesh.cell_tags)(tag)
+    else:
+        interior = ufl.Measure("dS", domain=msh, subdomain_data=field_mesh.facet_tags)(tag)
+        boundary = ufl.Measure("ds", domain=msh, subdomain_data=field_mesh.facet_tags)(tag)
+        return sum(msh.comm.allreduce(fem.assemble_scalar(fem.form(f)), op=MPI.SUM).real
+                   for f in (one("+") * interior, one * boundary))
+    return msh.comm.allreduce(fem.assemble_scalar(fem.form(one * measure)), op=MPI.SUM).real

@@ -1,0 +1,144 @@
+"""The phasor potential of eqs. (35)-(39) in the one-eighth model, the membrane a zero-thickness admittance interface.
+
+Phi jumps across the membrane, so Omega_1 and Omega_2 each need their own field. dolfinx 0.5.2 cannot assemble
+over sub-meshes, and of the three ways around that we chose (a): a two-field space P x P on the whole mesh, field 0
+pinned to zero outside Omega_1 and field 1 outside Omega_2, so the membrane term Y [[Phi]] [[dPhi]] is an interior
+facet integral of two continuous fields and needs no facet orientation. (b) duplicating the membrane nodes in the
+mesh would need a custom dof map and a mesh that is no longer conforming for dolfinx's ghosting; (c) interior-
+penalty DG would replace the exact jump condition by a penalty and cost many more unknowns.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+from field_fem import _dolfinx, units
+
+TAGS = {"cell": 1, "fluid": 2, "membrane": 10, "top": 20, "sym_x": 31, "sym_y": 32, "sym_z": 33,
+        "outer_x": 41, "outer_y": 42}
+SOLVERS = ("gamg", "mumps")
+# Measured on the Table 3 sphere (rtol 1e-10): GMRES + GAMG, given one constant per field as near-nullspace, needs
+# 14 -> 20 iterations (P1) and 25 -> 32 (P2) while the cells grow 13-30 fold, and solves 80k P2 unknowns on 2 ranks
+# in 11 s against 85-107 s for MUMPS LU (shared, loaded machine); the two agree to 1e-8. GAMG is the default,
+# MUMPS stays selectable as the direct reference.
+DEFAULT_SOLVER = "gamg"
+
+
+@dataclass(frozen=True)
+class ElectricalParameters:
+    """Table 3 data in SI: conductivities S/m, relative permittivities, C in F/m^2, G in S/m^2, f in Hz, V in V."""
+
+    sigma_in: float
+    eps_in: float
+    sigma_out: float
+    eps_out: float
+    membrane_capacitance: float
+    frequency: float
+    membrane_conductance: float = 0.0
+    electrode_capacitance: float = 0.0
+    electrode_conductance: float = 0.0
+    voltage: float = 0.0
+
+    def __post_init__(self):
+        for name in ("sigma_in", "eps_in", "sigma_out", "eps_out", "membrane_capacitance", "frequency",
+                     "membrane_conductance", "electrode_capacitance", "electrode_conductance"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not np.isfinite(self.voltage):
+            raise ValueError(f"voltage must be finite, got {self.voltage}")
+        if self.membrane_conductance == 0 and self.membrane_capacitance * self.frequency == 0:
+            raise ValueError("membrane admittance G + i omega C is zero: give membrane_conductance or "
+                             f"membrane_capacitance and frequency (got C={self.membrane_capacitance}, "
+                             f"f={self.frequency})")
+
+
+@dataclass(frozen=True)
+class FieldMesh:
+    """A distributed tetrahedral mesh with its cell and facet meshtags (dolfinx objects, kept inside field_fem)."""
+
+    mesh: object
+    cell_tags: object
+    facet_tags: object
+
+
+@dataclass(frozen=True)
+class PotentialSolution:
+    """Phi on each side (dolfinx Functions, each meaningful on its own region) and the material data in um units."""
+
+    field_mesh: FieldMesh
+    phi_in: object
+    phi_out: object
+    sigma_in: complex  # S/um
+    sigma_out: complex  # S/um
+    membrane_admittance: complex  # S/um^2
+    eps_in: float  # pN/V^2
+    eps_out: float  # pN/V^2
+    degree: int
+    iterations: int  # Krylov iterations (1 for MUMPS)
+    n_dofs: int  # size of the two-field system, pinned dofs included
+
+
+def import_mesh(mesh_data, comm=MPI.COMM_WORLD):
+    """MeshData (points, cells, cell_tags, facets, facet_tags in gmsh order, read on rank 0) -> FieldMesh."""
+    error = _mesh_data_error(mesh_data) if comm.rank == 0 else None
+    error = comm.bcast(error)  # every rank raises, none is left waiting in create_mesh
+    if error:
+        raise ValueError(error)
+    args = (mesh_data.points, mesh_data.cells, mesh_data.cell_tags, mesh_data.facets, mesh_data.facet_tags)
+    return FieldMesh(*_dolfinx.distributed_mesh(comm, *args))
+
+
+def _mesh_data_error(mesh_data):
+    cells = np.asarray(mesh_data.cells)
+    if cells.ndim != 2 or cells.shape[1] not in _dolfinx.TETRAHEDRON_NODES:
+        return f"mesh_data.cells must have 4 or 10 nodes per tetrahedron, got shape {cells.shape}"
+    for region in ("cell", "fluid"):
+        if not np.any(np.asarray(mesh_data.cell_tags) == TAGS[region]):
+            return f"mesh_data.cell_tags has no {region} cells (tag {TAGS[region]})"
+    if not np.any(np.asarray(mesh_data.facet_tags) == TAGS["membrane"]):
+        return f"mesh_data.facet_tags has no membrane facets (tag {TAGS['membrane']})"
+    return None
+
+
+def solve_potential(field_mesh, params, degree=1, solver=DEFAULT_SOLVER, dirichlet=None, rtol=1e-10):
+    """Solve eq. (39) for Phi.
+
+    Top electrode (TOP): Robin eq. (38) with Y_e and the potential params.voltage. z = 0: Phi = V/2, the
+    antisymmetry of a grounded bottom electrode. Every other face is insulating (37), the natural condition.
+    dirichlet: {facet tag: g(points (n, 3)) -> values (n,)} replaces these conditions on the named tags.
+    """
+    if degree not in (1, 2):
+        raise ValueError(f"degree must be 1 or 2, got {degree}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    dirichlet = dict(dirichlet or {})
+    for tag, values in dirichlet.items():
+        if tag not in TAGS.values() or tag == TAGS["membrane"] or not callable(values):
+            raise ValueError(f"dirichlet: key {tag!r} must be a boundary facet tag with a callable, got {values!r}")
+    if TAGS["sym_z"] not in dirichlet:
+        dirichlet[TAGS["sym_z"]] = lambda x, v=0.5 * params.voltage: np.full(len(x), v)
+    f = params.frequency
+    sigma_in = units.complex_conductivity(params.sigma_in, params.eps_in, f)
+    sigma_out = units.complex_conductivity(params.sigma_out, params.eps_out, f)
+    membrane_y = units.admittance(params.membrane_conductance, params.membrane_capacitance, f)
+    electrode_y = units.admittance(params.electrode_conductance, params.electrode_capacitance, f)
+    electrodes = [] if TAGS["top"] in dirichlet else [(TAGS["top"], electrode_y, params.voltage)]
+
+    msh, cell_tags, facet_tags = field_mesh.mesh, field_mesh.cell_tags, field_mesh.facet_tags
+    space, collapsed = _dolfinx.two_field_space(msh, degree)
+    actives = [_dolfinx.region_indicator(collapsed[k], cell_tags, TAGS[r]) for k, r in enumerate(("cell", "fluid"))]
+    bcs = [_dolfinx.pinned_dofs_bc(space, k, collapsed[k], actives[k]) for k in range(2)]
+    for tag, values in sorted(dirichlet.items()):
+        bcs += [_dolfinx.facet_dirichlet_bc(space, k, collapsed[k], actives[k], facet_tags, tag, values)
+                for k in range(2)]
+    # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged and brings the
+    # rows from 1e-7 (S/um) to the unit diagonal of the Dirichlet rows, so the Krylov residual weighs both alike
+    s = abs(sigma_in)
+    scaled = [(tag, y / s, potential) for tag, y, potential in electrodes]
+    a, L = _dolfinx.jump_forms(space, cell_tags, facet_tags, TAGS, sigma_in / s, sigma_out / s, membrane_y / s, scaled)
+    nullspace = _dolfinx.near_nullspace(space, collapsed, actives)
+    (phi_in, phi_out), iterations, n_dofs = _dolfinx.solve_linear(space, a, L, bcs, nullspace, solver, rtol)
+    return PotentialSolution(field_mesh, phi_in, phi_out, sigma_in, sigma_out, membrane_y,
+                             units.permittivity(params.eps_in), units.permittivity(params.eps_out),
+                             degree, iterations, n_dofs)

@@ -1,0 +1,251 @@
+"""The electrical domain of Sec. 3.1 (Fig. 7 octant): a box cut by the exact NURBS membrane into the cell interior
+Omega_1 and the suspending fluid Omega_2, meshed conformingly across the membrane with gmsh's OCC kernel.
+"""
+
+import time
+from dataclasses import dataclass
+
+import gmsh
+import numpy as np
+
+from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
+from meshes.simplex import simplex_order
+from meshes.traces import check_traces
+
+# Cell tags.
+CELL, FLUID = 1, 2
+# Facet tags: the membrane gamma, the top electrode (z = Lz), the symmetry planes and the outer insulating walls.
+MEMBRANE, TOP, SYM_X, SYM_Y, SYM_Z, OUTER_X, OUTER_Y = 10, 20, 31, 32, 33, 41, 42
+FACET_TAGS = (MEMBRANE, TOP, SYM_X, SYM_Y, SYM_Z, OUTER_X, OUTER_Y)
+
+# Plane (axis, at the far side?) -> facet tag.
+_PLANE_TAGS = {(0, False): SYM_X, (1, False): SYM_Y, (2, False): SYM_Z,
+               (0, True): OUTER_X, (1, True): OUTER_Y, (2, True): TOP}
+
+
+@dataclass(frozen=True)
+class MeshStats:
+    n_nodes: int
+    n_cells: int
+    min_quality: float  # signed mean ratio of the corner tetrahedra
+    mean_quality: float
+    min_jacobian_ratio: float  # min det J / max det J of the curved cells (1 at order 1)
+    mesh_s: float  # wall time of build_octant_domain
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """Tagged tetrahedral mesh; cells and facets list node indices in gmsh's node order."""
+    points: np.ndarray  # (n, 3) um
+    cells: np.ndarray  # (n_c, 4 | 10)
+    cell_tags: np.ndarray  # (n_c,) CELL | FLUID
+    facets: np.ndarray  # (n_f, 3 | 6) every tagged boundary and interface facet
+    facet_tags: np.ndarray  # (n_f,) one of FACET_TAGS
+    order: int
+    stats: MeshStats
+
+
+def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth=0.3, max_size=4.0, order=2,
+                        min_quality=0.02, msh_path=None):
+    """Mesh [0, Lx] x [0, Ly] x [0, Lz] fragmented by the NURBS octant `patch` (Sec. 3.1, Fig. 7).
+
+    The element size is membrane_size on the membrane and grows linearly, by `growth` per unit distance, up to
+    max_size. Initializes and finalizes gmsh itself (so it ends any session the caller had open); call it on one
+    MPI rank only.
+    """
+    t0 = time.perf_counter()
+    box = _check_box(box)
+    _check_sizes(membrane_size, growth, max_size, order, min_quality)
+    surface = _check_patch(patch, box)
+    gmsh.initialize(readConfigFiles=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("octant_domain")
+        membrane = _add_membrane(*surface)
+        gmsh.model.occ.synchronize()
+        check_traces(membrane)
+        gmsh.model.occ.addBox(0.0, 0.0, 0.0, *box)
+        gmsh.model.occ.fragment(gmsh.model.occ.getEntities(3), [(2, membrane)])
+        gmsh.model.occ.synchronize()
+        face_tags = _classify_faces(box)
+        volume_tags = _classify_volumes(face_tags)
+        for tag in FACET_TAGS:
+            gmsh.model.addPhysicalGroup(2, [f for f, t in face_tags.items() if t == tag], tag)
+        for tag in (CELL, FLUID):
+            gmsh.model.addPhysicalGroup(3, [v for v, t in volume_tags.items() if t == tag], tag)
+        _set_size_field([f for f, t in face_tags.items() if t == MEMBRANE], membrane_size, growth, max_size,
+                        float(np.ptp(surface[2].reshape(-1, 3), axis=0).max()))
+        try:
+            gmsh.model.mesh.generate(3)
+            gmsh.model.mesh.setOrder(order)
+            mesh = _extract(volume_tags, face_tags)
+            if jacobian_ratio(mesh[0], mesh[1]).min() <= 0.0:
+                # Curving mid-edge nodes onto a tightly curved membrane can invert thin cells: untangle them.
+                gmsh.model.mesh.optimize("HighOrderElastic")
+                gmsh.model.mesh.optimize("HighOrder")
+                mesh = _extract(volume_tags, face_tags)
+        except MeshQualityError:
+            raise
+        except Exception as error:
+            raise MeshQualityError(f"gmsh failed to mesh the domain: {error}") from error
+        if msh_path is not None:
+            gmsh.write(str(msh_path))
+    finally:
+        gmsh.finalize()
+    points, cells, cell_tags, facets, facet_tags = mesh
+    shape, curvature = mean_ratio(points, cells), jacobian_ratio(points, cells)
+    check_quality(shape, curvature, min_quality)
+    stats = MeshStats(len(points), len(cells), float(shape.min()), float(shape.mean()), float(curvature.min()),
+                      time.perf_counter() - t0)
+    return MeshData(points, cells, cell_tags, facets, facet_tags, order, stats)
+
+
+def _check_box(box):
+    box = tuple(float(L) for L in box)
+    if len(box) != 3 or min(box) <= 0.0:
+        raise ValueError(f"box must be three positive lengths (Lx, Ly, Lz), got {box}")
+    return box
+
+
+def _check_sizes(membrane_size, growth, max_size, order, min_quality):
+    if not 0.0 < membrane_size <= max_size:
+        raise ValueError(f"membrane_size={membrane_size} must be positive and at most max_size={max_size}")
+    if growth <= 0.0:
+        raise ValueError(f"growth={growth} must be positive")
+    if order not in (1, 2):
+        raise ValueError(f"order={order} must be 1 or 2")
+    if not 0.0 <= min_quality < 1.0:
+        raise ValueError(f"min_quality={min_quality} must lie in [0, 1)")
+
+
+def _check_patch(patch, box):
+    """Validate the NURBS arrays; the convex-hull property puts the surface inside the box below its far faces."""
+    degree = tuple(int(p) for p in patch.degree)
+    points = np.asarray(patch.control_points, dtype=float)
+    weights = np.asarray(patch.weights, dtype=float)
+    if len(degree) != 2 or min(degree) < 1:
+        raise ValueError(f"patch.degree={patch.degree} must be two degrees >= 1")
+    if points.ndim != 3 or points.shape[2] != 3 or weights.shape != points.shape[:2]:
+        raise ValueError(f"patch.control_points {points.shape} and patch.weights {weights.shape} do not match")
+    if weights.min() <= 0.0:
+        raise ValueError(f"patch.weights must be positive, min is {weights.min()}")
+    knots = tuple(_knot_multiplicities(k, p, n, name)
+                  for k, p, n, name in zip(patch.knots, degree, points.shape[:2], ("u", "v")))
+    scale = np.abs(points).max()
+    # Round-off off a symmetry plane would leave the membrane's edge a sliver away from the box face.
+    points = np.where(np.abs(points) < 1e-9 * scale, 0.0, points)
+    low, high = points.reshape(-1, 3).min(axis=0), points.reshape(-1, 3).max(axis=0)
+    if low.min() < -1e-9 * scale or np.any(high >= np.array(box)):
+        raise ValueError(f"patch control points span {low} .. {high}, not inside box {box} below its far faces")
+    return degree, knots, points, weights
+
+
+def _knot_multiplicities(knots, degree, n_ctrl, name):
+    """Distinct knots and multiplicities of an open knot vector on [0, 1] (the form OCC takes)."""
+    knots = np.asarray(knots, dtype=float)
+    if (len(knots) != n_ctrl + degree + 1 or np.any(np.diff(knots) < 0.0)
+            or np.any(knots[:degree + 1] != 0.0) or np.any(knots[-degree - 1:] != 1.0)):
+        raise ValueError(f"patch.knots[{name}] is not an open knot vector on [0, 1] for {n_ctrl} points, "
+                         f"degree {degree}: {knots}")
+    distinct, counts = np.unique(knots, return_counts=True)
+    if counts[1:-1].size and counts[1:-1].max() > degree:
+        raise ValueError(f"patch.knots[{name}] has an interior knot of multiplicity > degree {degree}")
+    return distinct.tolist(), counts.tolist()
+
+
+def _add_membrane(degree, knots, points, weights):
+    """The exact rational surface in OCC; gmsh lists control points with u running fastest."""
+    occ = gmsh.model.occ
+    n_u = points.shape[0]
+    point_tags = [occ.addPoint(*x) for x in points.transpose(1, 0, 2).reshape(-1, 3)]
+    surface = occ.addBSplineSurface(point_tags, n_u, degreeU=degree[0], degreeV=degree[1],
+                                    weights=weights.T.ravel().tolist(), knotsU=knots[0][0], knotsV=knots[1][0],
+                                    multiplicitiesU=knots[0][1], multiplicitiesV=knots[1][1])
+    occ.remove([(0, t) for t in point_tags])
+    return surface
+
+
+def _classify_faces(box):
+    """Facet tag of every face: the membrane separates two volumes; the rest lie on a plane of the box."""
+    tolerance = 1e-6 * max(box)
+    tags = {}
+    for _, face in gmsh.model.getEntities(2):
+        volumes, _ = gmsh.model.getAdjacencies(2, face)
+        if len(volumes) == 2:
+            tags[face] = MEMBRANE
+            continue
+        low, high = np.reshape(gmsh.model.getBoundingBox(2, face), (2, 3))
+        planes = [(axis, bool(abs(low[axis] - box[axis]) < tolerance)) for axis in range(3)
+                  if high[axis] - low[axis] < tolerance
+                  and min(abs(low[axis]), abs(low[axis] - box[axis])) < tolerance]
+        if len(planes) != 1:
+            raise MeshQualityError(f"face {face} (bounding box {low} .. {high}) is neither the membrane nor on "
+                                   f"one plane of the box; the patch does not close the octant")
+        tags[face] = _PLANE_TAGS[planes[0]]
+    return tags
+
+
+def _classify_volumes(face_tags):
+    """The fragments must be one cell interior (bounded by membrane and symmetry planes) and one fluid region."""
+    volumes = [v for _, v in gmsh.model.getEntities(3)]
+    if len(volumes) != 2 or MEMBRANE not in face_tags.values():
+        raise MeshQualityError(f"the membrane cut the box into {len(volumes)} volumes instead of 2 "
+                               f"(cell and fluid); the patch does not close the octant")
+    tags = {}
+    for volume in volumes:
+        _, faces = gmsh.model.getAdjacencies(3, volume)
+        touches_wall = any(face_tags[f] in (TOP, OUTER_X, OUTER_Y) for f in faces)
+        tags[volume] = FLUID if touches_wall else CELL
+    if sorted(tags.values()) != [CELL, FLUID]:
+        raise MeshQualityError(f"could not tell the cell from the fluid among volumes {volumes}")
+    return tags
+
+
+def _set_size_field(membrane_faces, membrane_size, growth, max_size, extent):
+    """h(d) = min(membrane_size + growth d, max_size) with d the distance to the membrane (Distance + Threshold)."""
+    field = gmsh.model.mesh.field
+    distance = field.add("Distance")
+    field.setNumbers(distance, "SurfacesList", membrane_faces)
+    # The distance is measured to a sampling of the surface: sample it finer than the membrane mesh.
+    field.setNumber(distance, "NumPointsPerCurve", int(min(400, max(20, 4 * extent / membrane_size))))
+    threshold = field.add("Threshold")
+    field.setNumber(threshold, "InField", distance)
+    field.setNumber(threshold, "SizeMin", membrane_size)
+    field.setNumber(threshold, "SizeMax", max_size)
+    field.setNumber(threshold, "DistMin", 0.0)
+    field.setNumber(threshold, "DistMax", (max_size - membrane_size) / growth)
+    field.setAsBackgroundMesh(threshold)
+    for option in ("MeshSizeExtendFromBoundary", "MeshSizeFromPoints", "MeshSizeFromCurvature"):
+        gmsh.option.setNumber(f"Mesh.{option}", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", max_size)
+
+
+def _elements(dim, entity_tags):
+    """Node tags (n_e, n_nodes) and the physical tag of every element of the entities (one simplex type each)."""
+    blocks, tags = [], []
+    for entity, tag in entity_tags.items():
+        types, _, nodes = gmsh.model.mesh.getElements(dim, entity)
+        if len(types) != 1:
+            raise MeshQualityError(f"entity ({dim}, {entity}) holds element types {list(types)}, not one simplex")
+        _, _, _, n_nodes, _, _ = gmsh.model.mesh.getElementProperties(types[0])
+        simplex_order(dim, n_nodes)
+        blocks.append(np.asarray(nodes, dtype=np.int64).reshape(-1, n_nodes))
+        tags.append(np.full(len(blocks[-1]), tag, dtype=np.int32))
+    return np.vstack(blocks), np.concatenate(tags)
+
+
+def _extract(volume_tags, face_tags):
+    """Plain arrays of the generated mesh, node tags renumbered to 0-based indices of the points used by cells."""
+    node_tags, coords, _ = gmsh.model.mesh.getNodes()
+    node_tags = node_tags.astype(np.int64)
+    cells, cell_tags = _elements(3, volume_tags)
+    facets, facet_tags = _elements(2, face_tags)
+    used = np.unique(cells)
+    index = np.full(max(node_tags.max(), used.max()) + 1, -1, dtype=np.int64)
+    index[used] = np.arange(len(used))
+    position = np.full_like(index, -1)
+    position[node_tags] = np.arange(len(node_tags))
+    points = coords.reshape(-1, 3)[position[used]]
+    if np.any(index[facets] < 0):
+        raise MeshQualityError("a boundary facet uses a node that belongs to no tetrahedron")
+    return points, index[cells], cell_tags, index[facets], facet_tags

@@ -1,0 +1,165 @@
+"""The symmetry-reduced octant shell model: total energy (eq. 26) W_int(X + T a) - load q_ext . T a, its residual
+(eq. 33) and consistent tangent (Appendix A) in the reduced dofs a, and the cell diameters of Section 5.1."""
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from shell_iga.assembly import TERMS, ShellEnergy, Tangent
+from shell_iga.loads import tweezers_loads
+from shell_iga.quadrature import gauss_quadrature
+from shell_iga.symmetry import symmetry_reduction
+
+
+@dataclass(frozen=True)
+class Diameters:
+    """Whole-cell diameters [um] (Figure 3a): axial along z (tweezers, field), transverse along y, polar along x."""
+
+    axial: float
+    transverse: float
+    polar: float
+
+
+class ShellModel:
+    """One octant of the cell, u = T a (symmetry planes x, y, z = 0), under the dead load q_ext = load * load_pattern.
+
+    load_pattern: full-dof control forces (3 n_ctrl,) per unit load, zero by default. Implements the problem
+    interface of shell_iga.newton: energy, residual, tangent and feasible at reduced dofs a.
+    """
+
+    def __init__(self, surface, params, terms=TERMS, load_pattern=None, n_gauss=None):
+        self.surface = surface
+        self.quad = gauss_quadrature(surface, n_gauss)
+        self.X = surface.control_points.reshape(-1)
+        self.shell = ShellEnergy(self.quad, self.X, params, terms, copies=8)
+        self.T = symmetry_reduction(*surface.shape).tocsr()
+        self.T_t = self.T.T.tocsr()
+        self.n_dof = self.T.shape[1]
+        self._cache = (None, None)
+        self._reduced_pattern = None
+        self._samples = _DiameterSampler(surface)
+        self.load_pattern = None
+        self.reduced_load = None
+        self._set_load_pattern(load_pattern)
+
+    def _set_load_pattern(self, load_pattern):
+        q = np.zeros(3 * self.surface.n_ctrl) if load_pattern is None else np.asarray(load_pattern, dtype=float)
+        if q.shape != (3 * self.surface.n_ctrl,):
+            raise ValueError(f"load_pattern must have shape ({3 * self.surface.n_ctrl},), got {q.shape}")
+        self.load_pattern = q
+        self.reduced_load = self.T_t @ q
+
+    def with_load_pattern(self, load_pattern):
+        """The same model (sharing quadrature, energy and symmetry data) under another load pattern."""
+        other = copy.copy(self)
+        other._cache = (None, None)
+        other._set_load_pattern(load_pattern)
+        return other
+
+    def _check(self, a):
+        a = np.asarray(a, dtype=float)
+        if a.shape != (self.n_dof,):
+            raise ValueError(f"a must have shape ({self.n_dof},), got {a.shape}")
+        return a
+
+    def displacement(self, a):
+        """Full control-point displacements u = T a, shape (3 n_ctrl,)."""
+        return self.T @ self._check(a)
+
+    def current_control_points(self, a):
+        """x = X + T a (eq. 30), shape (n_ctrl, 3)."""
+        return (self.X + self.displacement(a)).reshape(-1, 3)
+
+    def current_surface(self, a):
+        return self.surface.with_control_points(self.current_control_points(a))
+
+    def _internal(self, a, with_tangent):
+        """q_int (and K_int) at a, cached: Newton asks for the tangent at the point whose residual it just accepted,
+        while the line search needs residuals only (a tenth of the cost)."""
+        key = self._check(a).tobytes()
+        if self._cache[0] != key or (with_tangent and self._cache[1][1] is None):
+            self._cache = (key, self.shell.residual_and_tangent(self.X + self.T @ a, with_tangent))
+        return self._cache[1]
+
+    def energy(self, a, load):
+        """W = W_int(X + T a) - load q_ext . T a (eq. 26) [pN um] of the octant."""
+        return self.shell.energy(self.X + self.displacement(a)) - load * (self.reduced_load @ a)
+
+    def residual(self, a, load):
+        """r = T^T (load q_ext - q_int) (eq. 33)."""
+        return load * self.reduced_load - self.T_t @ self._internal(a, False)[0]
+
+    def tangent(self, a, load):
+        """T^T K_int T (A.1) with the volume term's rank-one parts reduced to T^T g."""
+        K = self._internal(a, True)[1]
+        return Tangent(self._reduce_matrix(K.sparse), tuple((coef, self.T_t @ vector) for coef, vector in K.rank_one))
+
+    def _reduce_matrix(self, K):
+        """T^T K T by a precomputed scatter of K's entries: T is 0/1 with at most one entry per row, so every entry
+        of K lands in one reduced entry or is dropped (a dof held at zero)."""
+        K = K.tocsr()
+        pattern = self._reduced_pattern
+        if pattern is None or not (np.array_equal(pattern[0], K.indptr) and np.array_equal(pattern[1], K.indices)):
+            self._reduced_pattern = pattern = _reduction_pattern(self.T, K)
+        keep, scatter, indices, indptr = pattern[2:]
+        data = np.bincount(scatter, weights=K.data[keep], minlength=len(indices))
+        return sp.csr_matrix((data, indices, indptr), shape=(self.n_dof, self.n_dof))
+
+    def feasible(self, a):
+        """Every spectrin link below L_max (eq. 16_2) at every quadrature point."""
+        ratio = self.shell.max_stretch_ratio(self.X + self.displacement(a))
+        return bool(np.isfinite(ratio) and ratio < 1.0)
+
+    def diameters(self, a):
+        """Whole-cell diameters from the deformed octant: 2 max z, 2 max y, 2 max x over the surface."""
+        extent = self._samples.max_coordinates(self.current_surface(a))
+        return Diameters(axial=2 * extent[2], transverse=2 * extent[1], polar=2 * extent[0])
+
+
+def _reduction_pattern(T, K):
+    T = T.tocsr()
+    if np.any(np.diff(T.indptr) > 1) or np.any(T.data != 1):
+        raise ValueError("T must be a 0/1 matrix with at most one entry per row")
+    reduced_of = np.full(T.shape[0], -1)
+    reduced_of[np.flatnonzero(np.diff(T.indptr))] = T.indices
+    rows = reduced_of[np.repeat(np.arange(K.shape[0]), np.diff(K.indptr))]
+    cols = reduced_of[K.indices]
+    keep = (rows >= 0) & (cols >= 0)
+    n_red = T.shape[1]
+    unique, scatter = np.unique(rows[keep].astype(np.int64) * n_red + cols[keep], return_inverse=True)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(unique // n_red, minlength=n_red))])
+    return K.indptr.copy(), K.indices.copy(), keep, scatter, (unique % n_red).astype(np.int32), indptr
+
+
+class _DiameterSampler:
+    """max over the surface of each coordinate: a tabulated grid, then zooms onto the best sample."""
+
+    def __init__(self, surface, n_grid=65, n_zoom=9, zooms=6):
+        t = np.linspace(0.0, 1.0, n_grid)
+        self.u, self.v = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
+        self.ctrl, self.R = surface.basis(self.u, self.v, nders=0)[:2]
+        self.h = 1.0 / (n_grid - 1)
+        self.n_zoom, self.zooms = n_zoom, zooms
+
+    def max_coordinates(self, surface):
+        X = np.einsum("na,nak->nk", self.R, surface.control_points.reshape(-1, 3)[self.ctrl])
+        best = np.empty(3)
+        for k in range(3):
+            i = int(np.argmax(X[:, k]))
+            u0, v0, h, value = self.u[i], self.v[i], self.h, X[i, k]
+            for _ in range(self.zooms):
+                t = np.linspace(-h, h, self.n_zoom)
+                u, v = (g.ravel() for g in np.meshgrid(np.clip(u0 + t, 0, 1), np.clip(v0 + t, 0, 1), indexing="ij"))
+                x = surface.evaluate(u, v)[:, k]
+                j = int(np.argmax(x))
+                if x[j] > value:
+                    u0, v0, value = u[j], v[j], x[j]
+                h *= 2.0 / (self.n_zoom - 1)
+            best[k] = value
+        return best
+
+
+def tweezers_model(surface, params, terms=TERMS, contact_diameter_um=1.1, n_gauss=None):
+    """ShellModel whose load is the bead force F [pN] of Section 5.1 (the octant carries F / 4)."""
+    return ShellModel(surface, params, terms, tweezers_loads(surface, 1.0, contact_diameter_um), n_gauss)

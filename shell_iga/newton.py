@@ -1,0 +1,242 @@
+"""Newton's method with a feasible backtracking line search for r(a) = q_ext(load) - q_int(a) = 0 (eq. 33,
+Appendix A), and load stepping with adaptive step cutting."""
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    residual_rtol: float = 1e-6
+    """||r|| <= residual_rtol * ||r_0||, r_0 the out-of-balance force at the start of the solve."""
+    increment_rtol: float = 1e-6
+    """||da_next|| <= increment_rtol * ||a||, da_next predicted with the last factorisation."""
+    residual_atol: float = 1e-10
+    """||r|| below this is converged whatever r_0 (an equilibrium start)."""
+    max_iterations: int = 30
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    max_backtracks: int = 40
+
+    def __post_init__(self):
+        for name in ("residual_rtol", "increment_rtol", "residual_atol", "armijo"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0 < self.backtrack < 1:
+            raise ValueError(f"backtrack must lie in (0, 1), got {self.backtrack}")
+        if self.max_iterations < 1 or self.max_backtracks < 1:
+            raise ValueError(f"max_iterations and max_backtracks must be >= 1, got "
+                             f"{self.max_iterations}, {self.max_backtracks}")
+
+
+@dataclass(frozen=True)
+class NewtonInfo:
+    converged: bool
+    iterations: int
+    residual_history: tuple
+    energy_history: tuple
+    step_lengths: tuple
+    reason: str = ""
+
+
+class LoadStepError(ValueError):
+    """A target load could not be reached; `load` and `state` are the last converged load and solution."""
+
+    def __init__(self, message, load, state):
+        super().__init__(message)
+        self.load = load
+        self.state = state
+
+
+class TangentSolver:
+    """Solve (K + sum_k c_k v_k v_k^T) x = b with one sparse LU of K and the Sherman-Morrison-Woodbury identity.
+
+    With Z = K^-1 V and y = K^-1 b: x = y - Z (I + C V^T Z)^-1 C V^T y, which never forms the dense matrix and
+    never inverts C (a zero coefficient is allowed).
+    """
+
+    def __init__(self, tangent):
+        K = sp.csc_matrix(tangent.sparse)
+        self._lu = spla.splu(K)
+        pairs = list(tangent.rank_one)
+        if pairs:
+            self._c = np.array([float(c) for c, _ in pairs])
+            self._V = np.column_stack([np.asarray(v, dtype=float) for _, v in pairs])
+            self._Z = self._lu.solve(self._V)
+            self._small = np.eye(len(pairs)) + self._c[:, None] * (self._V.T @ self._Z)
+        else:
+            self._V = None
+
+    def solve(self, b):
+        y = self._lu.solve(np.asarray(b, dtype=float))
+        if self._V is None:
+            return y
+        return y - self._Z @ np.linalg.solve(self._small, self._c * (self._V.T @ y))
+
+
+def _energy(problem, a, load):
+    """Total energy at a, or None where a is infeasible or the energy is not finite."""
+    if not problem.feasible(a):
+        return None
+    with np.errstate(all="ignore"):
+        energy = float(problem.energy(a, load))
+    return energy if np.isfinite(energy) else None
+
+
+def _residual(problem, a, load):
+    with np.errstate(all="ignore"):
+        residual = np.asarray(problem.residual(a, load), dtype=float)
+    return residual if np.all(np.isfinite(residual)) else None
+
+
+def _evaluate(problem, a, load):
+    """(energy, residual) at a, or None where a is infeasible or anything is not finite."""
+    energy = _energy(problem, a, load)
+    residual = None if energy is None else _residual(problem, a, load)
+    return None if residual is None else (energy, residual)
+
+
+def _line_search(problem, a, load, da, energy, residual, options):
+    """A step s <= 1 that stays feasible and decreases the merit function, and (energy, residual) there.
+
+    Merit is the energy, with Armijo's condition on the slope -r . da, when da is a descent direction; else the
+    residual norm. Energy differences below round-off are not trusted: such a step is accepted when the residual
+    does not grow (this is how the last, quadratically convergent iterations pass). A rejected step is shrunk to
+    the minimiser of the quadratic through E(0), E'(0) and E(s), kept within [s/10, s/2]; an infeasible or
+    non-finite one by the factor `backtrack`. The residual is evaluated only where the energy test passes.
+    """
+    slope = -float(residual @ da)
+    norm_r = np.linalg.norm(residual)
+    roundoff = 64 * np.finfo(float).eps * max(abs(energy), 1.0)
+    s = 1.0
+    for _ in range(options.max_backtracks):
+        trial = a + s * da
+        e_trial = _energy(problem, trial, load)
+        if e_trial is None:
+            s *= options.backtrack
+            continue
+        if slope < 0 and e_trial <= energy + options.armijo * s * slope:
+            r_trial = _residual(problem, trial, load)
+            if r_trial is not None:
+                return s, (e_trial, r_trial)
+        elif abs(e_trial - energy) <= roundoff or slope >= 0:
+            r_trial = _residual(problem, trial, load)
+            if r_trial is not None:
+                norm_trial = np.linalg.norm(r_trial)
+                if norm_trial <= norm_r if slope < 0 else norm_trial <= (1 - options.armijo * s) * norm_r:
+                    return s, (e_trial, r_trial)
+        if slope < 0 and e_trial > energy + slope * s:
+            s = float(np.clip(-0.5 * slope * s**2 / (e_trial - energy - slope * s), 0.1 * s, 0.5 * s))
+        else:
+            s *= options.backtrack
+    return None, None
+
+
+def solve_equilibrium(problem, a0, load, options=NewtonOptions()):
+    """Newton's method for r(a) = q_ext(load) - q_int(a) = 0 from a0 (which must be feasible).
+
+    The problem supplies energy(a, load) (the total energy W_int - W_ext, eq. 26), residual(a, load) = -dW/da
+    (eq. 33), tangent(a, load) = dq_int/da as an object with `sparse` (scipy sparse) and `rank_one` ((coef, vector)
+    pairs: K = sparse + sum coef vector vector^T), and feasible(a) (every spectrin link below L_max, eq. 16_2).
+
+    Returns (a, info). On failure a is a0 unchanged and info.converged is False with the reason; a non-finite
+    value is never returned.
+    """
+    a0 = np.array(a0, dtype=float)
+    start = _evaluate(problem, a0, load)
+    if start is None:
+        raise ValueError("a0 is infeasible or gives a non-finite energy/residual")
+    return _newton(problem, a0, start, load, options)
+
+
+def _newton(problem, a0, start, load, options):
+    a = a0
+    energy, residual = start
+    energies, residuals, steps = [energy], [np.linalg.norm(residual)], []
+
+    def info(converged, reason=""):
+        return NewtonInfo(converged, len(steps), tuple(residuals), tuple(energies), tuple(steps), reason)
+
+    if residuals[0] <= options.residual_atol:
+        return a, info(True)
+    residual_tol = max(options.residual_rtol * residuals[0], options.residual_atol)
+    for _ in range(options.max_iterations):
+        try:
+            solver = TangentSolver(problem.tangent(a, load))
+            da = solver.solve(residual)
+        except RuntimeError as error:  # splu on a singular tangent
+            return a0, info(False, f"tangent factorisation failed: {error}")
+        if not np.all(np.isfinite(da)):
+            return a0, info(False, "non-finite Newton increment")
+        s, trial = _line_search(problem, a, load, da, energy, residual, options)
+        if s is None:
+            return a0, info(False, "line search found no feasible decreasing step")
+        a = a + s * da
+        energy, residual = trial
+        energies.append(energy)
+        residuals.append(np.linalg.norm(residual))
+        steps.append(s)
+        if residuals[-1] <= residual_tol:
+            # The next increment predicted with the current factorisation; exact for a quadratic energy.
+            da_next = solver.solve(residual)
+            if np.linalg.norm(da_next) <= options.increment_rtol * max(np.linalg.norm(a), np.linalg.norm(da)):
+                return a, info(True)
+    return a0, info(False, f"no convergence in {options.max_iterations} iterations")
+
+
+def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), load0=0.0, max_cuts=8):
+    """Solve at each target load in turn, from a0 in equilibrium at load0.
+
+    A failed Newton solve halves the load increment (at most max_cuts times in a row); each success doubles it
+    again, up to the distance between targets. Each solve starts from the secant predictor through the last two
+    converged states when that lowers the energy at the new load, else from the last converged state.
+    on_step(load, a, info) is called at every converged target, so the caller can write it at once.
+    Returns the list of (load, a, info) at the targets; raises LoadStepError when a target cannot be reached.
+    """
+    if max_cuts < 0:
+        raise ValueError(f"max_cuts must be >= 0, got {max_cuts}")
+    a = np.array(a0, dtype=float)
+    load = float(load0)
+    if _evaluate(problem, a, load) is None:
+        raise ValueError("a0 is infeasible or gives a non-finite energy/residual")
+    previous = None  # (load, a) converged before the current state
+    step = None
+    results = []
+    for target in (float(t) for t in loads):
+        span = target - load
+        step = span if step is None or step * span <= 0 else np.copysign(min(abs(step), abs(span)), span)
+        info = NewtonInfo(True, 0, (), (), ())
+        cuts = 0
+        while load != target:
+            trial_load = target if abs(target - load) <= abs(step) * (1 + 1e-12) else load + step
+            e_a = _energy(problem, a, trial_load)
+            guess, e_guess = a, e_a
+            if previous is not None:
+                # the secant predictor, where it lowers the energy at the new load
+                predicted = a + (trial_load - load) / (load - previous[0]) * (a - previous[1])
+                e_predicted = _energy(problem, predicted, trial_load)
+                if e_predicted is not None and e_predicted < e_guess:
+                    guess, e_guess = predicted, e_predicted
+            r_guess = _residual(problem, guess, trial_load)
+            if r_guess is None and guess is not a:
+                guess, e_guess, r_guess = a, e_a, _residual(problem, a, trial_load)
+            if r_guess is None:
+                raise LoadStepError(f"non-finite residual at load {trial_load:g}; last converged load {load:g}",
+                                    load, a)
+            a_new, info = _newton(problem, guess, (e_guess, r_guess), trial_load, options)
+            if not info.converged:
+                cuts += 1
+                if cuts > max_cuts:
+                    raise LoadStepError(f"load step to {target:g} failed after {max_cuts} cuts; last converged "
+                                        f"load {load:g} ({info.reason})", load, a)
+                step = (trial_load - load) / 2
+                continue
+            previous, a, load = (load, a), a_new, trial_load
+            step = np.copysign(min(2 * abs(step), abs(span)), span)
+            cuts = 0
+        results.append((load, a, info))
+        if on_step is not None:
+            on_step(load, a, info)
+    return results
