@@ -16,6 +16,7 @@ import numpy as np
 from mpi4py import MPI
 
 from coupling.errors import RunFailed
+from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
                                 newton_options, save_state)
 from coupling.outputs import RunOutput, plot_diameters
@@ -28,9 +29,12 @@ from field_fem.traction import membrane_traction
 from meshes.domain import build_octant_domain
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.loads import traction_loads
+from shell_iga.model import ShellModel
+from shell_iga.newton import solve_equilibrium
 from shell_iga.quadrature import gauss_quadrature
 
 PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z_half_pN": 140.8}
+MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
@@ -86,15 +90,24 @@ class FieldSolver:
         self.degree = int(m["element"][1])
         self.solver = m["solver"]
 
+    def _mesh(self, surface):
+        """gmsh on this rank; when curving a size-h mesh onto a tightly bent membrane fails (gmsh's high-order
+        untangling can give up), retry finer, which resolves the curvature: h, 0.8 h, 0.64 h."""
+        error = None
+        for factor in MESH_RETRY_FACTORS:
+            args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
+            try:
+                return build_octant_domain(surface, **args), None
+            except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
+                error = str(err)
+        return None, error
+
     def solve(self, surface, load: float) -> MembraneField:
         e = self.scene["electric"]
         t0 = time.perf_counter()
         mesh_data, error = None, None
         if self.comm.rank == 0:
-            try:
-                mesh_data = build_octant_domain(surface, **self.mesh_args)
-            except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
-                error = str(err)
+            mesh_data, error = self._mesh(surface)
         error = self.comm.bcast(error)
         if error is not None:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
@@ -134,13 +147,13 @@ def _loads(scene: dict) -> np.ndarray:
     return np.linspace(0.0, top, e["steps"] + 1)[1:]
 
 
-def run_electric(scene: dict, out: Path, resume: bool = False, verbose: bool = True):
+def run_electric(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None):
     if set(energy_terms(scene)):
-        return run_coupled(scene, out, resume, verbose)
-    return run_field(scene, out, resume, verbose)
+        return run_coupled(scene, out, resume, verbose, stop_after)
+    return run_field(scene, out, verbose)
 
 
-def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True):
+def run_field(scene: dict, out: Path, verbose: bool = True):
     """The field around a fixed membrane at each load level (sphere_field, rbc_field)."""
     comm = MPI.COMM_WORLD
     surface, fit_error = membrane_patch(scene)
@@ -183,5 +196,190 @@ def _sphere_errors(scene: dict, load: float, field: MembraneField) -> dict:
                                              / (w @ np.sum(f_exact ** 2, axis=1))))}
 
 
-def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True):
-    raise RunFailed("the coupled electro-mechanical scheme is not built yet")
+@dataclass
+class FixedPoint:
+    """Outcome of Algorithm 1 at one voltage: the converged reduced state, the last field, the work it took."""
+
+    converged: bool
+    a: np.ndarray
+    field: MembraneField | None
+    iterations: int
+    newton_iterations: int
+    changes: list
+    reason: str = ""
+
+
+class CoupledRun:
+    """The staggered electro-mechanical scheme (Algorithm 1) with adaptive voltage substepping."""
+
+    def __init__(self, scene: dict, comm=MPI.COMM_WORLD):
+        self.scene, self.comm, self.root = scene, comm, comm.rank == 0
+        self.surface, self.fit_error = membrane_patch(scene)
+        self.model = ShellModel(self.surface, parameter_set(scene["material"]), energy_terms(scene))
+        self.field = FieldSolver(scene, self.model.quad, comm)
+        self.options, self.max_cuts = newton_options(scene)
+        c = scene["coupling"]
+        self.tol, self.max_iterations, self.relaxation = c["tolerance"], c["max_iterations"], c["relaxation"]
+        self.timings = {"mesh_s": 0.0, "solve_s": 0.0, "traction_s": 0.0, "shell_s": 0.0}
+        self.log = None  # callable(str) on the root when verbose
+
+    def shell_loads(self, a, field: MembraneField) -> np.ndarray:
+        """Consistent control-point loads of the traction sampled at the current quadrature points (eq. 34)."""
+        return traction_loads(self.model.quad, self.model.current_control_points(a), field.traction)
+
+    def fixed_point(self, voltage: float, a: np.ndarray) -> FixedPoint:
+        """Algorithm 1 at one voltage from the equilibrium a of the previous one.
+
+        gamma^{j+1} = G(gamma^j): field on gamma^j, then the shell equilibrium under its loads. With Aitken's
+        dynamic relaxation the next field is solved on gamma^j + omega_j (G(gamma^j) - gamma^j) instead; omega_1 = 1,
+        so a step that converges in two iterations is plain Algorithm 1. Measured on the default scene at 1.75 V:
+        the plain iteration flips the central dimple between two shapes (pole at x = 0.93 and 1.18 um) and never
+        converges; relaxation damps the flip. Convergence is judged on the unrelaxed update, and the state returned
+        is G(gamma^j), in equilibrium with the last computed loads.
+        """
+        a_j, changes, newton = a, [], 0
+        omega, r_prev = 1.0, None
+        for j in range(1, self.max_iterations + 1):
+            field = self.field.solve(self.model.current_surface(a_j), voltage)
+            for key in ("mesh_s", "solve_s", "traction_s"):
+                self.timings[key] += field.timings[key]
+            t0 = time.perf_counter()
+            payload = None
+            if self.root:  # the shell is small: one rank solves it, the others receive the result
+                problem = self.model.with_load_pattern(self.shell_loads(a_j, field))
+                a_next, info = solve_equilibrium(problem, a_j, 1.0, self.options)
+                payload = (a_next, info.converged, info.iterations, info.reason)
+            a_next, converged, iterations, reason = self.comm.bcast(payload)
+            self.timings["shell_s"] += time.perf_counter() - t0
+            newton += iterations
+            if not converged:
+                return FixedPoint(False, a, None, j, newton, changes, f"Newton: {reason}")
+            x_j = self.model.current_control_points(a_j)
+            change = float(np.linalg.norm(self.model.current_control_points(a_next) - x_j) / np.linalg.norm(x_j))
+            changes.append(change)
+            if change < self.tol:
+                self._log(voltage, j, field, change, iterations, None)
+                return FixedPoint(True, a_next, field, j, newton, changes)
+            r = a_next - a_j
+            if self.relaxation == "aitken" and r_prev is not None:
+                dr = r - r_prev
+                omega = float(np.clip(-omega * (r_prev @ dr) / max(dr @ dr, 1e-300), 0.05, 1.0))
+            self._log(voltage, j, field, change, iterations, omega if self.relaxation == "aitken" else None)
+            a_j, r_prev = self._relaxed(a_j, r, omega), r
+        return FixedPoint(False, a, None, self.max_iterations, newton, changes,
+                          f"fixed point not converged in {self.max_iterations} iterations (last change "
+                          f"{changes[-1]:.2e} > {self.tol:g})")
+
+    def _relaxed(self, a_j, r, omega):
+        """a_j + omega r, shortened until every spectrin link is inside the WLC domain (eq. 16_2)."""
+        while omega > 1e-3:
+            trial = a_j + omega * r
+            if self.model.feasible(trial):
+                return trial
+            omega /= 2
+        return a_j + r
+
+    def _log(self, voltage, j, field, change, iterations, omega):
+        if self.log:
+            relax = "" if omega is None else f"  omega {omega:.3f}"
+            self.log(f"    V = {voltage:.4f} V  iteration {j}: F_z(half) {field.force_z_half():8.3f} pN  "
+                     f"change {change:.2e}  newton {iterations}{relax}")
+
+    def advance(self, v_from: float, target: float, a: np.ndarray):
+        """From an equilibrium at v_from to one at target, halving the increment when a fixed point fails."""
+        increment, cuts, v = target - v_from, 0, v_from
+        iterations, newton, substeps, last = 0, 0, 0, None
+        while v < target:
+            trial = min(v + increment, target)
+            fp = self.fixed_point(trial, a)
+            iterations += fp.iterations
+            newton += fp.newton_iterations
+            if not fp.converged:
+                cuts += 1
+                if cuts > self.max_cuts:
+                    raise RunFailed(f"voltage step to {target:g} V failed after {self.max_cuts} cuts at "
+                                    f"{trial:g} V ({fp.reason}); last converged voltage {v:g} V")
+                increment /= 2
+                if self.log:
+                    self.log(f"    cut: {fp.reason}; retrying with increment {increment:.4g} V")
+                continue
+            a, v, last, substeps, cuts = fp.a, trial, fp, substeps + 1, 0
+        return a, last.field, {"fixed_point_iterations": iterations, "newton_iterations": newton,
+                               "substeps": substeps, "changes": last.changes}
+
+
+def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None):
+    """16 voltage steps to V_max (Sec. 5.2); every converged step is on disk as it completes."""
+    comm = MPI.COMM_WORLD
+    run = CoupledRun(scene, comm)
+    model, root = run.model, run.root
+    output = RunOutput(out, scene, resume=resume) if root else None
+    first, v, a = (load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))) \
+        if root else (None, None, None)
+    first, v, a = comm.bcast((first, v, a))
+    writer = None
+    if root:
+        del output.steps[first:]
+        output.set("mechanics", mechanics_info(scene, model, run.fit_error))
+        writer = SurfaceWriter(output, run.surface, n_grid=41)
+        if first == 0:
+            writer.entries = []
+            writer.write(0, 0.0, run.surface.control_points)
+        if verbose:
+            run.log = lambda line: print(line, flush=True)
+            m = scene["field_mesh"]
+            print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
+                  f"dofs={model.n_dof}; field {m['element']} membrane size {m['membrane_size_um']} um; "
+                  f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
+    targets = _loads(scene)
+    try:
+        for step, target in enumerate(targets[first:], start=first + 1):
+            if stop_after is not None and step > stop_after:
+                break
+            t_step = time.perf_counter()
+            a, field, work = run.advance(v, target, a)
+            v = target
+            samples = _grid_traction(writer, field, model.current_surface(a), comm)
+            write_potential(field.solution, Path(out) / f"potential_{step:03d}.xdmf")
+            if not root:
+                continue
+            d = model.diameters(a)
+            field.write_csv(output.folder / f"membrane_{step:03d}.csv")
+            record = {"step": step, "load": float(v), "axial_um": d.axial, "transverse_um": d.transverse,
+                      "polar_um": d.polar, "force_z_half_pN": field.force_z_half(),
+                      "fixed_point_iterations": work["fixed_point_iterations"],
+                      "newton_iterations": work["newton_iterations"], "substeps": work["substeps"],
+                      "fixed_point_changes": work["changes"], "wall_s": time.perf_counter() - t_step,
+                      "surface_file": writer.write(step, v, model.current_control_points(a),
+                                                   {"traction_Pa": samples}),
+                      **{k: round(t, 4) for k, t in run.timings.items()}}
+            output.set("field", _field_info(scene, field, field.timings))
+            output.add_step(record)
+            save_state(output.folder, step, v, a)
+            if verbose:
+                print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  fixed-point {record['fixed_point_iterations']}"
+                      f"  axial {d.axial:6.3f}  transverse {d.transverse:5.3f}  polar {d.polar:5.3f} um  "
+                      f"F_z(half) {record['force_z_half_pN']:7.2f} pN  {output.elapsed():7.1f} s", flush=True)
+    finally:
+        if root and output.steps:
+            plot_diameters(output.folder / "diameters.png", output.steps, "top electrode voltage [V]",
+                           extra=("force_z_half_pN", "half-cell z-force [pN]"),
+                           reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
+                                                                 ("axial_um", "transverse_um", "polar_um")])})
+            output.set("timings", run.timings)
+    if root and verbose:
+        print(f"[coupled] done in {output.elapsed():.1f} s -> {output.folder}", flush=True)
+    return output
+
+
+def _grid_traction(writer, field: MembraneField, surface, comm) -> np.ndarray | None:
+    """The traction at the ParaView grid of the current surface (a collective call: every rank takes part)."""
+    points = normals = None
+    if comm.rank == 0:
+        x, xu, xv = surface.derivatives(writer.u, writer.v)[:3]
+        n = np.cross(xu, xv)
+        norm = np.linalg.norm(n, axis=1)
+        # the collapsed pole row has no normal of its own: the axis is the surface normal there
+        n = np.where(norm[:, None] > 1e-12, n / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+        points, normals = x, n
+    return membrane_traction(field.solution, points, normals)["traction"]

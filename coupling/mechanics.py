@@ -90,7 +90,8 @@ def load_state(folder: Path, n_dof: int):
     return int(data["step"]), float(data["load"]), data["a"]
 
 
-def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True) -> RunOutput:
+def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
+                 stop_after: int | None = None) -> RunOutput:
     """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes."""
     t_start = time.perf_counter()
     surface, fit_error = membrane_patch(scene)
@@ -105,7 +106,7 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     if first == 0:
         surfaces.entries = []
         surfaces.write(0, 0.0, surface.control_points)
-    loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:]
+    loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:(stop_after or tw["steps"]) + 1]
     options, max_cuts = newton_options(scene)
     clock = {"t": time.perf_counter(), "step": first}
     if verbose:

@@ -7,8 +7,14 @@ says where it stopped, keeps every converged step and exits with code 1.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
+
+# The shell's sparse LU and small dense blocks gain nothing from BLAS threads, and two MPI ranks on two cores would
+# oversubscribe them (measured: the tweezers run 16.8-24 s wall threaded, 13.9-17 s single-threaded). Must be set
+# before numpy loads OpenBLAS.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from coupling.errors import RunFailed
 from coupling.scene import SceneError, effects, load_scene, resolve
@@ -28,14 +34,14 @@ def parse_args(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--out", default=None, help="output folder (default results/<scene name>)")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue a stopped run from its folder")
+    p.add_argument("--stop-after", type=int, default=None, metavar="N",
+                   help="stop after N converged load steps in all (as if interrupted; continue with --resume)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
 
 
 def _rank() -> int:
     # Only the field needs MPI; a mechanics scene must not import mpi4py just to learn its rank.
-    import os
-
     for var in ("OMPI_COMM_WORLD_RANK", "PMI_RANK"):
         if var in os.environ:
             return int(os.environ[var])
@@ -57,7 +63,10 @@ def main(argv=None) -> int:
             from coupling.mechanics import run_tweezers as runner
         else:
             raise SceneError(f"scene.effects = {sorted(fx)}: no load (add tweezers or electric)")
-        runner(scene, out, resume=bool(args.resume), verbose=not args.quiet and _rank() == 0)
+        if args.stop_after is not None and args.stop_after < 1:
+            raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
+        runner(scene, out, resume=bool(args.resume), verbose=not args.quiet and _rank() == 0,
+               stop_after=args.stop_after)
     except SceneError as err:
         print(f"error: {err}", file=sys.stderr)
         return INPUT_ERROR

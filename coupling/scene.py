@@ -115,6 +115,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "coupling": {
         "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),
         "max_iterations": Key(int, 12, _ELECTRIC, _at_least(1)),
+        # Aitken's dynamic relaxation of the fixed point (none: Algorithm 1 exactly as printed)
+        "relaxation": Key(str, "aitken", _ELECTRIC, _one_of("aitken", "none")),
     },
     "solver": {
         "tolerance": Key(_NUM, 1e-8, _MECH, _positive),

@@ -28,7 +28,8 @@ def distributed_mesh(comm, points, cells, cell_tags, facets, facet_tags):
         cells, facets = np.asarray(cells, dtype=np.int64), np.asarray(facets, dtype=np.int64)
         cell_tags, facet_tags = np.asarray(cell_tags, np.int32), np.asarray(facet_tags, np.int32)
     else:
-        points, cells, facets = np.zeros((0, 3)), np.zeros((0, n_nodes), np.int64), np.zeros((0, n_facet_nodes), np.int64)
+        points = np.zeros((0, 3))
+        cells, facets = np.zeros((0, n_nodes), np.int64), np.zeros((0, n_facet_nodes), np.int64)
         cell_tags, facet_tags = np.zeros(0, np.int32), np.zeros(0, np.int32)
     order = TETRAHEDRON_NODES[n_nodes]
     cell = ufl.Cell("tetrahedron", geometric_dimension=3)

@@ -80,12 +80,13 @@ class PotentialSolution:
 
 
 def import_mesh(mesh_data, comm=MPI.COMM_WORLD):
-    """MeshData (points, cells, cell_tags, facets, facet_tags in gmsh order, read on rank 0) -> FieldMesh."""
+    """MeshData (points, cells, cell_tags, facets, facet_tags in gmsh order, read on rank 0 only) -> FieldMesh."""
     error = _mesh_data_error(mesh_data) if comm.rank == 0 else None
     error = comm.bcast(error)  # every rank raises, none is left waiting in create_mesh
     if error:
         raise ValueError(error)
-    args = (mesh_data.points, mesh_data.cells, mesh_data.cell_tags, mesh_data.facets, mesh_data.facet_tags)
+    args = ((mesh_data.points, mesh_data.cells, mesh_data.cell_tags, mesh_data.facets, mesh_data.facet_tags)
+            if comm.rank == 0 else (None,) * 5)  # only rank 0 meshes; the others may pass None
     return FieldMesh(*_dolfinx.distributed_mesh(comm, *args))
 
 

@@ -34,6 +34,7 @@ def pull_back(nodes, points, geometry_degree):
         active = active[np.abs(step).max(axis=1) > NEWTON_TOLERANCE]  # quadratic convergence: done next step
         if len(active) == 0:
             break
+    X[active] = np.nan  # not converged (a far candidate): never the chosen cell, lexsort puts NaN last
     return X
 
 

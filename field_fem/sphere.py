@@ -70,16 +70,15 @@ class SingleShellSphere:
         x = np.asarray(x, dtype=float)
         n = x / np.linalg.norm(x, axis=1)[:, None]
         cos_t = n[:, 2]
-        sin_t = np.sqrt(np.clip(1.0 - cos_t ** 2, 0.0, None))
-        # e_theta = (cos(theta) cos(phi), cos(theta) sin(phi), -sin(theta)) = (cos_t n - e_z) / sin_t
-        e_theta = np.where(sin_t[:, None] > 1e-14, (cos_t[:, None] * n - [0, 0, 1]) / np.maximum(sin_t, 1e-300)[:, None],
-                           0.0)
+        sin2_t = 1.0 - cos_t ** 2
+        sin_t_e_theta = cos_t[:, None] * n - [0.0, 0.0, 1.0]  # sin(theta) e_theta, no division at the pole
         sides = []
-        for eps, e_r, e_t in ((self.eps_in, self.A * cos_t, -self.A * sin_t),
-                              (self.eps_out, (self.field + 2 * self.beta) * cos_t, (self.beta - self.field) * sin_t)):
-            normal = 0.25 * eps * (abs(e_r) ** 2 - abs(e_t) ** 2)
-            shear = 0.5 * eps * np.real(e_r * np.conj(e_t))
-            sides.append(normal[:, None] * n + shear[:, None] * e_theta)
+        # E_theta = c sin(theta) on each side: c = -A inside, beta - E0 outside
+        for eps, e_r, c in ((self.eps_in, self.A * cos_t, -self.A),
+                            (self.eps_out, (self.field + 2 * self.beta) * cos_t, self.beta - self.field)):
+            normal = 0.25 * eps * (abs(e_r) ** 2 - abs(c) ** 2 * sin2_t)
+            shear = 0.5 * eps * np.real(e_r * np.conj(c))
+            sides.append(normal[:, None] * n + shear[:, None] * sin_t_e_theta)
         return sides[1] - sides[0]
 
 

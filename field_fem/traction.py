@@ -1,4 +1,4 @@
-"""Maxwell-stress traction on the membrane (eqs. 45-51) at given points of the exact surface: the field -> shell load."""
+"""Maxwell-stress traction on the membrane (eqs. 45-51) at given points of the exact surface: the shell's load."""
 import numpy as np
 
 from field_fem import _dolfinx, maxwell

@@ -3,6 +3,10 @@ K_int (A.1) from the pointwise integrands, with the sparsity pattern and scatter
 
 Local vectors are r_loc = B^T grad_s and K_loc = B^T hess_s B with B the basis operator (s = B x_loc); the volume
 penalty (eq. 24) couples every dof through p'' dv dv^T, which is kept as a rank-one factor beside the sparse matrix.
+All reference-only data (the basis operator per element, the integrands' PointConstants, the CSR pattern and the
+scatter maps) are built once in the constructor. The points are grouped by element, so that the state, the local
+vectors and K_loc are batched matrix products per element. K_loc is symmetric: only its component pairs k <= l
+(energies.COMPONENT_PAIRS) are computed from the packed Hessian, and the pairs l > k are scattered from them.
 """
 from dataclasses import dataclass
 
@@ -10,11 +14,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from shell_iga.constitutive import volume_penalty_energy
-from shell_iga.energies import area_point, bending_point, link_stretch_ratio, membrane_point, volume_point
-from shell_iga.kinematics import basis_operator, enclosed_volume, reference_geometry
+from shell_iga.energies import (COMPONENT_PAIRS, LocalState, link_stretch_ratio_local, local_terms,
+                                point_constants, volume_gradient)
+from shell_iga.kinematics import X, basis_operator, reference_geometry
 
 TERMS = ("membrane", "area", "bending", "volume")
-_LOCAL_POINTS = {"membrane": membrane_point, "area": area_point, "bending": bending_point}
+_LOCAL = ("membrane", "area", "bending")
 
 
 @dataclass(frozen=True)
@@ -33,7 +38,7 @@ class Tangent:
 
 
 class _ElementScatter:
-    """Quadrature points grouped by element, the element dofs and the CSR pattern of K with its scatter map."""
+    """Quadrature points grouped by element, the element dofs and the CSR pattern of K with its scatter maps."""
 
     def __init__(self, quad, n_ctrl):
         order = np.argsort(quad.element, kind="stable")
@@ -50,13 +55,19 @@ class _ElementScatter:
         self.n_loc = self.ctrl.shape[1]
         self.n_dof = 3 * n_ctrl
         self.dofs = (3 * self.ctrl[:, :, None] + np.arange(3)).reshape(self.n_el, -1)  # (e, n k)
-        # K_el is produced in the layout (e, n, k, l, m): row dof (n, k), column dof (m, l).
+        # K_el is produced as (e, n, c, m): entry (row dof (n, k_c), column dof (m, l_c)) for the component pairs
+        # c = (k_c, l_c), k_c <= l_c; the pairs with k_c < l_c also give the mirror entry ((m, l_c), (n, k_c)).
+        k, l = (np.array(p) for p in zip(*COMPONENT_PAIRS))
+        self.off_diagonal = np.flatnonzero(k < l)
         d3 = 3 * self.ctrl
-        rows = d3[:, :, None, None, None] + np.arange(3)[None, None, :, None, None]
-        cols = d3[:, None, None, None, :] + np.arange(3)[None, None, None, :, None]
-        rows, cols = np.broadcast_arrays(rows, cols)
-        keys = rows.ravel().astype(np.int64) * self.n_dof + cols.ravel()
-        unique, self.csr_map = np.unique(keys, return_inverse=True)
+        rows = d3[:, :, None, None] + k[None, None, :, None]
+        cols = d3[:, None, None, :] + l[None, None, :, None]
+        rows, cols = (a.ravel().astype(np.int64) for a in np.broadcast_arrays(rows, cols))
+        mirror = np.broadcast_to(np.isin(np.arange(len(k)), self.off_diagonal)[None, None, :, None],
+                                 (self.n_el, self.n_loc, len(k), self.n_loc)).ravel()
+        keys = np.concatenate([rows * self.n_dof + cols, cols[mirror] * self.n_dof + rows[mirror]])
+        unique, inverse = np.unique(keys, return_inverse=True)
+        self.csr_map, self.csr_map_mirror = inverse[:len(rows)], inverse[len(rows):]
         self.indices = (unique % self.n_dof).astype(np.int32)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(unique // self.n_dof, minlength=self.n_dof))])
         self.nnz = len(unique)
@@ -66,6 +77,7 @@ class _ElementScatter:
 
     def matrix(self, K_el):
         data = np.bincount(self.csr_map, weights=K_el.ravel(), minlength=self.nnz)
+        data += np.bincount(self.csr_map_mirror, weights=K_el[:, :, self.off_diagonal].ravel(), minlength=self.nnz)
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n_dof, self.n_dof))
 
 
@@ -90,65 +102,70 @@ class ShellEnergy:
                              f"points, got shape {X_ctrl.shape}")
         X_ctrl = X_ctrl.reshape(-1, 3)
         self.terms = terms
+        self._local = tuple(t for t in terms if t in _LOCAL)
         self.params = params
         self.n_ctrl = len(X_ctrl)
-        self._scatter = _ElementScatter(quad, self.n_ctrl)
-        order = self._scatter.order
+        self._scatter = sc = _ElementScatter(quad, self.n_ctrl)
+        order = sc.order
         self.weight = quad.weight[order]
-        self._B = basis_operator(quad)[order]
-        self._ctrl = quad.ctrl[order]
-        sc = self._scatter
-        # (e, n, (q, a)): the weighted basis operator of each element, transposed once
+        self._B = np.ascontiguousarray(basis_operator(quad)[order])  # (n_q, 6, n_loc)
+        # (e, (q, a), n): the basis operator of each element, and weighted and transposed, (e, n, (q, a))
+        self._B_element = self._B.reshape(sc.n_el, sc.n_qe * 6, sc.n_loc)
         self._Bw_element = np.ascontiguousarray(np.swapaxes(
             (self._B * self.weight[:, None, None]).reshape(sc.n_el, sc.n_qe * 6, sc.n_loc), 1, 2))
         self.reference = _reordered(reference_geometry(quad, X_ctrl), order)
-        self.reference_volume = enclosed_volume(self._state(X_ctrl), self.weight)
+        self._constants = point_constants(self.reference)
+        self._cache = (None, None)
+        self.reference_volume = self._volume_of(self._local_state(X_ctrl))
         self.k_v = params.k_v(copies * self.reference_volume) if "volume" in terms else 0.0
 
     def _state(self, x_ctrl):
+        """s = B x_loc at the points sorted by element, (n_q, 6, 3)."""
         x_ctrl = np.asarray(x_ctrl, dtype=float)
         if x_ctrl.size != 3 * self.n_ctrl:
             raise ValueError(f"x_ctrl must hold {3 * self.n_ctrl} coordinates, got shape {x_ctrl.shape}")
-        return np.matmul(self._B, x_ctrl.reshape(-1, 3)[self._ctrl])
+        s = np.matmul(self._B_element, x_ctrl.reshape(-1, 3)[self._scatter.ctrl])
+        return s.reshape(-1, 6, 3)
 
-    def _local_terms(self, s, with_hessian):
-        """Pointwise energy, gradient and Hessian (None unless with_hessian) summed over the local terms."""
-        energy, grad = np.zeros(len(s)), np.zeros(s.shape)
-        hess = np.zeros(s.shape + s.shape[1:]) if with_hessian else None
-        for term in self.terms:
-            if term in _LOCAL_POINTS:
-                e, g, _ = _LOCAL_POINTS[term](s, self.reference, self.params, with_hessian, out=hess)
-                energy, grad = energy + e, grad + g
-        return energy, grad, hess
+    def _local_state(self, x_ctrl):
+        """LocalState of x_ctrl; the last one is kept, since energy, residual and feasibility are asked at the
+        same x in turn (line search)."""
+        x_ctrl = np.asarray(x_ctrl, dtype=float)
+        key, st = self._cache
+        if key is None or key.shape != x_ctrl.shape or not np.array_equal(key, x_ctrl):
+            st = LocalState(self._state(x_ctrl))
+            self._cache = (x_ctrl.copy(), st)
+        return st
 
-    def _element_vector(self, grad):
-        r_q = np.matmul(np.swapaxes(self._B, 1, 2), grad) * self.weight[:, None, None]
+    def _volume_of(self, st):
+        """v = 1/3 sum_q w_q x . (g_1 x g_2) (eq. 8)."""
+        return float(self.weight @ st.triple_product(X)) / 3.0
+
+    def _element_vectors(self, grads):
+        """r_el[e, n, :] = sum_(q, a) w_q B[q, a, n] grad[q, a, :] for gradients (6, 3 m, n_q) stacked by m."""
         sc = self._scatter
-        return r_q.reshape(sc.n_el, sc.n_qe, sc.n_loc, 3).sum(axis=1)
+        g = np.moveaxis(grads, -1, 0).reshape(sc.n_el, sc.n_qe * 6, -1)
+        return np.matmul(self._Bw_element, g)
 
-    def _element_matrix(self, hess):
-        """K_el[e, n, k, l, m] = sum_q w_q B[q, a, n] H[q, a, k, b, l] B[q, b, m]: one product per point over b,
-        then one per element over (q, a), so no large array is transposed."""
+    def _element_matrix(self, packed):
+        """K_el[e, n, c, m] = sum_q w_q B[q, a, n] H[q, a, c, b] B[q, b, m] for the component pairs c (packed
+        Hessian): one product per point over b, then one per element over (q, a)."""
         sc = self._scatter
-        n_q = len(hess)
-        HB = np.matmul(np.ascontiguousarray(hess.transpose(0, 1, 2, 4, 3)).reshape(n_q, 54, 6), self._B)
-        HB = HB.reshape(sc.n_el, sc.n_qe * 6, 9 * sc.n_loc)
-        return np.matmul(self._Bw_element, HB)
+        HB = np.matmul(packed.reshape(len(packed), -1, 6), self._B)  # (n_q, (a, c), m)
+        HB = HB.reshape(sc.n_el, sc.n_qe * 6, -1)
+        return np.matmul(self._Bw_element, HB).reshape(sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)
 
-    def _volume(self, s, with_hessian=False):
-        """(v, W_v, p, dp/dv, point gradient and Hessian of v's integrand) for the volume term."""
-        e, grad, hess = volume_point(s, with_hessian)
-        v = float(self.weight @ e)
-        W, p, dp = volume_penalty_energy(v, self.reference_volume, self.k_v)
-        return v, W, p, dp, grad, hess
+    def _volume_penalty(self, st):
+        """(W_v, p, dp/dv) of the volume term (eqs. 24, 25)."""
+        return volume_penalty_energy(self._volume_of(st), self.reference_volume, self.k_v)
 
     def energies(self, x_ctrl):
         """Energy of each chosen term [pN um]."""
-        s = self._state(x_ctrl)
-        out = {t: float(self.weight @ _LOCAL_POINTS[t](s, self.reference, self.params, False)[0])
-               for t in self.terms if t in _LOCAL_POINTS}
+        st = self._local_state(x_ctrl)
+        energies, _, _ = local_terms(st, self._constants, self.params, self._local, 0)
+        out = {t: float(self.weight @ e) for t, e in energies.items()}
         if "volume" in self.terms:
-            out["volume"] = self._volume(s)[1]
+            out["volume"] = self._volume_penalty(st)[0]
         return out
 
     def energy(self, x_ctrl):
@@ -157,21 +174,23 @@ class ShellEnergy:
 
     def residual_and_tangent(self, x_ctrl, with_tangent=True):
         """q_int (eq. 34), shape (3 n_ctrl,), and K_int (A.1) as a Tangent (None unless with_tangent)."""
-        s = self._state(x_ctrl)
-        _, grad, hess = self._local_terms(s, with_tangent)
-        rank_one = ()
-        if "volume" in self.terms:
-            _, _, p, dp, grad_v, hess_v = self._volume(s, with_tangent)
-            dv = self._scatter.vector(self._element_vector(grad_v))
-            grad = grad + p * grad_v
-            if with_tangent:
-                hess_v *= p
-                hess += hess_v
+        st = self._local_state(x_ctrl)
+        has_volume = "volume" in self.terms
+        p, dp = self._volume_penalty(st)[1:] if has_volume else (0.0, 0.0)
+        # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
+        _, grad, packed = local_terms(st, self._constants, self.params, self._local, 2 if with_tangent else 1,
+                                      p / 3.0)
+        sc = self._scatter
+        if has_volume:
+            # dv/dx, for the rank-one part dp dv dv^T: gradient of x . (g_1 x g_2) / 3, assembled with grad
+            r_el = self._element_vectors(np.concatenate([grad, volume_gradient(st)], axis=1))
+            q_int, dv = sc.vector(r_el[..., :3]), sc.vector(r_el[..., 3:])
             rank_one = ((dp, dv),)
-        q_int = self._scatter.vector(self._element_vector(grad))
+        else:
+            q_int, rank_one = sc.vector(self._element_vectors(grad)), ()
         if not with_tangent:
             return q_int, None
-        return q_int, Tangent(self._scatter.matrix(self._element_matrix(hess)), rank_one)
+        return q_int, Tangent(sc.matrix(self._element_matrix(packed)), rank_one)
 
     def residual(self, x_ctrl):
         """q_int = dW_int/dx (eq. 34), shape (3 n_ctrl,)."""
@@ -183,17 +202,17 @@ class ShellEnergy:
 
     def volume(self, x_ctrl):
         """Enclosed volume v of the patch (eq. 8)."""
-        return enclosed_volume(self._state(x_ctrl), self.weight)
+        return self._volume_of(self._local_state(x_ctrl))
 
     def pressure(self, x_ctrl):
         """Inner pressure p = dW_v/dv (eq. 25) [Pa]; zero without the volume term."""
         if "volume" not in self.terms:
             return 0.0
-        return self._volume(self._state(x_ctrl))[2]
+        return self._volume_penalty(self._local_state(x_ctrl))[1]
 
     def max_stretch_ratio(self, x_ctrl):
         """max over points and links of lam L_0 / L_max; the membrane energy is finite only below 1 (16_2)."""
-        return float(link_stretch_ratio(self._state(x_ctrl), self.reference, self.params).max())
+        return float(link_stretch_ratio_local(self._local_state(x_ctrl), self._constants, self.params).max())
 
 
 def _reordered(ref, order):

@@ -2,131 +2,365 @@
 gradients (n_q, 6, 3) and Hessians (n_q, 6, 3, 6, 3; None unless with_hessian; added into `out` if given) in s;
 times the d(xi) weight they give eqs. 28 and A.1.
 
-Each integrand is a function phi(z) of a few scalar invariants z(s) (metric g_ab, area element a, the triple products
-g_ab . (g_1 x g_2) and x . (g_1 x g_2)), so the chain rule grad = phi_k dz_k, Hess = phi_kl dz_k dz_l + phi_k d2z_k
-replaces the tensor algebra of eqs. 9-14 and A.3-A.9.
+Every integrand is a function phi(z) of six scalar invariants of the state, z = (g_11, g_12, g_22, beta_11, beta_12,
+beta_22): the metric g_ab = g_a . g_b and the triple products beta_ab = g_ab . (g_1 x g_2). The area element
+a = |g_1 x g_2| (eq. 2) is itself a function of the metric, a^2 = g_11 g_22 - g_12^2, and is eliminated by the chain
+rule (_eliminate_area_element). The volume integrand is the triple product t = x . (g_1 x g_2) (eq. 8). Then
+grad = phi_k dz_k and Hess = phi_kl dz_k dz_l + phi_k d2z_k replace the tensor algebra of eqs. 9-14 and A.3-A.9, where
+d2z_k is 2 I or I on the (g_a, g_b) blocks for the metric and a cross-product matrix [v]_x (with [v]_x w = v x w) on
+the blocks of a triple product: the whole Hessian is a few outer products plus constant-pattern blocks.
+
+Layouts. The public point functions take and return arrays over the points first (s: (n_q, 6, 3), slots as
+kinematics.STATE_SLOTS). Internally vectors are component-major, (3, n_q), so that the pointwise algebra runs on
+contiguous rows (LocalState), and the assembly gets the Hessian `packed` as (n_q, 6, 6, 6):
+packed[q, a, c, b] = d2 phi / (d s_a[k] d s_b[l]) for the component pairs c = (k, l), k <= l, of COMPONENT_PAIRS;
+the pair (l, k) of the slots (a, b) is the pair (k, l) of (b, a) by symmetry (expand_hessian restores the full one).
 """
+from dataclasses import dataclass
+
 import numpy as np
 
 from shell_iga.constitutive import (area_penalty_energy, helfrich_energy_density, plaquette_energy,
                                     wlc_link_energy)
-from shell_iga.kinematics import G1, G2, G11, G12, G22, STATE_SLOTS, X, normal_and_area
+from shell_iga.kinematics import G1, G2, G11, G22, STATE_SLOTS, X
 
 _N_SLOTS = len(STATE_SLOTS)
+COMPONENT_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+"""The Cartesian component pairs (k, l), k <= l, kept by the packed Hessian."""
+_K = np.array([k for k, _ in COMPONENT_PAIRS])
+_L = np.array([l for _, l in COMPONENT_PAIRS])
+_N_PAIRS = len(COMPONENT_PAIRS)
+
+# Derivatives are first collected in y = (a, g_11, g_12, g_22, beta_11, beta_12, beta_22), then a is eliminated.
+_AREA, _METRIC, _BETA = 0, slice(1, 4), slice(4, 7)
+_D2_DET = np.array([[0.0, 0.0, 1.0], [0.0, -2.0, 0.0], [1.0, 0.0, 0.0]])
+"""Hessian of det(g_ab) = g_11 g_22 - g_12^2 in (g_11, g_12, g_22); also d2K/dchi2 times det G (eq. 22)."""
 
 
-def _skew(v):
-    """Matrices [v]_x with [v]_x w = v x w, shape (n, 3, 3)."""
-    zero = np.zeros(v.shape[0])
-    return np.stack([np.stack([zero, -v[:, 2], v[:, 1]], axis=1),
-                     np.stack([v[:, 2], zero, -v[:, 0]], axis=1),
-                     np.stack([-v[:, 1], v[:, 0], zero], axis=1)], axis=1)
+def _dot(u, v):
+    """u . v of component-major vectors (..., 3, n)."""
+    return u[..., 0, :] * v[..., 0, :] + u[..., 1, :] * v[..., 1, :] + u[..., 2, :] * v[..., 2, :]
 
 
-def _zeros_grad(s):
-    return np.zeros(s.shape[:1] + (_N_SLOTS, 3))
+def _cross(u, v):
+    """u x v of component-major vectors (..., 3, n)."""
+    u0, u1, u2 = u[..., 0, :], u[..., 1, :], u[..., 2, :]
+    v0, v1, v2 = v[..., 0, :], v[..., 1, :], v[..., 2, :]
+    return np.stack([u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0], axis=-2)
 
 
-def _zeros_hess(s):
-    return np.zeros(s.shape[:1] + (_N_SLOTS, 3, _N_SLOTS, 3))
+def _add_skew(block, v, coef=1.0):
+    """block += coef [v]_x for a (3, 3, n) block and a (3, n) vector."""
+    cv = coef * v
+    block[0, 1] -= cv[2]
+    block[0, 2] += cv[1]
+    block[1, 2] -= cv[0]
+    block[1, 0] += cv[2]
+    block[2, 0] -= cv[1]
+    block[2, 1] += cv[0]
 
 
-def _hessian_buffer(s, with_hessian, out):
-    """Where the Hessian is accumulated: out (summing several terms without temporaries), a new array, or None."""
-    if not with_hessian:
-        return None
-    return _zeros_hess(s) if out is None else out
+def _add_identity(block, coef):
+    for k in range(3):
+        block[k, k] += coef
 
 
-def _triple_product(s, i, j, k):
-    """t = s_i . (s_j x s_k) and its gradient."""
-    grad = _zeros_grad(s)
-    grad[:, i] = np.cross(s[:, j], s[:, k])
-    grad[:, j] = np.cross(s[:, k], s[:, i])
-    grad[:, k] = np.cross(s[:, i], s[:, j])
-    return np.einsum("qk,qk->q", s[:, i], grad[:, i]), grad
+class LocalState:
+    """The local state at the points, component-major, with the invariants every term shares.
+
+    s: (6, 3, n) slots as STATE_SLOTS; normal: n~ = g_1 x g_2 = a g3 (3, n); a = |n~| (n,);
+    metric: (g_11, g_12, g_22) (3, n); beta: (beta_11, beta_12, beta_22) = g_ab . n~ (3, n).
+    """
+
+    def __init__(self, s):
+        self.s = np.ascontiguousarray(np.moveaxis(np.asarray(s, dtype=float), 0, -1))
+        g1, g2 = self.s[G1], self.s[G2]
+        self.normal = _cross(g1, g2)
+        self.a = np.sqrt(_dot(self.normal, self.normal))
+        self.metric = np.stack([_dot(g1, g1), _dot(g1, g2), _dot(g2, g2)])
+        self._beta = None
+
+    @property
+    def n(self):
+        return self.a.shape[0]
+
+    @property
+    def beta(self):
+        if self._beta is None:
+            self._beta = _dot(self.s[G11:G22 + 1], self.normal)
+        return self._beta
+
+    def triple_product(self, slot):
+        """s_slot . (g_1 x g_2): beta_ab for the slots g_ab, eq. 8's x . (g_1 x g_2) for x."""
+        return _dot(self.s[slot], self.normal)
 
 
-def _add_triple_product_hessian(hess, coef, s, i, j, k):
-    """hess += coef d2t/ds2 for t = s_i . (s_j x s_k): off-diagonal blocks [s_k]_x, [s_j]_x, [s_i]_x."""
-    for (a, b), c, sign in (((i, j), k, -1.0), ((i, k), j, 1.0), ((j, k), i, -1.0)):
-        block = sign * coef[:, None, None] * _skew(s[:, c])
-        hess[:, a, :, b, :] += block
-        hess[:, b, :, a, :] += np.swapaxes(block, 1, 2)
+@dataclass(frozen=True)
+class PointConstants:
+    """The reference-only data of the integrands at the points, component-major (computed once per patch).
+
+    A (n,); link_c (3, 3, n): lam_psi^2 = link_c[psi] . (g_11, g_12, g_22) (eq. 7_1, since G_ab e^a e^b = 1) and
+    link_cc (3, 3, 3, n) its outer products; curvature (3, n): (B_11, B_12, B_22); trace_c (3, n):
+    (G^11, 2 G^12, G^22), so J = trace_c . chi, and trace_cc its outer products; det_G (n,).
+    """
+
+    A: np.ndarray
+    link_c: np.ndarray
+    link_cc: np.ndarray
+    curvature: np.ndarray
+    trace_c: np.ndarray
+    trace_cc: np.ndarray
+    det_G: np.ndarray
 
 
-def _metric(s):
-    """m = (g_11, g_12, g_22) with g_ab = g_a . g_b (n_q, 3) and gradients (n_q, 3, 6, 3)."""
-    g1, g2 = s[:, G1], s[:, G2]
-    m = np.stack([np.einsum("qk,qk->q", g1, g1), np.einsum("qk,qk->q", g1, g2),
-                  np.einsum("qk,qk->q", g2, g2)], axis=1)
-    dm = np.zeros(s.shape[:1] + (3, _N_SLOTS, 3))
-    dm[:, 0, G1] = 2.0 * g1
-    dm[:, 1, G1], dm[:, 1, G2] = g2, g1
-    dm[:, 2, G2] = 2.0 * g2
-    return m, dm
-
-
-def _add_metric_hessian(hess, coef):
-    """hess += coef_k d2m_k/ds2: 2 I on (g1, g1), I on (g1, g2) and (g2, g1), 2 I on (g2, g2)."""
-    eye = np.eye(3)
-    hess[:, G1, :, G1, :] += 2.0 * coef[:, 0, None, None] * eye
-    hess[:, G1, :, G2, :] += coef[:, 1, None, None] * eye
-    hess[:, G2, :, G1, :] += coef[:, 1, None, None] * eye
-    hess[:, G2, :, G2, :] += 2.0 * coef[:, 2, None, None] * eye
-
-
-def _area_element(s):
-    """a = |g_1 x g_2| (eq. 2), the director g3 and the gradient of a (eq. 10_2)."""
-    g3, a = normal_and_area(s)
-    grad = _zeros_grad(s)
-    grad[:, G1] = np.cross(s[:, G2], g3)
-    grad[:, G2] = np.cross(g3, s[:, G1])
-    return a, g3, grad
-
-
-def _add_area_element_hessian(hess, coef, s, g3, a):
-    """hess += coef d2a/ds2 (A.5_2): dn~^T (I - g3 g3) dn~ / a + g3 . d2n~, with dn~ = (-[g_2]_x, [g_1]_x)."""
-    dn = np.concatenate([-_skew(s[:, G2]), _skew(s[:, G1])], axis=2)  # (n_q, 3, 6): n~ component, (slot, dof)
-    projected = dn - np.einsum("qi,qj,qjb->qib", g3, g3, dn)
-    block = np.matmul(np.swapaxes(dn, 1, 2), projected) * (coef / a)[:, None, None]
-    block = block.reshape(-1, 2, 3, 2, 3)
-    hess[:, G1:G2 + 1, :, G1:G2 + 1, :] += block
-    cross = coef[:, None, None] * _skew(g3)  # g3 . (dg_1 x dg_2) = dg_1 . (-[g3]_x dg_2)
-    hess[:, G1, :, G2, :] -= cross
-    hess[:, G2, :, G1, :] += cross
-
-
-def _add_outer(hess, dz, hess_phi, slots=slice(0, _N_SLOTS)):
-    """hess += phi_kl dz_k (x) dz_l for invariants z with gradients dz (n_q, k, 6, 3) vanishing off `slots`."""
-    flat = dz[:, :, slots].reshape(dz.shape[0], dz.shape[1], -1)
-    n = flat.shape[2] // 3
-    outer = np.matmul(np.swapaxes(flat, 1, 2), np.matmul(hess_phi, flat)).reshape(-1, n, 3, n, 3)
-    hess[:, slots, :, slots, :] += outer
-
-
-def _link_coefficients(ref):
-    """c_psi with lam_psi^2 = g_ab e^a e^b = c_psi . (g_11, g_12, g_22) (eq. 7_1, since G_ab e^a e^b = 1)."""
+def point_constants(ref):
+    """PointConstants of a ReferenceGeometry."""
     e = ref.link_contra
-    return np.stack([e[..., 0] ** 2, 2.0 * e[..., 0] * e[..., 1], e[..., 1] ** 2], axis=-1)
+    link_c = np.moveaxis(np.stack([e[..., 0] ** 2, 2.0 * e[..., 0] * e[..., 1], e[..., 1] ** 2], axis=-1), 0, -1)
+    G_inv, B = ref.metric_inv, ref.B
+    trace_c = np.stack([G_inv[:, 0, 0], 2.0 * G_inv[:, 0, 1], G_inv[:, 1, 1]])
+    return PointConstants(
+        A=np.ascontiguousarray(ref.A), link_c=np.ascontiguousarray(link_c),
+        link_cc=link_c[:, :, None] * link_c[:, None, :], curvature=np.stack([B[:, 0, 0], B[:, 0, 1], B[:, 1, 1]]),
+        trace_c=trace_c, trace_cc=trace_c[:, None] * trace_c[None, :], det_G=np.linalg.det(ref.metric))
+
+
+class _Derivatives:
+    """First (7, n) and, for order 2, second (7, 7, n) derivatives of a summed integrand in y = (a, m, beta)."""
+
+    def __init__(self, n, order):
+        self.order = order
+        self.d1 = np.zeros((7, n)) if order >= 1 else None
+        self.d2 = np.zeros((7, 7, n)) if order >= 2 else None
+
+
+def _spectrin_links(st, const, params, d):
+    """sum_psi w_sl(lam_psi) link_weight A / A_tp (eqs. 16, 20), a function of the metric: lam^2 = c_psi . m."""
+    lam = np.sqrt(_dot(const.link_c, st.metric))  # (3 links, n)
+    w, dw, d2w = wlc_link_energy(lam, params)
+    scale = params.link_weight / params.A_tp * const.A
+    if d.order >= 1:
+        # h(t) = w_sl(sqrt t) with t = lam^2 linear in the metric
+        h1 = dw / (2.0 * lam)
+        d.d1[_METRIC] += scale * np.einsum("lq,lkq->kq", h1, const.link_c)
+    if d.order >= 2:
+        h2 = (d2w - dw / lam) / (4.0 * lam ** 2)
+        d.d2[_METRIC, _METRIC] += scale * np.einsum("lq,lkmq->kmq", h2, const.link_cc)
+    return scale * w.sum(axis=0)
+
+
+def _areal(st, const, energy_of_stretch, scale, d):
+    """scale * A * w(Lambda), Lambda = a / A (eq. 7_2), as a function of a."""
+    w, dw, d2w = energy_of_stretch(st.a / const.A)
+    if d.order >= 1:
+        d.d1[_AREA] += scale * dw
+    if d.order >= 2:
+        d.d2[_AREA, _AREA] += scale * d2w / const.A
+    return scale * const.A * w
+
+
+def _helfrich(st, const, params, d):
+    """Helfrich integrand w_b a = w_b Lambda A (eq. 22), J = G^ab chi_ab, K = det(chi_ab) / det(G_ab).
+
+    With beta_ab = g_ab . (g_1 x g_2) and chi_ab = B_ab - beta_ab / a (eq. 6) the integrand phi(a, beta) =
+    a w_b(B - beta / a) is positively 1-homogeneous, so its Hessian is P^T W P / a with P = [b | -I], b = beta / a.
+    """
+    a = st.a
+    b = st.beta / a
+    chi = const.curvature - b
+    J = (const.trace_c * chi).sum(axis=0)
+    K = (chi[0] * chi[2] - chi[1] ** 2) / const.det_G
+    w, w_J, w_K = helfrich_energy_density(J, K, params)
+    if d.order >= 1:
+        dK = np.stack([chi[2], -2.0 * chi[1], chi[0]]) / const.det_G
+        w_chi = w_J * const.trace_c + w_K * dK
+        d.d1[_AREA] += w + (w_chi * b).sum(axis=0)
+        d.d1[_BETA] -= w_chi
+    if d.order >= 2:
+        W = params.k_c * const.trace_cc + (w_K / const.det_G) * _D2_DET[:, :, None]
+        Wb = (W * b[None]).sum(axis=1)
+        d.d2[_AREA, _AREA] += (b * Wb).sum(axis=0) / a
+        d.d2[_AREA, _BETA] -= Wb / a
+        d.d2[_BETA, _AREA] -= Wb / a
+        d.d2[_BETA, _BETA] += W / a
+    return a * w
+
+
+def _eliminate_area_element(st, d):
+    """(phi_z (6, n), phi_zz (6, 6, n) or None) in z = (m, beta) of phi(a(m), m, beta), a = sqrt(det m):
+    a_m = d det / (2 a) and a_mm = d2 det / (2 a) - a_m a_m / a."""
+    m11, m12, m22 = st.metric
+    a_m = np.stack([m22, -2.0 * m12, m11]) / (2.0 * st.a)
+    phi = d.d1[1:].copy()
+    phi[:3] += d.d1[_AREA] * a_m
+    if d.order < 2:
+        return phi, None
+    Phi = d.d2[1:, 1:].copy()
+    Phi[:3] += a_m[:, None] * d.d2[_AREA, 1:]
+    Phi[:, :3] += d.d2[1:, _AREA, None] * a_m
+    Phi[:3, :3] += (d.d2[_AREA, _AREA] - d.d1[_AREA] / st.a) * a_m[:, None] * a_m \
+        + (d.d1[_AREA] / (2.0 * st.a)) * _D2_DET[:, :, None]
+    return phi, Phi
+
+
+def _chain_rule(st, phi, Phi, volume_coef):
+    """Gradient (6, 3, n) and packed Hessian (n, 6, 6, 6) (None without Phi) in s of an integrand with derivatives
+    phi, Phi in z = (m, beta), plus volume_coef * x . (g_1 x g_2).
+
+    The triple-product slots g_11, g_12, g_22, x enter only through w = sum_T psi_T s_T (psi = phi_beta,
+    volume_coef): grad_g1 = 2 phi_11 g_1 + phi_12 g_2 + g_2 x w, grad_g2 = phi_12 g_1 + 2 phi_22 g_2 + w x g_1,
+    grad_T = psi_T g_1 x g_2; d2/dg_1 dg_2 of the triple products is -[w]_x.
+    """
+    s, normal = st.s, st.normal
+    g1, g2, gab = s[G1], s[G2], s[G11:G22 + 1]
+    psi = phi[3:]
+    w = np.einsum("kq,kiq->iq", psi, gab)
+    if volume_coef:
+        w += volume_coef * s[X]
+    grad = np.empty_like(s)
+    grad[X] = volume_coef * normal
+    grad[G1] = 2.0 * phi[0] * g1 + phi[1] * g2 + _cross(g2, w)
+    grad[G2] = phi[1] * g1 + 2.0 * phi[2] * g2 + _cross(w, g1)
+    grad[G11:] = psi[:, None] * normal
+    if Phi is None:
+        return grad, None
+    # dz on g_1 and on g_2 (3, n) by invariant (None where zero); on g_ab only d beta_ab = g_1 x g_2
+    dz1 = (2.0 * g1, g2, None, *_cross(g2, gab))
+    dz2 = (None, g1, 2.0 * g2, *_cross(gab, g1))
+    Y1, Y2 = _contract(Phi, dz1), _contract(Phi, dz2)  # Y_i = Phi_ij dz_j, (6, 3, n)
+    H11, H12, H22 = _outer_sum(dz1, Y1), _outer_sum(dz1, Y2), _outer_sum(dz2, Y2)
+    _add_identity(H11, 2.0 * phi[0])
+    _add_identity(H12, phi[1])
+    _add_skew(H12, w, -1.0)
+    _add_identity(H22, 2.0 * phi[2])
+    H1T = Y1[3:, :, None] * normal  # the (g_1, g_ab) blocks, (3, 3, 3, n)
+    H2T = Y2[3:, :, None] * normal
+    for t in range(3):
+        _add_skew(H1T[t], g2, psi[t])
+        _add_skew(H2T[t], g1, -psi[t])
+
+    # assembled component-major, (a, c, b, n), then made point-major once
+    P = np.zeros((_N_SLOTS, _N_PAIRS, _N_SLOTS, st.n))
+    _put_block(P, G1, G1, H11)
+    _put_block(P, G1, G2, H12)
+    _put_block(P, G2, G2, H22)
+    P[G1, :, G11:] = H1T[:, _K, _L].swapaxes(0, 1)
+    P[G11:, :, G1] = H1T[:, _L, _K]
+    P[G2, :, G11:] = H2T[:, _K, _L].swapaxes(0, 1)
+    P[G11:, :, G2] = H2T[:, _L, _K]
+    # (g_ab, g_cd) blocks: phi_beta_ab,beta_cd n~ n~^T
+    P[G11:, :, G11:] = Phi[3:, None, 3:] * (normal[_K] * normal[_L])[:, None]
+    if volume_coef:
+        HX1, HX2 = np.zeros((3, 3, st.n)), np.zeros((3, 3, st.n))
+        _add_skew(HX1, g2, -volume_coef)
+        _add_skew(HX2, g1, volume_coef)
+        _put_block(P, X, G1, HX1)
+        _put_block(P, X, G2, HX2)
+    return grad, np.ascontiguousarray(np.moveaxis(P, -1, 0))
+
+
+def _contract(Phi, dz):
+    """Y_i = sum_j Phi_ij dz_j for (6, 6, n) Phi and vectors dz_j (3, n) or None (zero)."""
+    terms = [Phi[:, j, None] * v for j, v in enumerate(dz) if v is not None]
+    Y = terms[0]
+    for term in terms[1:]:
+        Y += term
+    return Y
+
+
+def _outer_sum(dz, Y):
+    """sum_i dz_i Y_i^T, (3, 3, n), over the non-zero dz_i."""
+    terms = ((v, Y[i]) for i, v in enumerate(dz) if v is not None)
+    v, y = next(terms)
+    H = v[:, None] * y
+    for v, y in terms:
+        H += v[:, None] * y
+    return H
+
+
+def _put_block(P, a, b, block):
+    """P[a, :, b] <- the (3, 3, n) block d2/ds_a ds_b (a <= b; of a diagonal block only the upper triangle is read)
+    and P[b, :, a] <- its transpose."""
+    P[a, :, b] = block[_K, _L]
+    if a != b:
+        P[b, :, a] = block[_L, _K]
+
+
+def _expansion_index():
+    index = np.empty((_N_SLOTS, 3, _N_SLOTS, 3), dtype=np.intp)
+    pair = {kl: c for c, kl in enumerate(COMPONENT_PAIRS)}
+    for a in range(_N_SLOTS):
+        for k in range(3):
+            for b in range(_N_SLOTS):
+                for l in range(3):
+                    if k <= l:
+                        index[a, k, b, l] = np.ravel_multi_index((a, pair[k, l], b), (_N_SLOTS, _N_PAIRS, _N_SLOTS))
+                    else:
+                        index[a, k, b, l] = np.ravel_multi_index((b, pair[l, k], a), (_N_SLOTS, _N_PAIRS, _N_SLOTS))
+    return index.ravel()
+
+
+_EXPANSION = _expansion_index()
+
+
+def expand_hessian(packed):
+    """The full Hessian (n_q, 6, 3, 6, 3) of a packed one (n_q, 6, 6, 6)."""
+    n = packed.shape[0]
+    return packed.reshape(n, -1)[:, _EXPANSION].reshape(n, _N_SLOTS, 3, _N_SLOTS, 3)
+
+
+LOCAL_TERMS = ("membrane", "area", "bending")
+
+
+def local_terms(st, const, params, terms, order, volume_coef=0.0):
+    """The integrands of the local terms (a subset of LOCAL_TERMS) at LocalState st.
+
+    Returns ({term: energy (n,)}, gradient (6, 3, n) or None, packed Hessian (n, 6, 6, 6) or None): order 0 gives
+    energies only, 1 adds the gradient, 2 the Hessian, of the sum of the terms plus volume_coef * x . (g_1 x g_2).
+    """
+    d = _Derivatives(st.n, order)
+    energies = {}
+    for term in terms:
+        if term == "membrane":
+            energies[term] = _spectrin_links(st, const, params, d) + _areal(
+                st, const, lambda Lam: plaquette_energy(Lam, params), 1.0 / params.A_tp, d)
+        elif term == "area":
+            energies[term] = _areal(st, const, lambda Lam: area_penalty_energy(Lam, params), 1.0 / params.A_tp, d)
+        elif term == "bending":
+            energies[term] = _helfrich(st, const, params, d)
+        else:
+            raise ValueError(f"terms: unknown {term!r}, expected a subset of {LOCAL_TERMS}")
+    if order < 1:
+        return energies, None, None
+    phi, Phi = _eliminate_area_element(st, d)
+    grad, packed = _chain_rule(st, phi, Phi, volume_coef)
+    return energies, grad, packed
+
+
+def _point(term, s, ref, params, with_hessian, out):
+    st = LocalState(s)
+    energies, grad, packed = local_terms(st, point_constants(ref), params, (term,), 2 if with_hessian else 1)
+    return energies[term], np.ascontiguousarray(np.moveaxis(grad, -1, 0)), _hessian_out(packed, out)
+
+
+def _hessian_out(packed, out):
+    if packed is None:
+        return None
+    hess = expand_hessian(packed)
+    if out is None:
+        return hess
+    out += hess
+    return out
 
 
 def link_stretch_ratio(s, ref, params):
     """max over the three links of lam L_0 / L_max at every point; the WLC domain (16)_2 is ratio < 1."""
-    m, _ = _metric(s)
-    lam = np.sqrt(np.einsum("qlk,qk->ql", _link_coefficients(ref), m))
-    return lam.max(axis=1) * params.x_0
+    return link_stretch_ratio_local(LocalState(s), point_constants(ref), params)
 
 
-def _areal_term(s, ref, energy_of_stretch, scale, hess):
-    """Integrand scale * A * w(Lambda), Lambda = a / A (eq. 7_2), and its gradient; its Hessian is added to hess."""
-    a, g3, da = _area_element(s)
-    w, dw, d2w = energy_of_stretch(a / ref.A)
-    grad = (scale * dw)[:, None, None] * da
-    if hess is not None:
-        _add_outer(hess, da[:, None], (scale * d2w / ref.A)[:, None, None], slice(G1, G2 + 1))
-        _add_area_element_hessian(hess, scale * dw, s, g3, a)
-    return scale * ref.A * w, grad
+def link_stretch_ratio_local(st, const, params):
+    """link_stretch_ratio at a LocalState with precomputed PointConstants."""
+    return np.sqrt(_dot(const.link_c, st.metric).max(axis=0)) * params.x_0
 
 
 def membrane_point(s, ref, params, with_hessian=True, out=None):
@@ -134,74 +368,32 @@ def membrane_point(s, ref, params, with_hessian=True, out=None):
 
     +inf (nan derivatives) at points where a link reaches L_max; see link_stretch_ratio.
     """
-    m, dm = _metric(s)
-    c = _link_coefficients(ref)
-    lam = np.sqrt(np.einsum("qlk,qk->ql", c, m))
-    w, dw, d2w = wlc_link_energy(lam, params)
-    # h(t) = w_sl(sqrt t) with t = lam^2 linear in the metric
-    h1 = dw / (2.0 * lam)
-    scale = params.link_weight * ref.A / params.A_tp
-    energy = scale * w.sum(axis=1)
-    phi = scale[:, None] * np.einsum("ql,qlk->qk", h1, c)
-    grad = np.einsum("qk,qkai->qai", phi, dm)
-    hess = _hessian_buffer(s, with_hessian, out)
-    if with_hessian:
-        h2 = (d2w - dw / lam) / (4.0 * lam ** 2)
-        _add_outer(hess, dm, scale[:, None, None] * np.einsum("ql,qlk,qlm->qkm", h2, c, c), slice(G1, G2 + 1))
-        _add_metric_hessian(hess, phi)
-    e_tp, g_tp = _areal_term(s, ref, lambda Lam: plaquette_energy(Lam, params), 1.0 / params.A_tp, hess)
-    return energy + e_tp, grad + g_tp, hess
+    return _point("membrane", s, ref, params, with_hessian, out)
 
 
 def area_point(s, ref, params, with_hessian=True, out=None):
     """Local area penalty integrand w_s A / A_tp (eqs. 19, 20)."""
-    hess = _hessian_buffer(s, with_hessian, out)
-    energy, grad = _areal_term(s, ref, lambda Lam: area_penalty_energy(Lam, params), 1.0 / params.A_tp, hess)
-    return energy, grad, hess
+    return _point("area", s, ref, params, with_hessian, out)
 
 
 def bending_point(s, ref, params, with_hessian=True, out=None):
-    """Helfrich integrand w_b a = w_b Lambda A (eq. 22), J = G^ab chi_ab, K = det(chi_ab) / det(G_ab).
+    """Helfrich integrand w_b a = w_b Lambda A (eq. 22), J = G^ab chi_ab, K = det(chi_ab) / det(G_ab); see _helfrich."""
+    return _point("bending", s, ref, params, with_hessian, out)
 
-    With beta_ab = g_ab . (g_1 x g_2) and chi_ab = B_ab - beta_ab / a (eq. 6) the integrand phi(a, beta) =
-    a w_b(B - beta / a) is positively 1-homogeneous, so its Hessian is P^T W P / a with P = [b | -I], b = beta / a.
-    """
-    a, g3, da = _area_element(s)
-    beta, dbeta = zip(*(_triple_product(s, slot, G1, G2) for slot in (G11, G12, G22)))
-    beta, dbeta = np.stack(beta, axis=1), np.stack(dbeta, axis=1)
-    b = beta / a[:, None]
-    G_inv, B = ref.metric_inv, ref.B
-    chi = np.stack([B[:, 0, 0], B[:, 0, 1], B[:, 1, 1]], axis=1) - b
-    c = np.stack([G_inv[:, 0, 0], 2.0 * G_inv[:, 0, 1], G_inv[:, 1, 1]], axis=1)
-    det_G = np.linalg.det(ref.metric)
-    J = np.einsum("qk,qk->q", c, chi)
-    K = (chi[:, 0] * chi[:, 2] - chi[:, 1] ** 2) / det_G
-    w, w_J, w_K = helfrich_energy_density(J, K, params)
-    dK = np.stack([chi[:, 2], -2.0 * chi[:, 1], chi[:, 0]], axis=1) / det_G[:, None]
-    w_chi = w_J[:, None] * c + w_K * dK
-    phi_a = w + np.einsum("qk,qk->q", w_chi, b)
-    phi_beta = -w_chi
-    grad = phi_a[:, None, None] * da + np.einsum("qk,qkai->qai", phi_beta, dbeta)
-    if not with_hessian:
-        return a * w, grad, None
-    d2K = np.array([[0.0, 0.0, 1.0], [0.0, -2.0, 0.0], [1.0, 0.0, 0.0]]) / det_G[:, None, None]
-    W = params.k_c * np.einsum("qk,ql->qkl", c, c) + w_K * d2K
-    P = np.concatenate([b[:, :, None], -np.broadcast_to(np.eye(3), (len(a), 3, 3))], axis=2)
-    hess_phi = np.einsum("qka,qkl,qlb->qab", P, W, P) / a[:, None, None]
-    dz = np.concatenate([da[:, None], dbeta], axis=1)
-    hess = _hessian_buffer(s, True, out)
-    _add_outer(hess, dz, hess_phi, slice(G1, G22 + 1))
-    _add_area_element_hessian(hess, phi_a, s, g3, a)
-    for k, slot in enumerate((G11, G12, G22)):
-        _add_triple_product_hessian(hess, phi_beta[:, k], s, slot, G1, G2)
-    return a * w, grad, hess
+
+def volume_gradient(st):
+    """Gradient (6, 3, n) of the volume integrand x . (g_1 x g_2) / 3 (eq. 8) at LocalState st."""
+    x, g1, g2 = st.s[X], st.s[G1], st.s[G2]
+    grad = np.zeros_like(st.s)
+    grad[X] = st.normal / 3.0
+    grad[G1] = _cross(g2, x) / 3.0
+    grad[G2] = _cross(x, g1) / 3.0
+    return grad
 
 
 def volume_point(s, with_hessian=True):
     """Volume integrand x . (g_1 x g_2) / 3, whose d(xi)-integral is v (eq. 8)."""
-    t, grad = _triple_product(s, X, G1, G2)
-    if not with_hessian:
-        return t / 3.0, grad / 3.0, None
-    hess = _zeros_hess(s)
-    _add_triple_product_hessian(hess, np.full(len(t), 1.0 / 3.0), s, X, G1, G2)
-    return t / 3.0, grad / 3.0, hess
+    st = LocalState(s)
+    zero = np.zeros((6, st.n))
+    grad, packed = _chain_rule(st, zero, np.zeros((6, 6, st.n)) if with_hessian else None, 1.0 / 3.0)
+    return st.triple_product(X) / 3.0, np.ascontiguousarray(np.moveaxis(grad, -1, 0)), _hessian_out(packed, None)

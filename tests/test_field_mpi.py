@@ -27,7 +27,8 @@ SCRIPT = textwrap.dedent("""
     solution = potential.solve_potential(potential.import_mesh(data, comm), TABLE3, degree=2, solver="gamg",
                                          dirichlet=SPHERE.box_dirichlet())
     # every rank passes its own copy of the points: rank 0's are used, the others may differ
-    loads = traction.membrane_traction(solution, POINTS if comm.rank == 0 else None, NORMALS if comm.rank == 0 else None)
+    mine = (POINTS, NORMALS) if comm.rank == 0 else (None, None)
+    loads = traction.membrane_traction(solution, *mine)
     everyone = comm.allgather(loads["traction"])
     assert all(np.array_equal(everyone[0], t) for t in everyone), "ranks disagree"
     if comm.rank == 0:

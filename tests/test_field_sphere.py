@@ -181,7 +181,7 @@ def test_imported_tags_measure_what_the_mesh_data_says(order):
 
 
 def test_homogeneous_medium_with_electrode_gives_the_exact_linear_potential():
-    """sigma_1 = sigma_2 and a transparent membrane: Phi = V/2 + g z, g from Robin (38), sigma* g = Y_e (V - Phi(Lz))."""
+    """sigma_1 = sigma_2, a transparent membrane: Phi = V/2 + g z, g from Robin (38): sigma* g = Y_e (V - Phi(Lz))."""
     params = ElectricalParameters(0.2, 80.0, 0.2, 80.0, membrane_capacitance=10e-3, membrane_conductance=1e13,
                                   electrode_capacitance=0.144, frequency=5e5, voltage=2.0)
     field_mesh = import_mesh(mesh_data(1, CI_SIZES[0]))
