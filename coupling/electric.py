@@ -35,6 +35,7 @@ from shell_iga.quadrature import gauss_quadrature
 
 PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z_half_pN": 140.8}
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
+MESH_INPUT_DECIMALS = 7
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
@@ -93,6 +94,10 @@ class FieldSolver:
     def _mesh(self, surface):
         """gmsh on this rank; when curving a size-h mesh onto a tightly bent membrane fails (gmsh's high-order
         untangling can give up), retry finer, which resolves the curvature: h, 0.8 h, 0.64 h."""
+        # Mesh generation is discontinuous in its input: round-off differences between rank counts (the Krylov
+        # solve sums in another order) would otherwise give a different mesh, and so ~1e-4 different tractions.
+        # Rounding the net to 1e-7 um hands gmsh the same surface from 1 or 2 ranks (almost always).
+        surface = surface.with_control_points(np.round(surface.control_points, MESH_INPUT_DECIMALS))
         error = None
         for factor in MESH_RETRY_FACTORS:
             args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
@@ -163,7 +168,7 @@ def run_field(scene: dict, out: Path, verbose: bool = True):
     unit = "V" if scene["electric"]["applied"] == "electrodes" else "V/m"
     for step, load in enumerate(_loads(scene), start=1):
         field = solver.solve(surface, load)
-        write_potential(field.solution, Path(out) / f"potential_{step:03d}.xdmf")
+        write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
         if comm.rank != 0:
             continue
         field.write_csv(output.folder / f"membrane_{step:03d}.csv")
@@ -238,7 +243,7 @@ class CoupledRun:
         is G(gamma^j), in equilibrium with the last computed loads.
         """
         a_j, changes, newton = a, [], 0
-        omega, r_prev = 1.0, None
+        omega, r_prev, observed = 1.0, None, None
         for j in range(1, self.max_iterations + 1):
             field = self.field.solve(self.model.current_surface(a_j), voltage)
             for key in ("mesh_s", "solve_s", "traction_s"):
@@ -260,6 +265,14 @@ class CoupledRun:
             if change < self.tol:
                 self._log(voltage, j, field, change, iterations, None)
                 return FixedPoint(True, a_next, field, j, newton, changes)
+            observed, previous = self._observables(a_next, field), observed
+            if j >= 3 and np.max(np.abs(observed - previous) / np.abs(observed)) < self.tol:
+                # The net still moves by more than tol, but diameters and pull are settled to tol: what is left is
+                # remeshing noise in the traction (~1e-3) amplified by the softest shell mode, which lives in the
+                # control row next to the collapsed pole (measured: lowest tangent eigenvalue 0.004 against 0.04 for
+                # the next, at 1.69 V). Voltage cuts cannot remove it, so the step is accepted on the observables.
+                self._log(voltage, j, field, change, iterations, None, "observables settled")
+                return FixedPoint(True, a_next, field, j, newton, changes, "observables")
             r = a_next - a_j
             if self.relaxation == "aitken" and r_prev is not None:
                 dr = r - r_prev
@@ -279,11 +292,15 @@ class CoupledRun:
             omega /= 2
         return a_j + r
 
-    def _log(self, voltage, j, field, change, iterations, omega):
+    def _observables(self, a, field: MembraneField) -> np.ndarray:
+        d = self.model.diameters(a)
+        return np.array([d.axial, d.transverse, d.polar, field.force_z_half()])
+
+    def _log(self, voltage, j, field, change, iterations, omega, note=""):
         if self.log:
             relax = "" if omega is None else f"  omega {omega:.3f}"
             self.log(f"    V = {voltage:.4f} V  iteration {j}: F_z(half) {field.force_z_half():8.3f} pN  "
-                     f"change {change:.2e}  newton {iterations}{relax}")
+                     f"change {change:.2e}  newton {iterations}{relax}{'  ' + note if note else ''}")
 
     def advance(self, v_from: float, target: float, a: np.ndarray):
         """From an equilibrium at v_from to one at target, halving the increment when a fixed point fails."""
@@ -305,7 +322,8 @@ class CoupledRun:
                 continue
             a, v, last, substeps, cuts = fp.a, trial, fp, substeps + 1, 0
         return a, last.field, {"fixed_point_iterations": iterations, "newton_iterations": newton,
-                               "substeps": substeps, "changes": last.changes}
+                               "substeps": substeps, "changes": last.changes,
+                               "criterion": last.reason or "control_net"}
 
 
 def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None):
@@ -340,7 +358,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             a, field, work = run.advance(v, target, a)
             v = target
             samples = _grid_traction(writer, field, model.current_surface(a), comm)
-            write_potential(field.solution, Path(out) / f"potential_{step:03d}.xdmf")
+            write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
             if not root:
                 continue
             d = model.diameters(a)
@@ -349,7 +367,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                       "polar_um": d.polar, "force_z_half_pN": field.force_z_half(),
                       "fixed_point_iterations": work["fixed_point_iterations"],
                       "newton_iterations": work["newton_iterations"], "substeps": work["substeps"],
-                      "fixed_point_changes": work["changes"], "wall_s": time.perf_counter() - t_step,
+                      "fixed_point_changes": work["changes"], "fixed_point_criterion": work["criterion"],
+                      "wall_s": time.perf_counter() - t_step,
                       "surface_file": writer.write(step, v, model.current_control_points(a),
                                                    {"traction_Pa": samples}),
                       **{k: round(t, 4) for k, t in run.timings.items()}}

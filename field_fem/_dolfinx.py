@@ -10,7 +10,6 @@ import ufl
 from dolfinx import cpp, fem
 from dolfinx import mesh as dmesh
 from dolfinx.fem import petsc as fem_petsc
-from dolfinx.io import XDMFFile
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -232,24 +231,30 @@ def membrane_l2_error(u_in, u_out, facet_tags, tag, exact_jump, raise_degree=2):
     return np.sqrt(abs(msh.comm.allreduce(fem.assemble_scalar(error), op=MPI.SUM)))
 
 
-def write_xdmf(path, msh, functions, names):
-    """Write Lagrange functions of the geometry's degree to XDMF (real and imaginary parts), collectively."""
-    with XDMFFile(msh.comm, str(path), "w") as xdmf:
-        xdmf.write_mesh(msh)
-        for function, name in zip(functions, names):
-            function.name = name
-            xdmf.write_function(function)
+def cell_vertex_values(functions, cell_tags):
+    """Each owned cell's four vertices, the functions' values there and the cell's tag, gathered on rank 0.
 
-
-def geometry_space_copy(u):
-    """u interpolated into Lagrange of the geometry's degree (what XDMF can store)."""
-    msh = u.function_space.mesh
-    degree = msh.ufl_domain().ufl_coordinate_element().degree()
-    if u.function_space.ufl_element().degree() == degree:
-        return u
-    target = fem.Function(fem.FunctionSpace(msh, ("Lagrange", degree)))
-    target.interpolate(u)
-    return target
+    Vertices are repeated per cell, so a function that lives on one region only (zero elsewhere) stays sharp at the
+    membrane. Returns (points (4 n, 3), values [(4 n,) complex], tags (n,)) on rank 0 and None elsewhere.
+    """
+    msh = functions[0].function_space.mesh
+    n_owned = msh.topology.index_map(3).size_local
+    points, values = None, []
+    for u in functions:
+        V = u.function_space
+        dofs = V.dofmap.list.array.reshape(n_owned + msh.topology.index_map(3).num_ghosts, -1)[:n_owned, :4]
+        if points is None:  # Lagrange puts the vertex dofs first in each cell
+            points = V.tabulate_dof_coordinates()[dofs].reshape(-1, 3)
+        values.append(u.x.array[dofs].reshape(-1))
+    tags = np.zeros(n_owned, dtype=np.int32)
+    owned = cell_tags.indices < n_owned
+    tags[cell_tags.indices[owned]] = cell_tags.values[owned]
+    gathered = msh.comm.gather((points, values, tags), root=0)
+    if msh.comm.rank != 0:
+        return None
+    return (np.concatenate([g[0] for g in gathered]),
+            [np.concatenate([g[1][k] for g in gathered]) for k in range(len(functions))],
+            np.concatenate([g[2] for g in gathered]))
 
 
 def tagged_measure(field_mesh, dim, tag):

@@ -44,43 +44,53 @@ def outside_score(X):
 
 
 def local_side_values(u, cells, points):
-    """This rank's best cell per point: (score, centroid (n, 3), phi (n,), grad phi (n, 3))."""
-    n = len(points)
+    """This rank's N_CANDIDATES cells nearest to each point (by centroid), each with its distance, score, centroid,
+    phi and grad phi: arrays (n, k), (n, k), (n, k, 3), (n, k), (n, k, 3)."""
+    n, k = len(points), N_CANDIDATES
     if len(cells) == 0:
-        return np.full(n, -np.inf), np.zeros((n, 3)), np.zeros(n, complex), np.zeros((n, 3), complex)
+        return (np.full((n, k), np.inf), np.full((n, k), -np.inf), np.zeros((n, k, 3)), np.zeros((n, k), complex),
+                np.zeros((n, k, 3), complex))
     nodes, values = _dolfinx.cell_polynomials(u, cells)
     geometry_degree = 1 if nodes.shape[1] == 4 else 2
     degree = 1 if values.shape[1] == 4 else 2
     centroids = nodes[:, :4].mean(axis=1)
-    k = min(N_CANDIDATES, len(cells))
-    _, candidates = cKDTree(centroids).query(points, k=k)
-    candidates = candidates.reshape(n, k)
-    pair_point = np.repeat(np.arange(n), k)
-    X = pull_back(nodes[candidates.ravel()], points[pair_point], geometry_degree)
-    score = outside_score(X).reshape(n, k)
-    c = centroids[candidates]
-    best = np.lexsort((c[..., 2], c[..., 1], c[..., 0], -score), axis=-1)[:, 0]
-    chosen = candidates[np.arange(n), best]
-    X = X.reshape(n, k, 3)[np.arange(n), best]
+    k_local = min(k, len(cells))
+    distance, candidates = cKDTree(centroids).query(points, k=k_local)
+    distance, candidates = distance.reshape(n, k_local), candidates.reshape(n, k_local)
+    pair_point = np.repeat(np.arange(n), k_local)
+    chosen = candidates.ravel()
+    X = pull_back(nodes[chosen], points[pair_point], geometry_degree)
+    score = outside_score(X)
+    X = np.nan_to_num(X)  # a far candidate whose pull-back failed: its score is NaN and it is never chosen
     N, dN = _dolfinx.lagrange_tabulate(degree, X)
     Ng, dNg = _dolfinx.lagrange_tabulate(geometry_degree, X)
     J = np.einsum("qai,qak->qik", nodes[chosen], dNg)
     phi = np.einsum("qa,qa->q", N, values[chosen])
     grad_ref = np.einsum("qak,qa->qk", dN, values[chosen])
     grad = np.linalg.solve(np.transpose(J, (0, 2, 1)), grad_ref[..., None])[..., 0]  # J^-T grad_X
-    return score[np.arange(n), best], centroids[chosen], phi, grad
+    pad = k - k_local  # a rank with fewer cells than k pads with candidates that are never chosen
+    out = [distance, score.reshape(n, k_local), centroids[candidates], phi.reshape(n, k_local),
+           grad.reshape(n, k_local, 3)]
+    fill = (np.inf, -np.inf, 0.0, 0.0, 0.0)
+    return tuple(np.concatenate([a, np.full((n, pad) + a.shape[2:], f, dtype=a.dtype)], axis=1)
+                 for a, f in zip(out, fill))
 
 
 def side_values(u, cells, points, comm):
-    """Phi (n,) and grad Phi (n, 3) of u at points from the given cells, identical on every rank."""
-    local = local_side_values(u, cells, points)
-    gathered = comm.allgather(local)
-    score = np.stack([g[0] for g in gathered], axis=1)
-    centroid = np.stack([g[1] for g in gathered], axis=1)
-    if np.any(np.all(np.isinf(score), axis=1)):
+    """Phi (n,) and grad Phi (n, 3) of u at points from the given cells, identical on every rank.
+
+    The candidates of all ranks are pooled and cut back to the N_CANDIDATES nearest (by centroid distance, ties by
+    centroid), which is the set one process would use; the least-outside cell among them is chosen. So the choice,
+    and the value, do not depend on the partition.
+    """
+    gathered = comm.allgather(local_side_values(u, cells, points))
+    distance, score, centroid, phi, grad = (np.concatenate([g[i] for g in gathered], axis=1) for i in range(5))
+    if np.any(np.all(np.isinf(distance), axis=1)):
         raise ValueError("points: some points found no cell of the side's region (empty region?)")
-    best = np.lexsort((centroid[..., 2], centroid[..., 1], centroid[..., 0], -score), axis=-1)[:, 0]
-    rows = np.arange(len(points))
-    phi = np.stack([g[2] for g in gathered], axis=1)[rows, best]
-    grad = np.stack([g[3] for g in gathered], axis=1)[rows, best]
-    return phi, grad
+    rows = np.arange(len(points))[:, None]
+    nearest = np.lexsort((centroid[..., 2], centroid[..., 1], centroid[..., 0], distance), axis=-1)[:, :N_CANDIDATES]
+    score, centroid = score[rows, nearest], centroid[rows, nearest]
+    score = np.where(np.isnan(score), -np.inf, score)
+    best = nearest[rows[:, 0], np.lexsort((centroid[..., 2], centroid[..., 1], centroid[..., 0], -score),
+                                          axis=-1)[:, 0]]
+    return phi[rows[:, 0], best], grad[rows[:, 0], best]

@@ -53,7 +53,7 @@ def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
     assert s[1]["polar_um"] < s[0]["polar_um"]
     assert 0 < s[0]["force_z_half_pN"] < s[1]["force_z_half_pN"]
     folder = Path(full_run)
-    for name in ("membrane_001.csv", "membrane_002.csv", "potential_002.xdmf", "cell.pvd", "diameters.png",
+    for name in ("membrane_001.csv", "membrane_002.csv", "potential_002.vtu", "cell.pvd", "diameters.png",
                  "history.csv"):
         assert (folder / name).exists(), name
     header = (folder / "membrane_002.csv").read_text().splitlines()[0]

@@ -4,8 +4,6 @@ electrode solution reproduced exactly, output and bad input."""
 
 import functools
 import time
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 
 import basix
 import numpy as np
@@ -15,6 +13,7 @@ from field_fem import _dolfinx, output, potential, side_evaluation, traction, un
 from field_fem.potential import TAGS, ElectricalParameters, import_mesh, solve_potential
 from field_fem.sphere import table3_sphere
 from meshes.domain import build_octant_domain
+from shell_iga.geometry import sphere_octant
 from meshes.simplex import tetrahedron_volumes, triangle_areas
 
 SPHERE = table3_sphere()
@@ -25,22 +24,9 @@ TABLE3 = ElectricalParameters(sigma_in=0.5, eps_in=60.0, sigma_out=0.05, eps_out
 CI_SIZES = (1.0, 0.8, 0.6)
 
 
-@dataclass(frozen=True)
-class Patch:
-    degree: tuple
-    knots: tuple
-    control_points: np.ndarray
-    weights: np.ndarray
-
-
 def sphere_patch(radius):
     """Exact rational (2, 2) sphere octant in the shared parametrisation (u meridian from +x, v azimuth)."""
-    w = np.array([1.0, np.sqrt(0.5), 1.0])
-    meridian = [(radius, 0.0), (radius, radius), (0.0, radius)]
-    circle = [(1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
-    points = np.array([[(x, r * c, r * s) for c, s in circle] for x, r in meridian])
-    knots = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
-    return Patch((2, 2), (knots, knots), points, np.outer(w, w))
+    return sphere_octant(radius, 2, 3)
 
 
 def octant_quadrature(radius, n=24):
@@ -116,10 +102,11 @@ def test_p2_traction_within_one_percent_and_half_cell_resultant():
     half = 4 * np.sum(WEIGHTS * f[:, 2])
     assert half == pytest.approx(4 * np.sum(WEIGHTS * f_exact[:, 2]), rel=2e-3)
     assert half > 0  # the field stretches the cell along z
-    # the whole sphere: the lower half mirrors z -> -z (Phi - V/2 is odd in z), so its traction has opposite f_z
-    octants = [np.array(s) for s in np.ndindex(2, 2, 2)]
-    total = sum(np.sum(WEIGHTS[:, None] * f * np.where(s, -1.0, 1.0), axis=0) for s in octants)
-    assert np.abs(total).max() < 1e-12 * half
+    # The whole sphere's net force vanishes by the model's mirror symmetry alone, so that says nothing; the octant's
+    # full force vector (its x and y parts cancel only against the mirrored octants) is what the field must get right.
+    octant, octant_exact = WEIGHTS @ f, WEIGHTS @ f_exact
+    assert np.abs(octant - octant_exact).max() < 2e-3 * np.linalg.norm(octant_exact)
+    assert np.abs(octant_exact[:2]).min() > 0.05 * np.linalg.norm(octant_exact)  # a non-trivial comparison
 
 
 def test_jump_traction_and_fields_are_finite_and_consistent():
@@ -194,11 +181,17 @@ def test_homogeneous_medium_with_electrode_gives_the_exact_linear_potential():
         assert _dolfinx.region_l2_error(u, field_mesh.cell_tags, TAGS[region], exact) < 1e-7 * scale
 
 
-def test_write_potential_produces_xdmf_with_both_sides(tmp_path):
-    path = output.write_potential(sphere_solution(2, CI_SIZES[0])["solution"], tmp_path / "phi.xdmf")
-    names = {a.get("Name") for a in ET.parse(path).getroot().iter("Attribute")}
-    assert {"real_phi_in", "imag_phi_in", "real_phi_out", "imag_phi_out"} <= names
-    assert path.with_suffix(".h5").stat().st_size > 0
+def test_write_potential_vtu_holds_each_side_on_its_region(tmp_path):
+    import meshio
+
+    path = output.write_potential(sphere_solution(2, CI_SIZES[0])["solution"], tmp_path / "phi.vtu")
+    mesh = meshio.read(path)
+    region = np.repeat(mesh.cell_data["region"][0], 4)
+    for name, tag, exact in (("phi_in", TAGS["cell"], SPHERE.phi_in), ("phi_out", TAGS["fluid"], SPHERE.phi_out)):
+        x = mesh.points[region == tag]
+        value = mesh.point_data[f"{name}_re_V"][region == tag] + 1j * mesh.point_data[f"{name}_im_V"][region == tag]
+        assert np.abs(value - exact(x)).max() < 1e-2 * np.abs(exact(x)).max()
+    assert set(np.unique(region)) == {TAGS["cell"], TAGS["fluid"]}
 
 
 def test_bad_input_raises_value_error_naming_it():

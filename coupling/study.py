@@ -1,0 +1,172 @@
+"""`python -m coupling.study [--quick] [--out DIR] [--only tweezers|electro|sets]`: what accuracy costs in time.
+
+Refinement studies of the IGA shell (tweezers, Fig. 4; parameter sets, Fig. 6) and of the coupled IGA shell + FEM
+field (electro-deformation, Fig. 8, Table 4). Each run is timed and added to `study.csv` / `study.json` as it
+completes (a failed run is a row with its message); then come the PNG plots and `report.md`.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+# Same reason as coupling.run: the shell gains nothing from BLAS threads. Before numpy loads OpenBLAS.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from coupling.study_runs import COLUMNS, RunSpec, run_coupled, run_mechanics  # noqa: E402
+
+STUDIES = ("tweezers", "sets", "electro")
+TWEEZERS = "optical_tweezers.toml"
+ELECTRO = "electrodeformation.toml"
+
+
+def _shell(p: int, n: int) -> tuple[str, ...]:
+    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}")
+
+
+def tweezers_specs(quick: bool) -> list[RunSpec]:
+    """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first."""
+    degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
+    return [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
+            for n in sizes for p in degrees]
+
+
+def sets_specs(quick: bool) -> list[RunSpec]:
+    """Fig. 6: parameter sets 1-4 of Table 2 at p = 3, 24 x 24 (quick: 10 x 10, 8 steps)."""
+    n, steps = (10, 8) if quick else (24, 16)
+    return [RunSpec("sets", f"set{k}_p3_n{n}", TWEEZERS,
+                    _shell(3, n) + (f"material.parameter_set='set{k}'", f"tweezers.steps={steps}"))
+            for k in range(1, 5)]
+
+
+def electro_specs(quick: bool) -> list[RunSpec]:
+    """Shell refinement at the finest field (P2, 0.4 um), then field refinement at the finest shell (p = 3, 24).
+
+    Quick: one coarse run to 1 V in one step (straight-sided P1 mesh), to exercise the pipeline only.
+    """
+    def spec(p, n, element, h, extra=()):
+        return RunSpec("electro", f"ed_p{p}_n{n}_{element}_h{h:g}", ELECTRO,
+                       _shell(p, n) + (f"field_mesh.element='{element}'", f"field_mesh.membrane_size_um={h}")
+                       + extra)
+    if quick:
+        return [spec(2, 8, "P1", 0.8, ("electric.steps=1", "electric.voltage_V=1.0",
+                                       "field_mesh.geometry_order=1", "field_mesh.max_size_um=5.0"))]
+    return [spec(2, 12, "P2", 0.4), spec(3, 12, "P2", 0.4), spec(3, 24, "P1", 0.6), spec(3, 24, "P2", 0.6),
+            spec(3, 24, "P1", 0.4), spec(2, 24, "P2", 0.4), spec(3, 24, "P2", 0.4)]
+
+
+class StudyTable:
+    """study.csv and study.json, rewritten after every run; rows of studies not rerun (same mode) are kept."""
+
+    def __init__(self, folder: Path, quick: bool, rerun: tuple[str, ...]):
+        self.folder, self.quick = folder, quick
+        self.rows: list[dict] = []
+        path = folder / "study.json"
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old.get("quick") == quick:
+                self.rows = [_from_json(r) for r in old["runs"] if r["study"] not in rerun]
+
+    def add(self, row: dict) -> None:
+        self.rows.append(row)
+        self.write()
+
+    def write(self, summary: dict | None = None) -> None:
+        data = {"quick": self.quick, "runs": self.rows, "summary": summary}
+        tmp = self.folder / "study.json.tmp"
+        tmp.write_text(json.dumps(_json_safe(data), indent=1))
+        tmp.replace(self.folder / "study.json")
+        tmp = self.folder / "study.csv.tmp"
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=COLUMNS)
+            w.writeheader()
+            w.writerows(self.rows)
+        tmp.replace(self.folder / "study.csv")
+
+
+def _json_safe(obj):
+    """NaN is not JSON: write null."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _from_json(row: dict) -> dict:
+    """A stored row with null read back as NaN."""
+    return {k: (math.nan if v is None and k != "message" else v) for k, v in row.items()}
+
+
+def run_study(out: Path, quick: bool = False, only: tuple[str, ...] = STUDIES, timeout_s: float | None = None,
+              log=print) -> dict:
+    """Run the chosen studies into `out`; returns the summary (also in study.json and report.md)."""
+    from coupling.study_report import write_report
+    from coupling.study_summary import summarise
+
+    for name in only:
+        if name not in STUDIES:
+            raise ValueError(f"only = {name!r}: must be one of {', '.join(STUDIES)}")
+    out.mkdir(parents=True, exist_ok=True)
+    table = StudyTable(out, quick, only)
+    specs = {"tweezers": tweezers_specs, "sets": sets_specs, "electro": electro_specs}
+    for name in only:
+        for spec in specs[name](quick):
+            folder = out / "runs" / spec.label
+            if name == "electro":
+                row = run_coupled(spec, folder, timeout_s=timeout_s)
+            else:
+                row = run_mechanics(spec, folder)
+            table.add(row)
+            log(f"[study] {spec.label:28s} {row['status']:6s} axial {row['axial_um']:9.5f} um  "
+                f"wall {row['wall_s']:7.1f} s  cpu {row['cpu_s']:7.1f} s  {row['message']}")
+        summary = summarise(table.rows)  # after each study, so an interrupted one still leaves a report
+        table.write(summary)
+        write_report(out, table.rows, summary, quick)
+    log(f"[study] table, plots and report.md in {out}")
+    return summary
+
+
+def rebuild_report(out: Path) -> dict:
+    """Summary, plots and report.md again from the runs already in `out`/study.json (no run is repeated)."""
+    from coupling.study_report import write_report
+    from coupling.study_summary import summarise
+
+    path = out / "study.json"
+    if not path.exists():
+        raise ValueError(f"--out = {str(out)!r}: no study.json in that folder")
+    data = json.loads(path.read_text())
+    table = StudyTable(out, data["quick"], ())
+    summary = summarise(table.rows)
+    table.write(summary)
+    write_report(out, table.rows, summary, data["quick"])
+    return summary
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m coupling.study", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small meshes, few load steps (minutes)")
+    p.add_argument("--out", default="results/study", help="output folder (default results/study)")
+    p.add_argument("--only", action="append", choices=STUDIES, help="run only this study (repeatable)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S", help="wall-time limit per coupled run")
+    p.add_argument("--report-only", action="store_true", help="rebuild summary, plots and report.md from study.json")
+    args = p.parse_args(argv)
+    try:
+        if args.report_only:
+            rebuild_report(Path(args.out))
+        else:
+            run_study(Path(args.out), args.quick, tuple(args.only or STUDIES), args.timeout)
+    except ValueError as err:  # bad input, including a SceneError from a run's overrides
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""PNG plots of the refinement studies: convergence (the paper's Figs. 4 and 8), error against time, Fig. 6."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend choice)
+
+from coupling.mechanics import PAPER_AXIAL_200PN  # noqa: E402
+from coupling.study_summary import LEVELS  # noqa: E402
+
+PAPER_AXIAL_2V = 12.05  # um, Sec. 5.2
+
+
+def _ok(rows, study):
+    return [r for r in rows if r["study"] == study and r["status"] == "ok" and math.isfinite(r["axial_um"])]
+
+
+def _save(fig, path: Path) -> str:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path.name
+
+
+def tweezers_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
+    """Axial diameter at the final force against sqrt(N_ctrl) per degree, and its error against wall time."""
+    ok = _ok(rows, "tweezers")
+    if not ok:
+        return []
+    degrees = sorted({r["degree"] for r in ok})
+    ref = summary["reference"]
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for p in degrees:
+        g = sorted((r for r in ok if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])
+        ax.plot([math.sqrt(r["n_ctrl"]) for r in g], [r["axial_um"] for r in g], "o-", ms=4, label=f"p = {p}")
+    ax.axhline(PAPER_AXIAL_200PN, color="k", ls="--", lw=1, label=f"paper, converged {PAPER_AXIAL_200PN} µm")
+    if ref:
+        ax.axhline(ref["value"], color="tab:gray", ls=":", lw=1.2, label=f"ours, extrapolated {ref['value']:.4f} µm")
+    ax.set_xlabel(r"$N_{ctrl}^{1/2}$ (octant control points per direction)")
+    ax.set_ylabel(f"axial diameter at {ok[0]['target_load']:g} pN [µm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    names = [_save(fig, folder / "tweezers_convergence.png")]
+    if not ref:
+        return names
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for p in degrees:
+        g = sorted((r for r in ok if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])  # the refinement path
+        err = [max(summary["rel_errors"][r["label"]], 1e-12) for r in g]
+        ax.loglog([r["wall_s"] for r in g], err, "o-", ms=4, label=f"p = {p}")
+    for level in LEVELS:
+        ax.axhline(level, color="k", ls=":", lw=0.8)
+        ax.annotate(f"{100 * level:g} %", (1, level), xycoords=("axes fraction", "data"), ha="right", va="bottom",
+                    fontsize=7)
+    ax.axhline(ref["error"] / abs(ref["value"]), color="tab:red", ls="--", lw=0.8,
+               label="estimated error of the reference")
+    ax.set_xlabel("wall time of the run [s]")
+    ax.set_ylabel("relative error of the axial diameter")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return names + [_save(fig, folder / "tweezers_cost.png")]
+
+
+def sets_plot(rows: list[dict], folder: Path) -> list[str]:
+    """Fig. 6: axial, transverse and polar diameters against force for parameter sets 1-4."""
+    ok = sorted(_ok(rows, "sets"), key=lambda r: r["parameter_set"])
+    if not ok:
+        return []
+    fig, ax = plt.subplots(figsize=(6, 4.6))
+    for k, r in enumerate(ok):
+        steps = json.loads((Path(r["folder"]) / "results.json").read_text())["steps"]
+        load = [s["load"] for s in steps]
+        for key, style in (("axial_um", "-"), ("transverse_um", "--"), ("polar_um", ":")):
+            ax.plot(load, [s[key] for s in steps], style, color=f"C{k}",
+                    label=f"{r['parameter_set']} {key.split('_')[0]}")
+    ax.set_xlabel("bead force F [pN]")
+    ax.set_ylabel("diameter [µm]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return [_save(fig, folder / "sets_diameters.png")]
+
+
+def electro_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
+    """Axial diameter at the final voltage against sqrt(N_ctrl) and against wall time; the time split per run."""
+    ok = sorted(_ok(rows, "electro"), key=lambda r: r["wall_s"])
+    if not ok:
+        return []
+    ref = summary["reference"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.2))
+    configs = sorted({(r["degree"], r["element"], r["membrane_size_um"]) for r in ok})
+    for k, (p, element, h) in enumerate(configs):
+        g = sorted((r for r in ok if (r["degree"], r["element"], r["membrane_size_um"]) == (p, element, h)),
+                   key=lambda r: r["ctrl_per_dir"])
+        label = f"p = {p}, {element}, h = {h:g} µm"
+        a1.plot([math.sqrt(r["n_ctrl"]) for r in g], [r["axial_um"] for r in g], "o-", color=f"C{k}", label=label)
+        a2.plot([r["wall_s"] for r in g], [r["axial_um"] for r in g], "o", color=f"C{k}", label=label)
+    for ax in (a1, a2):
+        if ok[0]["target_load"] == 2.0:  # the paper's value is at 2 V only
+            ax.axhline(PAPER_AXIAL_2V, color="k", ls="--", lw=1, label=f"paper {PAPER_AXIAL_2V} µm")
+        ax.axhline(ref["value"], color="tab:gray", ls=":", lw=1.2, label=f"ours {ref['value']:.3f} µm")
+        ax.grid(alpha=0.3)
+        ax.set_ylabel(f"axial diameter at {ok[0]['target_load']:g} V [µm]")
+    a1.set_xlabel(r"shell $N_{ctrl}^{1/2}$")
+    a2.set_xlabel("wall time [s] (mpirun -n 2)")
+    a2.set_xscale("log")
+    a1.legend(fontsize=7)
+    names = [_save(fig, folder / "electro_convergence.png")]
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(ok) + 2), 4.2))
+    bottom = [0.0] * len(ok)
+    for key, label in (("shell_s", "shell"), ("mesh_s", "field: mesh"), ("solve_s", "field: solve"),
+                       ("traction_s", "field: traction")):
+        values = [r[key] for r in ok]
+        ax.bar(range(len(ok)), values, bottom=bottom, label=label)
+        bottom = [b + v for b, v in zip(bottom, values)]
+    ax.plot(range(len(ok)), [r["wall_s"] for r in ok], "k_", ms=20, label="wall (whole run)")
+    ax.set_xticks(range(len(ok)), [r["label"] for r in ok], rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel("time [s]")
+    ax.legend(fontsize=8)
+    return names + [_save(fig, folder / "electro_timing.png")]

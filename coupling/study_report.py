@@ -1,0 +1,176 @@
+"""report.md of a study folder: measured tables beside the paper's, what each accuracy level costs, the plots."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from coupling.mechanics import PAPER_AXIAL_200PN
+from coupling.study_plots import PAPER_AXIAL_2V, electro_plots, sets_plot, tweezers_plots
+from coupling.study_summary import LEVELS
+
+# Table 4 of the paper (quoted, not measured): shell N_ctrl^(1/2), shell N_dof, field N_ctrl^(1/3), field N_dof, CPU s
+PAPER_TABLE4 = {"NURBS, p = 3 (paper)": (24, 1740, 28, 22040, 4959.0),
+                "FEM [13] (paper)": (49, 7032, 54, 159329, 48075.0)}
+
+
+def _f(x, fmt="{:.4g}") -> str:
+    return "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else fmt.format(x)
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + \
+           ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+
+
+def _fit_line(name: str, fit: dict) -> str:
+    rate = f", rate r = {fit['rate']:.2f}" if fit["rate"] is not None else ""
+    return (f"- {name}: {_f(fit['value'], '{:.5f}')} µm ± {_f(fit['error'], '{:.1e}')} ({fit['method']}, "
+            f"n = {', '.join(f'{n:g}' for n in fit['n_used'])}{rate})")
+
+
+def _choice_cell(c: dict | None, keys: tuple[str, ...]) -> str:
+    if c is None:
+        return "not reached"
+    return ", ".join(f"{k} {_f(c[k], '{:.4g}') if isinstance(c[k], float) else c[k]}" for k in keys)
+
+
+def _failed(rows: list[dict], study: str) -> list[str]:
+    bad = [r for r in rows if r["study"] == study and r["status"] != "ok"]
+    return [f"- **failed** `{r['label']}`: {r['message']}" for r in bad]
+
+
+def _levels_table(levels: dict, groups: list[str], keys: tuple[str, ...]) -> list[str]:
+    rows = []
+    for level in LEVELS:
+        entry = levels[f"{level:g}"]
+        judged = "" if entry["resolvable"] else " (below the reference's own uncertainty: not judged)"
+        rows.append([f"{100 * level:g} %{judged}", _choice_cell(entry["cheapest"], ("label", "wall_s"))]
+                    + [_choice_cell(entry["by_group"].get(g), keys) for g in groups])
+    return _table(["accuracy", "cheapest run (wall s)"] + groups, rows)
+
+
+def _tweezers_section(rows, s) -> list[str]:
+    ok = sorted((r for r in rows if r["study"] == "tweezers" and r["status"] == "ok"),
+                key=lambda r: (r["degree"], r["ctrl_per_dir"]))
+    lines = ["## 1. Optical tweezers: k-refinement of the IGA shell (Fig. 4)", "",
+             "![axial diameter against control points](tweezers_convergence.png) "
+             "![error against wall time](tweezers_cost.png)", ""]
+    if s is None:
+        return lines + ["No successful run."] + _failed(rows, "tweezers") + [""]
+    lines += ["Converged value per degree (Richardson extrapolation over control points per direction):", ""]
+    lines += [_fit_line(f"p = {p}", fit) for p, fit in s["fits"].items()]
+    ref = s["reference"]
+    if ref is None:
+        return lines + ["", "No degree gives an error estimate: no reference value."] + [""]
+    lines += ["", f"**Reference (ours): {ref['value']:.5f} µm ± {ref['error']:.1e}** from p = {s['reference_degree']}; "
+              f"the paper's converged value is {PAPER_AXIAL_200PN} µm "
+              f"({100 * (ref['value'] - PAPER_AXIAL_200PN) / PAPER_AXIAL_200PN:+.2f} %, quoted).", ""]
+    lines += _table(["p", "ctrl/dir", "shell N_dof", "axial [µm]", "rel. error", "wall [s]", "CPU [s]"],
+                    [[r["degree"], r["ctrl_per_dir"], r["shell_n_dof"], f"{r['axial_um']:.5f}",
+                      f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}", f"{r['cpu_s']:.1f}"] for r in ok])
+    groups = [f"p={p}" for p in s["fits"]]
+    lines += ["", "What an accuracy level costs (cheapest run reaching it; per degree: its IGA unknowns and time):", ""]
+    lines += _levels_table(s["levels"], groups, ("ctrl_per_dir", "shell_n_dof", "wall_s"))
+    return lines + [""] + _failed(rows, "tweezers") + [""]
+
+
+def _sets_section(rows, s) -> list[str]:
+    lines = ["## 2. Parameter sets 1-4 (Fig. 6)", "", "![diameters against force](sets_diameters.png)", ""]
+    if s:
+        lines += _table(["set", "axial [µm]", "transverse [µm]", "polar [µm]", "wall [s]"],
+                        [[k, f"{v['axial_um']:.3f}", f"{v['transverse_um']:.3f}", f"{v['polar_um']:.3f}",
+                          f"{v['wall_s']:.1f}"] for k, v in sorted(s.items())])
+    return lines + [""] + _failed(rows, "sets") + [""]
+
+
+def _electro_section(rows, s) -> list[str]:
+    ok = sorted((r for r in rows if r["study"] == "electro" and r["status"] == "ok"), key=lambda r: r["wall_s"])
+    lines = ["## 3. Electro-deformation: IGA shell + FEM field (Fig. 8, Table 4)", "",
+             "![axial diameter against shell control points and wall time](electro_convergence.png) "
+             "![time split per run](electro_timing.png)", ""]
+    if s is None:
+        return lines + ["No successful run."] + _failed(rows, "electro") + [""]
+    ref = s["reference"]
+    lines += [_fit_line("shell direction (finest field)", s["shell_fit"]),
+              _fit_line("field direction (n = 1 / membrane size, finest shell)", s["field_fit"]), "",
+              f"**Reference (ours): {ref['value']:.4f} µm ± {_f(ref['error'], '{:.1e}')}** ({ref['method']}); "
+              f"the paper's axial diameter at 2 V is {PAPER_AXIAL_2V} µm (quoted).", ""]
+    lines += _table(["run", "shell p / ctrl / N_dof", "field element / h [µm] / N_dof", "axial [µm]", "rel. error",
+                     "wall [s]", "CPU [s]", "shell [s]", "field mesh / solve / traction [s]"],
+                    [[r["label"], f"{r['degree']} / {r['ctrl_per_dir']} / {r['shell_n_dof']}",
+                      f"{r['element']} / {r['membrane_size_um']:g} / {r['field_n_dof']}", f"{r['axial_um']:.4f}",
+                      f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.0f}", f"{r['cpu_s']:.0f}",
+                      f"{r['shell_s']:.0f}", f"{r['mesh_s']:.0f} / {r['solve_s']:.0f} / {r['traction_s']:.0f}"]
+                     for r in ok])
+    groups = sorted(g for g in s["levels"][f"{LEVELS[0]:g}"]["by_group"])
+    lines += ["", "What an accuracy level costs (per field element: the FEM unknowns and the field's time; per shell "
+              "degree: the IGA unknowns):", ""]
+    lines += _levels_table(s["levels"], groups, ("field_n_dof", "field_s", "shell_n_dof", "wall_s"))
+    return lines + [""] + _failed(rows, "electro") + [""]
+
+
+def _table4(rows) -> list[str]:
+    ok = [r for r in rows if r["study"] == "electro" and r["status"] == "ok"]
+    lines = ["## Table 4 beside ours", "",
+             "Paper rows are quoted (MATLAB, one Xeon E5-2660 v3, CPU time). Our rows are measured here: CPU time is "
+             "the sum over both MPI ranks; the shell's N_dof is after the octant's symmetry reduction; for the field "
+             "N_ctrl^(1/3) is read as N_dof^(1/3).", ""]
+    body = [[name, *[f"{v:,}" if isinstance(v, int) else f"{v:,.0f} s" for v in values], "quoted"]
+            for name, values in PAPER_TABLE4.items()]
+    for r in sorted(ok, key=lambda r: r["wall_s"]):
+        body.append([f"ours `{r['label']}`", r["ctrl_per_dir"], f"{r['shell_n_dof']:,}",
+                     f"{r['field_n_dof'] ** (1 / 3):.0f}", f"{r['field_n_dof']:,}",
+                     f"{r['cpu_s']:,.0f} s (wall {r['wall_s']:,.0f} s)", f"measured, to {r['target_load']:g} V"])
+    return lines + _table(["discretisation", "shell N_ctrl^(1/2)", "shell N_dof", "field N_ctrl^(1/3)",
+                           "field N_dof", "CPU time", "source"], body) + [""]
+
+
+def _lessons(rows: list[dict], summary: dict) -> list[str]:
+    """The measured answer in two sentences: IGA unknowns per degree at an accuracy level; where coupled time goes."""
+    out = []
+    tw = summary["tweezers"]
+    if tw and tw.get("levels"):
+        for level in LEVELS:
+            entry = tw["levels"][f"{level:g}"]
+            reached = {g: c for g, c in entry["by_group"].items() if c is not None}
+            if reached:
+                costs = "; ".join(f"{g}: {c['shell_n_dof']} unknowns, {c['wall_s']:.1f} s" for g, c in reached.items())
+                missing = [g for g, c in entry["by_group"].items() if c is None]
+                out.append(f"- Shell (tweezers), {100 * level:g} % on the axial diameter: {costs}"
+                           + (f"; not reached by {', '.join(missing)}" if missing else "") + ".")
+    ok = [r for r in rows if r["study"] == "electro" and r["status"] == "ok"]
+    if ok:
+        r = max(ok, key=lambda r: r["wall_s"])
+        share = {k: 100 * r[k] / r["wall_s"] for k in ("shell_s", "mesh_s", "solve_s", "traction_s")}
+        out.append(f"- Coupled run `{r['label']}` ({r['wall_s']:.0f} s wall): shell {share['shell_s']:.0f} %, "
+                   f"field mesh {share['mesh_s']:.0f} %, field solve {share['solve_s']:.0f} %, traction sampling "
+                   f"{share['traction_s']:.0f} % of the wall time, with {r['shell_n_dof']} shell unknowns against "
+                   f"{r['field_n_dof']} field unknowns.")
+    return ["Measured here:", ""] + out if out else []
+
+
+def write_report(folder: Path, rows: list[dict], summary: dict, quick: bool) -> list[str]:
+    """Plots and report.md in `folder`; returns the PNG names written."""
+    pngs = []
+    if summary["tweezers"]:
+        pngs += tweezers_plots(rows, summary["tweezers"], folder)
+    pngs += sets_plot(rows, folder)
+    if summary["electro"]:
+        pngs += electro_plots(rows, summary["electro"], folder)
+    lines = ["# What accuracy costs: the IGA shell against the FEM field", "",
+             f"Generated by `python -m coupling.study{' --quick' if quick else ''}` (table: `study.csv`, "
+             "`study.json`). Errors are relative to OUR extrapolated converged value; times are wall "
+             "(`time.perf_counter`) and CPU (`time.process_time`, or the MPI children's rusage) on a shared "
+             "2-core machine. " + ("Quick mode: coarse meshes and few load steps, a smoke test, not a converged "
+                                   "study." if quick else ""), "",
+             *_lessons(rows, summary), ""]
+    studies = {r["study"] for r in rows}
+    if "tweezers" in studies:
+        lines += _tweezers_section(rows, summary["tweezers"])
+    if "sets" in studies:
+        lines += _sets_section(rows, summary["sets"])
+    if "electro" in studies:
+        lines += _electro_section(rows, summary["electro"])
+    lines += _table4(rows)
+    (folder / "report.md").write_text("\n".join(lines))
+    return pngs

@@ -1,0 +1,123 @@
+"""One run of a refinement study: a scene plus overrides, timed, reduced to one table row (failures included).
+
+Mechanics runs go in-process (`coupling.mechanics.run_tweezers`); coupled runs go to `mpirun -n 2 python -m
+coupling.run` in a subprocess, whose results.json is read back. Wall time is `time.perf_counter`, CPU time
+`time.process_time` in-process and the children's rusage for MPI (the sum over both ranks).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from coupling.scene import effects, load_scene
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "scenes"
+MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+           "OMPI_MCA_rmaps_base_oversubscribe": "1"}
+COLUMNS = ("study", "label", "status", "message", "degree", "ctrl_per_dir", "n_ctrl", "shell_n_dof", "element",
+           "membrane_size_um", "field_n_dof", "field_n_cells", "parameter_set", "target_load", "load", "axial_um",
+           "transverse_um", "polar_um", "force_z_half_pN", "steps_done", "wall_s", "cpu_s", "shell_s", "field_s",
+           "mesh_s", "solve_s", "traction_s", "folder")
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """A scene file and its `--set` overrides; `label` names the run's folder and its table row."""
+
+    study: str
+    label: str
+    scene: str
+    overrides: tuple[str, ...] = field(default_factory=tuple)
+
+
+def final_load(scene: dict) -> float:
+    return scene["electric"]["voltage_V"] if "electric" in effects(scene) else scene["tweezers"]["force_pN"]
+
+
+def table_row(spec: RunSpec, scene: dict, results: dict | None, wall: float, cpu: float, folder: Path,
+              message: str = "") -> dict:
+    """The row of one run; a run that did not reach its final load is `failed` with the reason."""
+    d, target = scene["discretization"], final_load(scene)
+    results = results or {}
+    steps = results.get("steps", [])
+    last = steps[-1] if steps else {}
+    mech, fld = results.get("mechanics", {}), results.get("field", {})
+    m = scene.get("field_mesh", {})
+    timings = results.get("timings") or {k: last.get(k, NAN) for k in ("mesh_s", "solve_s", "traction_s",
+                                                                      "shell_s")}
+    coupled = "electric" in effects(scene)
+    done = bool(steps) and math.isclose(last["load"], target, rel_tol=1e-9)
+    if not message and not done:
+        message = f"stopped at load {last.get('load', 0.0):g} of {target:g}"
+    field_s = sum(timings.get(k, NAN) for k in ("mesh_s", "solve_s", "traction_s")) if coupled else 0.0
+    row = {"study": spec.study, "label": spec.label, "status": "ok" if done and not message else "failed",
+           "message": message, "degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"],
+           "n_ctrl": mech.get("n_ctrl", d["ctrl_per_dir"] ** 2), "shell_n_dof": mech.get("n_dof", NAN),
+           "element": m.get("element", ""), "membrane_size_um": m.get("membrane_size_um", NAN),
+           "field_n_dof": fld.get("n_dof", NAN), "field_n_cells": fld.get("n_cells", NAN),
+           "parameter_set": scene.get("material", {}).get("parameter_set", ""), "target_load": target,
+           "load": last.get("load", NAN), "steps_done": len(steps), "wall_s": wall, "cpu_s": cpu,
+           "shell_s": timings.get("shell_s", NAN) if coupled else wall, "field_s": field_s,
+           "mesh_s": timings.get("mesh_s", NAN) if coupled else 0.0,
+           "solve_s": timings.get("solve_s", NAN) if coupled else 0.0,
+           "traction_s": timings.get("traction_s", NAN) if coupled else 0.0, "folder": str(folder)}
+    for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
+        row[key] = last.get(key, NAN) if row["status"] == "ok" else NAN
+    return row
+
+
+def _read_results(folder: Path) -> dict | None:
+    path = folder / "results.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def run_mechanics(spec: RunSpec, folder: Path) -> dict:
+    """A tweezers run in this process; any exception becomes a failed row."""
+    from coupling.mechanics import run_tweezers
+
+    scene = load_scene(SCENES / spec.scene, list(spec.overrides))
+    wall0, cpu0, message = time.perf_counter(), time.process_time(), ""
+    try:
+        run_tweezers(scene, folder, verbose=False)
+    except Exception as err:  # LoadStepError -> RunFailed, and anything else: the study goes on
+        message = f"{type(err).__name__}: {err}".splitlines()[0]
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    return table_row(spec, scene, _read_results(folder), wall, cpu, folder, message)
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_coupled(spec: RunSpec, folder: Path, ranks: int = 2, timeout_s: float | None = None) -> dict:
+    """A coupled run under `mpirun -n ranks` in a subprocess; non-zero exit or timeout becomes a failed row."""
+    scene = load_scene(SCENES / spec.scene, list(spec.overrides))
+    command = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", str(SCENES / spec.scene),
+               *[arg for o in spec.overrides for arg in ("--set", o)], "--quiet", "--out", str(folder)]
+    env = {**os.environ, **MPI_ENV, "OPENBLAS_NUM_THREADS": "1"}
+    wall0, cpu0, message = time.perf_counter(), _children_cpu(), ""
+    # its own session, so that a timeout ends mpirun and both ranks together
+    proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        _, stderr = proc.communicate(timeout=timeout_s)
+        if proc.returncode != 0:
+            lines = [line for line in stderr.splitlines() if line.strip()]
+            message = f"exit {proc.returncode}: {lines[-1] if lines else 'no message'}"
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.communicate()
+        message = f"timeout after {timeout_s:g} s"
+    wall, cpu = time.perf_counter() - wall0, _children_cpu() - cpu0
+    return table_row(spec, scene, _read_results(folder), wall, cpu, folder, message)

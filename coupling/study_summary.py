@@ -1,0 +1,95 @@
+"""Per-study conclusions from the run table: the extrapolated converged value and the cheapest run per accuracy level."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+
+from coupling.study_fit import Extrapolation, best_extrapolation, cheapest, extrapolate, relative_error
+
+LEVELS = (0.01, 0.001)
+RESOLVABLE = 1 / 3  # a level is judged only if the reference's own estimated error is below a third of it
+
+
+def _ok(rows: list[dict], study: str) -> list[dict]:
+    return [r for r in rows if r["study"] == study and r["status"] == "ok" and math.isfinite(r["axial_um"])]
+
+
+def _choice(row: dict | None, reference: float, keys: tuple[str, ...]) -> dict | None:
+    if row is None:
+        return None
+    return {"label": row["label"], "rel_error": relative_error(row["axial_um"], reference),
+            **{k: row[k] for k in keys}}
+
+
+def _levels(rows: list[dict], reference: float, error: float, groups: dict[str, list[dict]],
+            keys: tuple[str, ...]) -> dict:
+    """For each level: is it resolvable, the cheapest run of all, and the cheapest of each group."""
+    out = {}
+    for level in LEVELS:
+        out[f"{level:g}"] = {
+            "resolvable": bool(math.isfinite(error) and error / abs(reference) < RESOLVABLE * level),
+            "cheapest": _choice(cheapest(rows, reference, level), reference, keys),
+            "by_group": {g: _choice(cheapest(members, reference, level), reference, keys)
+                         for g, members in groups.items()}}
+    return out
+
+
+def _with_errors(rows: list[dict], reference: float) -> dict:
+    return {r["label"]: relative_error(r["axial_um"], reference) for r in rows}
+
+
+def tweezers_summary(rows: list[dict]) -> dict | None:
+    """Fig. 4: per degree a Richardson extrapolation over ctrl_per_dir; the reference is the best-estimated one."""
+    ok = _ok(rows, "tweezers")
+    if not ok:
+        return None
+    by_degree = {p: [r for r in ok if r["degree"] == p] for p in sorted({r["degree"] for r in ok})}
+    fits = {p: extrapolate([r["ctrl_per_dir"] for r in g], [r["axial_um"] for r in g]) for p, g in by_degree.items()}
+    best = best_extrapolation(fits)
+    if best is None:
+        return {"fits": {str(p): asdict(e) for p, e in fits.items()}, "reference": None}
+    p_ref, ref = best
+    keys = ("degree", "ctrl_per_dir", "shell_n_dof", "wall_s", "cpu_s")
+    return {"fits": {str(p): asdict(e) for p, e in fits.items()}, "reference": asdict(ref), "reference_degree": p_ref,
+            "rel_errors": _with_errors(ok, ref.value),
+            "levels": _levels(ok, ref.value, ref.error, {f"p={p}": g for p, g in by_degree.items()}, keys)}
+
+
+def _finest(rows: list[dict]) -> dict:
+    return max(rows, key=lambda r: (r["degree"], r["ctrl_per_dir"], r["element"], -r["membrane_size_um"]))
+
+
+def electro_summary(rows: list[dict]) -> dict | None:
+    """Axial diameter at the final voltage: the finest run corrected by Richardson along the shell (ctrl_per_dir at
+    the finest field) and along the field (1 / membrane size at the finest shell), the two errors added in
+    quadrature. With two levels per direction the correction is zero and the error is the last change."""
+    ok = _ok(rows, "electro")
+    if not ok:
+        return None
+    top = _finest(ok)
+    shell = [r for r in ok if (r["degree"], r["element"], r["membrane_size_um"])
+             == (top["degree"], top["element"], top["membrane_size_um"])]
+    fld = [r for r in ok if (r["degree"], r["ctrl_per_dir"], r["element"])
+           == (top["degree"], top["ctrl_per_dir"], top["element"])]
+    e_shell = extrapolate([r["ctrl_per_dir"] for r in shell], [r["axial_um"] for r in shell])
+    e_field = extrapolate([1 / r["membrane_size_um"] for r in fld], [r["axial_um"] for r in fld])
+    value = top["axial_um"] + (e_shell.value - top["axial_um"]) + (e_field.value - top["axial_um"])
+    error = math.hypot(e_shell.error, e_field.error)
+    ref = Extrapolation(value, error, None, f"finest run {top['label']} + shell and field corrections", ())
+    keys = ("degree", "ctrl_per_dir", "shell_n_dof", "element", "membrane_size_um", "field_n_dof", "wall_s",
+            "cpu_s", "shell_s", "field_s")
+    groups = {e: [r for r in ok if r["element"] == e] for e in sorted({r["element"] for r in ok})}
+    groups.update({f"p={p}": [r for r in ok if r["degree"] == p] for p in sorted({r["degree"] for r in ok})})
+    return {"shell_fit": asdict(e_shell), "field_fit": asdict(e_field), "reference": asdict(ref),
+            "rel_errors": _with_errors(ok, value), "levels": _levels(ok, value, error, groups, keys)}
+
+
+def sets_summary(rows: list[dict]) -> dict | None:
+    ok = _ok(rows, "sets")
+    if not ok:
+        return None
+    return {r["parameter_set"]: {k: r[k] for k in ("axial_um", "transverse_um", "polar_um", "wall_s")} for r in ok}
+
+
+def summarise(rows: list[dict]) -> dict:
+    return {"tweezers": tweezers_summary(rows), "electro": electro_summary(rows), "sets": sets_summary(rows)}

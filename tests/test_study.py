@@ -1,0 +1,149 @@
+"""The refinement study: Richardson extrapolation on exact power laws, failures recorded as rows, the quick study's
+table, plots and report."""
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coupling.study_fit import cheapest, extrapolate
+from coupling.study_runs import RunSpec, run_coupled, run_mechanics
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER_AXIAL_200PN = 15.894
+
+
+@pytest.mark.parametrize("rate", [1.0, 2.5, 4.0])
+@pytest.mark.parametrize("n", [(10, 14, 20), (7, 10, 14, 20, 28), (12, 17, 24)])
+def test_richardson_recovers_the_limit_and_rate_of_an_exact_power_law(rate, n):
+    a, b = 15.894, -40.0
+    u = [a + b * k ** -rate for k in n]
+    e = extrapolate(n, u)
+    assert e.method.startswith("Richardson")
+    assert e.value == pytest.approx(a, abs=1e-9)
+    assert e.rate == pytest.approx(rate, rel=1e-8)
+    assert e.error == pytest.approx(abs(b) * n[-1] ** -rate, rel=1e-8)  # the correction to the finest value
+    assert e.n_used == tuple(float(k) for k in n[-3:])
+
+
+def test_richardson_ignores_the_order_of_the_runs():
+    n = np.array([20, 7, 14, 10])
+    e = extrapolate(n, 3.0 + 2.0 / n ** 2)
+    assert e.value == pytest.approx(3.0, abs=1e-10) and e.rate == pytest.approx(2.0)
+
+
+def test_an_oscillating_sequence_gives_its_finest_value_and_last_change():
+    e = extrapolate([7, 10, 14], [1.0, 1.2, 1.1])
+    assert e.value == 1.1 and e.error == pytest.approx(0.1) and e.rate is None and "not monotone" in e.method
+
+
+def test_two_runs_give_the_finest_value_and_one_run_no_error_estimate():
+    two = extrapolate([12, 24], [11.0, 11.5])
+    assert (two.value, two.error) == (11.5, 0.5)
+    assert math.isnan(extrapolate([24], [11.5]).error)
+
+
+def test_duplicate_levels_and_no_finite_value_are_rejected():
+    with pytest.raises(ValueError, match="distinct"):
+        extrapolate([10, 10, 14], [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="no finite value"):
+        extrapolate([10, 14], [float("nan")] * 2)
+
+
+def test_cheapest_is_the_fastest_run_within_the_level():
+    rows = [{"status": "ok", "axial_um": 10.5, "wall_s": 1.0},   # 5 %: too far
+            {"status": "ok", "axial_um": 10.05, "wall_s": 3.0},  # 0.5 %
+            {"status": "ok", "axial_um": 10.001, "wall_s": 9.0},  # 0.01 %
+            {"status": "failed", "axial_um": 10.0, "wall_s": 0.1}]
+    assert cheapest(rows, 10.0, 0.01)["wall_s"] == 3.0
+    assert cheapest(rows, 10.0, 0.001)["wall_s"] == 9.0
+    assert cheapest(rows, 10.0, 1e-6) is None
+
+
+def test_a_run_that_cannot_reach_its_load_is_a_failed_row(tmp_path):
+    spec = RunSpec("tweezers", "no_newton", "optical_tweezers.toml",
+                   ("discretization.degree=2", "discretization.ctrl_per_dir=6", "tweezers.steps=1",
+                    "solver.max_iterations=1", "solver.max_cuts=0"))
+    row = run_mechanics(spec, tmp_path / "run")
+    assert row["status"] == "failed" and "RunFailed" in row["message"]
+    assert math.isnan(row["axial_um"]) and row["wall_s"] > 0 and row["steps_done"] == 0
+
+
+@pytest.mark.mpi
+def test_a_coupled_run_over_its_time_limit_is_a_failed_row(tmp_path):
+    spec = RunSpec("electro", "too_slow", "electrodeformation.toml",
+                   ("discretization.degree=2", "discretization.ctrl_per_dir=6", "electric.steps=1"))
+    row = run_coupled(spec, tmp_path / "run", timeout_s=2.0)
+    assert row["status"] == "failed" and row["message"] == "timeout after 2 s"
+    assert 2.0 <= row["wall_s"] < 30.0 and math.isnan(row["axial_um"])
+
+
+@pytest.fixture(scope="module")
+def quick_tweezers(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "tweezers", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=170)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_quick_tweezers_study_writes_a_finite_table(quick_tweezers):
+    with (quick_tweezers / "study.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 6 and {r["status"] for r in rows} == {"ok"}
+    assert {(int(r["degree"]), int(r["ctrl_per_dir"])) for r in rows} == {(p, n) for p in (2, 3) for n in (7, 10, 14)}
+    for r in rows:
+        assert all(math.isfinite(float(r[k])) and float(r[k]) > 0 for k in ("axial_um", "wall_s", "cpu_s"))
+        assert float(r["load"]) == float(r["target_load"]) == 200.0
+        # 3 unknowns per control point, fewer after the symmetry planes' constraints
+        assert int(r["shell_n_dof"]) < 3 * int(r["n_ctrl"]) == 3 * int(r["ctrl_per_dir"]) ** 2
+    data = json.loads((quick_tweezers / "study.json").read_text())
+    assert data["quick"] is True and len(data["runs"]) == 6
+
+
+def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
+    summary = json.loads((quick_tweezers / "study.json").read_text())["summary"]["tweezers"]
+    ref = summary["reference"]
+    runs = json.loads((quick_tweezers / "study.json").read_text())["runs"]
+    p = summary["reference_degree"]
+    axial = [r["axial_um"] for r in sorted((r for r in runs if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])]
+    # the limit lies beyond the finest run, on the side the sequence moves to, within a few last changes
+    last = axial[-1] - axial[-2]
+    assert np.sign(ref["value"] - axial[-1]) == np.sign(last)
+    assert abs(ref["value"] - axial[-1]) <= 3 * abs(last)
+    assert ref["error"] == pytest.approx(abs(ref["value"] - axial[-1]))
+    assert abs(ref["value"] - PAPER_AXIAL_200PN) < 0.1 * PAPER_AXIAL_200PN  # the same experiment as the paper's
+    for level in summary["levels"].values():
+        best = level["cheapest"]
+        assert best is None or best["rel_error"] <= 0.01
+
+
+def test_quick_tweezers_study_writes_plots_and_a_report_linking_them(quick_tweezers):
+    report = (quick_tweezers / "report.md").read_text()
+    for png in ("tweezers_convergence.png", "tweezers_cost.png"):
+        assert (quick_tweezers / png).stat().st_size > 5000
+        assert f"({png})" in report
+    assert "15.894" in report and "4,959 s" in report and "48,075 s" in report
+
+
+@pytest.mark.mpi
+def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
+    done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "electro",
+                           "--timeout", "150", "--out", str(quick_tweezers)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=170)
+    assert done.returncode == 0, done.stderr
+    data = json.loads((quick_tweezers / "study.json").read_text())
+    assert [r["study"] for r in data["runs"]].count("tweezers") == 6  # the other study's rows are kept
+    (row,) = [r for r in data["runs"] if r["study"] == "electro"]
+    assert row["status"] == "ok", row["message"]
+    assert row["field_n_dof"] > 0 and row["shell_n_dof"] > 0 and row["axial_um"] > 0
+    parts = row["shell_s"] + row["mesh_s"] + row["solve_s"] + row["traction_s"]
+    assert 0 < parts <= row["wall_s"]  # the parts are inside the run's wall time
+    assert row["cpu_s"] > 0
+    report = (quick_tweezers / "report.md").read_text()
+    assert "electro_timing.png" in report and (quick_tweezers / "electro_timing.png").exists()
+    assert "measured, to 1 V" in report
