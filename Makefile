@@ -22,3 +22,6 @@ test-slow: setup
 
 bench: setup
 	$(PY) -m benchmarks.run_all $(ARGS)
+
+study: setup
+	$(PY) -m coupling.study $(ARGS)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -57,7 +58,8 @@ def main(argv=None) -> int:
     for name in args.only:
         out = args.out_dir / f"{name}{suffix}.json"
         t0 = time.perf_counter()
-        done = subprocess.run(_command(name, args.quick, out), cwd=ROOT)
+        # env: Python's snapshot, not the C environment of a caller that may be an MPI singleton (pytest is)
+        done = subprocess.run(_command(name, args.quick, out), cwd=ROOT, env=dict(os.environ))
         entry = {"report": str(out), "process_wall_s": time.perf_counter() - t0, "exit_code": done.returncode}
         if done.returncode == 0:
             entry["headline"] = headline(name, json.loads(out.read_text()))

@@ -39,7 +39,10 @@ def _failed(rows: list[dict], study: str) -> list[str]:
     return [f"- **failed** `{r['label']}`: {r['message']}" for r in bad]
 
 
-def _levels_table(levels: dict, groups: list[str], keys: tuple[str, ...]) -> list[str]:
+def _levels_table(levels: dict, groups: list[str], keys: tuple[str, ...], reference: dict) -> list[str]:
+    if not math.isfinite(reference["error"] if reference["error"] is not None else math.nan):
+        return ["Not judged: the reference has no error estimate (it needs at least two refinement levels per "
+                "direction)."]
     rows = []
     for level in LEVELS:
         entry = levels[f"{level:g}"]
@@ -70,7 +73,7 @@ def _tweezers_section(rows, s) -> list[str]:
                       f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}", f"{r['cpu_s']:.1f}"] for r in ok])
     groups = [f"p={p}" for p in s["fits"]]
     lines += ["", "What an accuracy level costs (cheapest run reaching it; per degree: its IGA unknowns and time):", ""]
-    lines += _levels_table(s["levels"], groups, ("ctrl_per_dir", "shell_n_dof", "wall_s"))
+    lines += _levels_table(s["levels"], groups, ("ctrl_per_dir", "shell_n_dof", "wall_s"), ref)
     return lines + [""] + _failed(rows, "tweezers") + [""]
 
 
@@ -105,7 +108,7 @@ def _electro_section(rows, s) -> list[str]:
     groups = sorted(g for g in s["levels"][f"{LEVELS[0]:g}"]["by_group"])
     lines += ["", "What an accuracy level costs (per field element: the FEM unknowns and the field's time; per shell "
               "degree: the IGA unknowns):", ""]
-    lines += _levels_table(s["levels"], groups, ("field_n_dof", "field_s", "shell_n_dof", "wall_s"))
+    lines += _levels_table(s["levels"], groups, ("field_n_dof", "field_s", "shell_n_dof", "wall_s"), ref)
     return lines + [""] + _failed(rows, "electro") + [""]
 
 

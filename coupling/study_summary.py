@@ -1,4 +1,4 @@
-"""Per-study conclusions from the run table: the extrapolated converged value and the cheapest run per accuracy level."""
+"""Per-study conclusions from the run table: the extrapolated converged value, the cheapest run per accuracy."""
 from __future__ import annotations
 
 import math

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.mpi  # the field and coupled smoke runs spawn mpirun -n 2
@@ -16,7 +17,7 @@ MACHINE_KEYS = {"nproc", "cpu_model", "numpy", "dolfinx", "load_average_1_5_15"}
 def reports(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     done = subprocess.run([sys.executable, "-m", "benchmarks.run_all", "--quick", "--out-dir", str(out)],
-                          cwd=ROOT, capture_output=True, text=True)
+                          cwd=ROOT, env=child_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     return {p.stem.removesuffix("_quick"): json.loads(p.read_text()) for p in out.glob("*.json")}
 

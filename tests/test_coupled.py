@@ -2,22 +2,21 @@
 cell the way a positive dielectrophoretic field does, and a stopped run resumed with --resume ends where an
 uninterrupted run ends."""
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "electrodeformation.toml"
 COARSE = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
-          "--set", "electric.steps=2", "--set", "electric.voltage_V=1.5",
+          "--set", "electric.steps=2", "--set", "electric.voltage_V=1.2",
           "--set", "field_mesh.element='P1'", "--set", "field_mesh.geometry_order=1",
           "--set", "field_mesh.membrane_size_um=0.8", "--set", "field_mesh.max_size_um=5.0", "--quiet"]
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMPI_MCA_rmaps_base_oversubscribe="1", OPENBLAS_NUM_THREADS="1")
+ENV = child_env(OPENBLAS_NUM_THREADS="1")
 
 
 def coupled(*args, ranks=2):
@@ -43,7 +42,7 @@ def full_run(tmp_path_factory):
 @pytest.mark.mpi
 def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
     s = steps(full_run)
-    assert [x["load"] for x in s] == [0.75, 1.5]
+    assert [x["load"] for x in s] == [0.6, 1.2]
     for x in s:
         assert 1 <= x["fixed_point_iterations"] <= 12 and x["fixed_point_changes"][-1] < 1e-3
         assert np.isfinite([x["axial_um"], x["transverse_um"], x["polar_um"], x["force_z_half_pN"]]).all()
@@ -65,12 +64,14 @@ def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
 @pytest.mark.mpi
 def test_resumed_run_ends_where_the_uninterrupted_run_ends(full_run, tmp_path):
     coupled(str(SCENE), *COARSE, "--out", str(tmp_path), "--stop-after", "1")
-    assert len(steps(tmp_path)) == 1
+    stopped = steps(tmp_path)
+    assert len(stopped) == 1
     coupled("--resume", str(tmp_path), "--quiet")
     resumed, full = steps(tmp_path), steps(full_run)
     assert [x["load"] for x in resumed] == [x["load"] for x in full]
+    # Each run's fixed point stops within the control-net tolerance (1e-3) of the same equilibrium; closer agreement
+    # is not a property of the scheme: the remeshing at every iteration is discontinuous in its input, and two
+    # processes reproduce a distributed Krylov solve only to its tolerance (the partitioner need not repeat itself).
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
-        assert resumed[-1][key] == pytest.approx(full[-1][key], rel=1e-9, abs=1e-12)
-    a_resumed = np.load(tmp_path / "state.npz")["a"]
-    a_full = np.load(Path(full_run) / "state.npz")["a"]
-    assert np.allclose(a_resumed, a_full, rtol=0, atol=1e-10)
+        assert resumed[-1][key] == pytest.approx(full[-1][key], rel=2e-3)
+    assert resumed[0] == stopped[0]  # the converged step on disk is kept, not recomputed

@@ -7,6 +7,7 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import child_env
 
 SCRIPT = textwrap.dedent("""
     import sys, types
@@ -40,8 +41,7 @@ def run(tmp_path, n_ranks):
     script = tmp_path / "loads.py"
     script.write_text(SCRIPT.format(tests=os.path.dirname(__file__)))
     out = tmp_path / f"loads_{n_ranks}.npz"
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
+    env = child_env()
     command = [sys.executable, str(script), str(out)]
     if n_ranks > 1:
         command = ["mpirun", "-n", str(n_ranks)] + command

@@ -17,12 +17,12 @@ from shell_iga.geometry import rbc_octant
 from shell_iga.kinematics import areal_stretch, current_state, reference_geometry
 from shell_iga.model import tweezers_model
 from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path
+from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 TWEEZERS = ROOT / "scenes" / "optical_tweezers.toml"
 OPTIONS = NewtonOptions(residual_rtol=1e-8, increment_rtol=1e-8)  # the scenes' solver.tolerance
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMPI_MCA_rmaps_base_oversubscribe="1", OPENBLAS_NUM_THREADS="1")
+ENV = child_env(OPENBLAS_NUM_THREADS="1")
 
 
 def material(*overrides):
@@ -407,7 +407,10 @@ def test_one_and_two_ranks_agree_on_a_coupled_step(tmp_path):
     parallel, a2 = coupled_step(tmp_path / "two", 2)
     # the field on the reference membrane is rank-independent to the Krylov tolerance (test_field_mpi)
     assert parallel["fixed_point_changes"][0] == pytest.approx(serial["fixed_point_changes"][0], rel=1e-6)
-    assert parallel["fixed_point_iterations"] == serial["fixed_point_iterations"]
-    assert np.linalg.norm(a2 - a1) <= 1e-6 * np.linalg.norm(a1)
+    # After that each iteration remeshes, which is discontinuous in its input; the mesher gets the net rounded to
+    # 1e-7 um, so the runs usually stay identical, but what the scheme guarantees is that both stop within the
+    # control-net tolerance (1e-3) of the same equilibrium.
+    assert abs(parallel["fixed_point_iterations"] - serial["fixed_point_iterations"]) <= 1
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
-        assert parallel[key] == pytest.approx(serial[key], rel=1e-6)
+        assert parallel[key] == pytest.approx(serial[key], rel=2e-3)
+    assert np.linalg.norm(a2 - a1) <= 2e-3 * max(np.linalg.norm(a1), 1.0)

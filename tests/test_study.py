@@ -12,6 +12,7 @@ import pytest
 
 from coupling.study_fit import cheapest, extrapolate
 from coupling.study_runs import RunSpec, run_coupled, run_mechanics
+from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_AXIAL_200PN = 15.894
@@ -86,7 +87,7 @@ def test_a_coupled_run_over_its_time_limit_is_a_failed_row(tmp_path):
 def quick_tweezers(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "tweezers", "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=170)
+                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -134,7 +135,7 @@ def test_quick_tweezers_study_writes_plots_and_a_report_linking_them(quick_tweez
 def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
     done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "electro",
                            "--timeout", "150", "--out", str(quick_tweezers)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=170)
+                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
     assert done.returncode == 0, done.stderr
     data = json.loads((quick_tweezers / "study.json").read_text())
     assert [r["study"] for r in data["runs"]].count("tweezers") == 6  # the other study's rows are kept
