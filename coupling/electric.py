@@ -137,8 +137,8 @@ class FieldSolver:
                               "min_quality": float(stats.min_quality)})
 
 
-def _field_info(scene: dict, field: MembraneField, timings: dict) -> dict:
-    m = scene["field_mesh"]
+def _field_info(scene: dict, field: MembraneField) -> dict:
+    m, timings = scene["field_mesh"], field.timings
     return {"element": m["element"], "geometry_order": m["geometry_order"], "solver": m["solver"],
             "n_dof": field.stats["n_dof"], "n_cells": field.stats["n_cells"],
             "krylov_iterations": field.stats["krylov_iterations"], "min_quality": field.stats["min_quality"],
@@ -177,7 +177,7 @@ def run_field(scene: dict, out: Path, verbose: bool = True):
                   **field.timings}
         if scene["electric"]["applied"] == "uniform":
             record.update(_sphere_errors(scene, load, field))
-        output.set("field", _field_info(scene, field, field.timings))
+        output.set("field", _field_info(scene, field))
         output.add_step(record)
         if verbose:
             extra = "".join(f"  {k} {record[k]:.3g}" for k in ("jump_rel_l2", "traction_rel_l2") if k in record)
@@ -372,7 +372,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                       "surface_file": writer.write(step, v, model.current_control_points(a),
                                                    {"traction_Pa": samples}),
                       **{k: round(t, 4) for k, t in run.timings.items()}}
-            output.set("field", _field_info(scene, field, field.timings))
+            output.set("field", _field_info(scene, field))
             output.add_step(record)
             save_state(output.folder, step, v, a)
             if verbose:
