@@ -18,7 +18,7 @@ from mpi4py import MPI
 from coupling.errors import RunFailed
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
-                                newton_options, save_state)
+                                newton_options, save_state, saved_array)
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import effects
 from field_fem.output import write_potential
@@ -27,15 +27,19 @@ from field_fem.sphere import SingleShellSphere
 from field_fem import units
 from field_fem.traction import membrane_traction
 from meshes.domain import build_octant_domain
+from meshes.moving import MeshMover, membrane_nodes
+from meshes.quality import MeshQualityError
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
 from shell_iga.newton import solve_with_homotopy
+from shell_iga.nurbs import closest_parameters
 from shell_iga.quadrature import gauss_quadrature
 
 PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z_half_pN": 140.8}
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 7
+FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
@@ -81,7 +85,14 @@ class MembraneField:
 
 
 class FieldSolver:
-    """Mesh + potential + tractions for a given membrane surface; every rank calls `solve` together."""
+    """Mesh + potential + tractions for a given membrane surface; every rank calls `solve` together.
+
+    field_mesh.motion = "remesh" meshes the domain with gmsh for every surface. "move" keeps the last gmsh mesh and
+    moves it onto the new surface (meshes.moving): its membrane nodes keep their NURBS parameters, as material
+    points of the membrane, and the domain follows by harmonic extension; gmsh is called again only when the worst
+    cell's mean ratio or Jacobian ratio falls below field_mesh.remesh_quality times its value in the gmsh mesh,
+    or a membrane edge stretches or shrinks by more than a factor remesh_stretch.
+    """
 
     def __init__(self, scene: dict, quad, comm=MPI.COMM_WORLD):
         self.scene, self.quad, self.comm = scene, quad, comm
@@ -90,14 +101,53 @@ class FieldSolver:
                               max_size=m["max_size_um"], order=m["geometry_order"])
         self.degree = int(m["element"][1])
         self.solver = m["solver"]
+        self.motion, self.remesh_quality, self.remesh_stretch = m["motion"], m["remesh_quality"], m["remesh_stretch"]
+        self.mover, self.uv = None, None  # MeshMover of the last gmsh mesh, parameters of its membrane nodes
+        self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
+        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
+
+    def restore_base(self, surface, control_points):
+        """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
+        uninterrupted one would have."""
+        if self.motion == "move" and control_points is not None:
+            self._set_base(surface.with_control_points(control_points))
 
     def _mesh(self, surface):
-        """gmsh on this rank; when curving a size-h mesh onto a tightly bent membrane fails (gmsh's high-order
-        untangling can give up), retry finer, which resolves the curvature: h, 0.8 h, 0.64 h."""
+        """A mesh conforming to surface and None, or None and why none could be made."""
         # Mesh generation is discontinuous in its input: round-off differences between rank counts (the Krylov
         # solve sums in another order) would otherwise give a different mesh, and so ~1e-4 different tractions.
         # Rounding the net to 1e-7 um hands gmsh the same surface from 1 or 2 ranks (almost always).
         surface = surface.with_control_points(np.round(surface.control_points, MESH_INPUT_DECIMALS))
+        if self.motion == "remesh":
+            mesh, error = self._gmsh(surface)
+            self.counts["gmsh_meshes"] += mesh is not None
+            return mesh, error
+        if self.mover is not None:
+            try:
+                fresh, q = self.mover.mesh.stats, self.remesh_quality
+                mesh = self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1]), q * fresh.min_quality,
+                                       q * fresh.min_jacobian_ratio, self.remesh_stretch)
+                self.counts["moved_meshes"] += 1
+                return mesh, None
+            except MeshQualityError:
+                pass  # too distorted or stretched: mesh again
+        error = self._set_base(surface)
+        return (None, error) if error is not None else (self.mover.mesh, None)
+
+    def _set_base(self, surface):
+        """gmsh on surface, kept as the mesh to move; the error message if meshing failed, else None."""
+        mesh, error = self._gmsh(surface)
+        if mesh is None:
+            return error
+        self.counts["gmsh_meshes"] += 1
+        nodes = membrane_nodes(mesh)
+        self.mover, self.uv = MeshMover(mesh, nodes), closest_parameters(surface, mesh.points[nodes])
+        self.base = np.array(surface.control_points)
+        return None
+
+    def _gmsh(self, surface):
+        """gmsh on this rank; when curving a size-h mesh onto a tightly bent membrane fails (gmsh's high-order
+        untangling can give up), retry finer, which resolves the curvature: h, 0.8 h, 0.64 h."""
         error = None
         for factor in MESH_RETRY_FACTORS:
             args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
@@ -339,6 +389,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
     if root:
         del output.steps[first:]
         output.results.pop("stopped", None)
+        if resume:
+            run.field.restore_base(run.surface, saved_array(output.folder, FIELD_MESH_BASE))
         output.set("mechanics", mechanics_info(scene, model, run.fit_error))
         writer = SurfaceWriter(output, run.surface, n_grid=41)
         if first == 0:
@@ -372,10 +424,11 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                       "wall_s": time.perf_counter() - t_step,
                       "surface_file": writer.write(step, v, model.current_control_points(a),
                                                    {"traction_Pa": samples}),
-                      **{k: round(t, 4) for k, t in run.timings.items()}}
+                      **{k: round(t, 4) for k, t in run.timings.items()}, **run.field.counts}
             output.set("field", _field_info(scene, field))
             output.add_step(record)
-            save_state(output.folder, step, v, a)
+            base = run.field.base
+            save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}))
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  fixed-point {record['fixed_point_iterations']}"
                       f"  axial {d.axial:6.3f}  transverse {d.transverse:5.3f}  polar {d.polar:5.3f} um  "
@@ -390,7 +443,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                            extra=("force_z_half_pN", "half-cell z-force [pN]"),
                            reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
                                                                  ("axial_um", "transverse_um", "polar_um")])})
-            output.set("timings", run.timings)
+            output.set("timings", {**run.timings, **run.field.counts})
     if root and verbose:
         print(f"[coupled] done in {output.elapsed():.1f} s -> {output.folder}", flush=True)
     return output

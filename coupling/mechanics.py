@@ -74,9 +74,10 @@ class SurfaceWriter:
         return name
 
 
-def save_state(folder: Path, step: int, load: float, a: np.ndarray) -> None:
+def save_state(folder: Path, step: int, load: float, a: np.ndarray, **arrays) -> None:
+    """The last converged state (and any arrays a resumed run needs besides it), replaced atomically."""
     tmp = folder / "state.tmp.npz"
-    np.savez(tmp, step=step, load=load, a=a)
+    np.savez(tmp, step=step, load=load, a=a, **arrays)
     tmp.replace(folder / "state.npz")
 
 
@@ -88,6 +89,15 @@ def load_state(folder: Path, n_dof: int):
     if data["a"].shape != (n_dof,):
         raise RunFailed(f"--resume: state.npz has {data['a'].shape[0]} unknowns, the scene {n_dof}")
     return int(data["step"]), float(data["load"]), data["a"]
+
+
+def saved_array(folder: Path, name: str) -> np.ndarray | None:
+    """An array that save_state stored beside the state, or None."""
+    path = folder / "state.npz"
+    if not path.exists():
+        return None
+    with np.load(path) as data:
+        return data[name] if name in data.files else None
 
 
 def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,

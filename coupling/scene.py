@@ -111,6 +111,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "element": Key(str, "P2", _ELECTRIC, _one_of("P1", "P2")),
         "geometry_order": Key(int, 2, _ELECTRIC, _one_of(1, 2)),
         "solver": Key(str, "gamg", _ELECTRIC, _one_of("gamg", "mumps")),
+        # remesh: gmsh for every surface; move: move the last gmsh mesh with the membrane while it stays good, i.e.
+        # its worst cell keeps remesh_quality of its gmsh quality and no membrane edge stretches by remesh_stretch
+        "motion": Key(str, "remesh", _ELECTRIC, _one_of("remesh", "move")),
+        "remesh_quality": Key(_NUM, 0.5, _ELECTRIC, lambda v: None if 0 < v < 1 else "must lie in (0, 1)"),
+        "remesh_stretch": Key(_NUM, 1.3, _ELECTRIC, lambda v: None if v > 1 else "must be > 1"),
     },
     "coupling": {
         "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),

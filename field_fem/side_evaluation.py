@@ -6,6 +6,14 @@ membrane) that is "least outside": the one whose reference coordinates X (exact 
 cells) maximise min(X_1, X_2, X_3, 1 - X_1 - X_2 - X_3); that cell's polynomial is then evaluated, extrapolated by
 O(h^2) (P1) or O(h^3) (P2) where the point lies outside it. Ties are broken by the cell centroid, and the choice
 is made over the gathered candidates of all ranks, so every rank gets the same values whatever the partition.
+
+On curved cells the exact pull-back (Newton) is taken only for candidates whose straight-sided (affine) pull-back
+is within AFFINE_MARGIN of the reference cell; the others keep the affine one, being too far outside to be the
+least-outside cell unless every candidate is (a coarse mesh), when the affine extrapolation is what is left.
+Curving moves the barycentric coordinates by about delta / h, delta ~ h^2 / (8 rho) the bulge of an edge of
+length h on a membrane of curvature radius rho. Measured on the default P2 mesh (0.4 um), at rest and at 2 V: for
+every candidate less than 0.05 outside (the only ones that can win) the two scores differ by at most 0.076; with
+the margin 0.25, 30 % of the 12 candidates per point need Newton.
 """
 import numpy as np
 from scipy.spatial import cKDTree
@@ -13,15 +21,20 @@ from scipy.spatial import cKDTree
 from field_fem import _dolfinx
 
 N_CANDIDATES = 12
+AFFINE_MARGIN = 0.25
 NEWTON_STEPS = 12
 NEWTON_TOLERANCE = 1e-8
 
 
+def affine_pull_back(vertices, points):
+    """Reference coordinates (n, 3) of points in the straight tetrahedra of the cells' four vertices (n, 4, 3)."""
+    J = np.transpose(vertices[:, 1:] - vertices[:, :1], (0, 2, 1))
+    return np.linalg.solve(J, (points - vertices[:, 0])[..., None])[..., 0]
+
+
 def pull_back(nodes, points, geometry_degree):
     """Reference coordinates X (n, 3) with x_cell(X) = point, for each (cell nodes (n, n_g, 3), point) pair."""
-    vertices = nodes[:, :4]
-    J = np.transpose(vertices[:, 1:] - vertices[:, :1], (0, 2, 1))
-    X = np.linalg.solve(J, points - vertices[:, 0])
+    X = affine_pull_back(nodes[:, :4], points)
     if geometry_degree == 1:
         return X
     active = np.arange(len(X))
@@ -59,9 +72,12 @@ def local_side_values(u, cells, points):
     distance, candidates = distance.reshape(n, k_local), candidates.reshape(n, k_local)
     pair_point = np.repeat(np.arange(n), k_local)
     chosen = candidates.ravel()
-    X = pull_back(nodes[chosen], points[pair_point], geometry_degree)
+    X = affine_pull_back(nodes[chosen, :4], points[pair_point])
+    if geometry_degree == 2:
+        near = np.flatnonzero(outside_score(X) > -AFFINE_MARGIN)
+        X[near] = pull_back(nodes[chosen[near]], points[pair_point[near]], geometry_degree)
     score = outside_score(X)
-    X = np.nan_to_num(X)  # a far candidate whose pull-back failed: its score is NaN and it is never chosen
+    X = np.nan_to_num(X)  # a candidate whose pull-back failed: its score is NaN and it is never chosen
     N, dN = _dolfinx.lagrange_tabulate(degree, X)
     Ng, dNg = _dolfinx.lagrange_tabulate(geometry_degree, X)
     J = np.einsum("qai,qak->qik", nodes[chosen], dNg)

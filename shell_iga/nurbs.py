@@ -5,6 +5,7 @@ Algorithms follow Piegl and Tiller, The NURBS Book (A2.1, A2.3, A5.1), vectorise
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def find_span(knots, degree, x):
@@ -164,6 +165,37 @@ class NurbsSurface:
         d = np.einsum("nac,nak->cnk", dR, P)
         dd = np.einsum("nac,nak->cnk", ddR, P)
         return x, d[0], d[1], dd[0], dd[1], dd[2]
+
+
+def closest_parameters(surface, points, n_seed=101, steps=30, tolerance=1e-12):
+    """(u, v) in [0, 1]^2 of the surface point nearest to each of points (n, 3): shape (n, 2).
+
+    Seeded by the nearest point of an n_seed x n_seed parameter grid, then Gauss-Newton on |x(u, v) - point|^2,
+    clipped to the patch. A small Levenberg term keeps the step defined at a collapsed pole, where x_v = 0 and any v
+    is the answer.
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    t = np.linspace(0.0, 1.0, n_seed)
+    seeds = np.stack([g.ravel() for g in np.meshgrid(t, t, indexing="ij")], axis=1)
+    _, nearest = cKDTree(surface.evaluate(seeds[:, 0], seeds[:, 1])).query(points)
+    uv = seeds[nearest]
+    active = np.arange(len(points))
+    scale = np.ptp(surface.control_points.reshape(-1, 3), axis=0).max()
+    for _ in range(steps):
+        ctrl, R, dR, _ = surface.basis(uv[active, 0], uv[active, 1], nders=1)
+        P = surface.control_points.reshape(-1, 3)[ctrl]
+        x = np.einsum("na,nak->nk", R, P)
+        J = np.einsum("nac,nak->nkc", dR, P)  # (n, 3, 2): x_u, x_v
+        JtJ = np.einsum("nkc,nkd->ncd", J, J)
+        JtJ += (1e-12 * scale ** 2 + 1e-9 * np.trace(JtJ, axis1=1, axis2=2))[:, None, None] * np.eye(2)
+        step = np.linalg.solve(JtJ, np.einsum("nkc,nk->nc", J, points[active] - x)[..., None])[..., 0]
+        new = np.clip(uv[active] + step, 0.0, 1.0)
+        moved = np.abs(new - uv[active]).max(axis=1)
+        uv[active] = new
+        active = active[moved > tolerance]
+        if len(active) == 0:
+            break
+    return uv
 
 
 def _basis_at_unique(knots, degree, x, nders):

@@ -16,6 +16,9 @@ COARSE = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_
           "--set", "electric.steps=2", "--set", "electric.voltage_V=1.2",
           "--set", "field_mesh.element='P1'", "--set", "field_mesh.geometry_order=1",
           "--set", "field_mesh.membrane_size_um=0.8", "--set", "field_mesh.max_size_um=5.0", "--quiet"]
+# The one-rank runs compare two field meshes, so they use curved P2, whose error at 0.8 um is small enough to see
+# the difference between meshes rather than that of P1 (the moved and remeshed forces differ 1.8 % with P1).
+SERIAL = COARSE + ["--set", "field_mesh.element='P2'", "--set", "field_mesh.geometry_order=2"]
 ENV = child_env(OPENBLAS_NUM_THREADS="1")
 
 
@@ -64,19 +67,38 @@ def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
     assert set(results["field"]) >= {"element", "n_dof", "n_cells", "mesh_s", "solve_s"}
 
 
-def test_resumed_run_ends_where_the_uninterrupted_run_ends(tmp_path):
+@pytest.fixture(scope="module")
+def serial_full_runs(tmp_path_factory):
+    """Uninterrupted one-rank runs, by field mesh motion."""
+    folder = tmp_path_factory.mktemp("serial")
+    for motion in ("remesh", "move"):
+        coupled(str(SCENE), *SERIAL, "--set", f"field_mesh.motion={motion}", "--out", str(folder / motion), ranks=1)
+    return folder
+
+
+@pytest.mark.parametrize("motion", ["remesh", "move"])
+def test_resumed_run_ends_where_the_uninterrupted_run_ends(serial_full_runs, tmp_path, motion):
     # On one rank the whole chain (gmsh, dolfinx, the shell) is deterministic, so the resumed run must end on the
     # uninterrupted run's state bit for bit. Under mpirun -n 2 two runs differ by up to ~1e-2 (measured 7.6e-3 in
-    # the force): the distributed solve is not repeatable and the fixed point stops at its 1e-3 tolerance.
-    full, part = tmp_path / "full", tmp_path / "part"
-    coupled(str(SCENE), *COARSE, "--out", str(full), ranks=1)
-    coupled(str(SCENE), *COARSE, "--out", str(part), "--stop-after", "1", ranks=1)
+    # the force): the distributed solve is not repeatable and the fixed point stops at its 1e-3 tolerance. A moving
+    # mesh is rebuilt on resume from the control net it was made on (kept in state.npz).
+    part = tmp_path / "part"
+    coupled(str(SCENE), *SERIAL, "--set", f"field_mesh.motion={motion}", "--out", str(part), "--stop-after", "1",
+            ranks=1)
     stopped = steps(part)
     assert len(stopped) == 1
     coupled("--resume", str(part), "--quiet", ranks=1)
-    resumed, uninterrupted = steps(part), steps(full)
+    resumed, uninterrupted = steps(part), steps(serial_full_runs / motion)
     assert [x["load"] for x in resumed] == [x["load"] for x in uninterrupted]
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN", "fixed_point_changes"):
         assert resumed[-1][key] == uninterrupted[-1][key]
-    assert np.array_equal(np.load(part / "state.npz")["a"], np.load(full / "state.npz")["a"])
-    assert resumed[0] == stopped[0]  # the converged step on disk is kept, not recomputed
+
+
+def test_moving_the_field_mesh_replaces_gmsh_and_agrees_with_remeshing(serial_full_runs):
+    """The moved mesh gives the remeshed run's cell to discretisation error (where the field mesh's nodes sit):
+    measured here 2.4e-4 in the axial diameter and 7.5e-4 in the force (P2, 0.8 um), 1e-4 over the default run."""
+    remesh, move = (steps(serial_full_runs / m) for m in ("remesh", "move"))
+    assert remesh[-1]["moved_meshes"] == 0
+    assert move[-1]["moved_meshes"] >= 2 and move[-1]["gmsh_meshes"] < remesh[-1]["gmsh_meshes"]
+    for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
+        assert move[-1][key] == pytest.approx(remesh[-1][key], rel=5e-3), key

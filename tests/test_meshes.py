@@ -11,6 +11,7 @@ import pytest
 
 from meshes.domain import (CELL, FACET_TAGS, FLUID, MEMBRANE, OUTER_X, OUTER_Y, SYM_X, SYM_Y, SYM_Z, TOP,
                            build_octant_domain)
+from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
 from meshes.simplex import (collapsed_gauss, map_to_cells, shape_functions, tetrahedron_volumes, triangle_areas)
 from meshes.traces import polyline_self_intersects
@@ -372,3 +373,49 @@ def test_refined_sphere_patch_from_shell_iga_keeps_exact_volume():
     geometry = pytest.importorskip("shell_iga.geometry")
     mesh = build_octant_domain(geometry.sphere_octant(R, 3, 8), BOX, membrane_size=0.8, order=2)
     assert part_volumes(mesh)[0] == pytest.approx(octant_volume(R, R, R), rel=1e-4)
+
+
+# --- moving the mesh with the membrane (meshes.moving) ----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def sphere_mover():
+    mesh = build_octant_domain(sphere_patch(), BOX, membrane_size=0.4, order=2)
+    nodes = membrane_nodes(mesh)
+    return mesh, nodes, MeshMover(mesh, nodes)
+
+
+def test_moving_onto_the_same_membrane_leaves_the_mesh_unchanged(sphere_mover):
+    mesh, nodes, mover = sphere_mover
+    moved = mover.move(mesh.points[nodes])
+    assert np.array_equal(moved.points, mesh.points)
+    assert moved.cells is mesh.cells and moved.facets is mesh.facets
+
+
+@pytest.mark.parametrize("axes", [(3.6, 4.4, 4.8), (2.4, 4.0, 5.6)])
+def test_moved_mesh_encloses_the_ellipsoid_the_membrane_moved_to(sphere_mover, axes):
+    """Scaling the control net scales the surface, so the membrane nodes' new places are exact ellipsoid points:
+    the moved mesh must enclose that ellipsoid, keep every box node on its plane, and stay valid."""
+    mesh, nodes, mover = sphere_mover
+    moved = mover.move(mesh.points[nodes] * np.array(axes) / R)
+    assert part_volumes(moved)[0] == pytest.approx(octant_volume(*axes), rel=1e-4)
+    assert part_volumes(moved)[1] == pytest.approx(np.prod(BOX) - octant_volume(*axes), rel=1e-6)
+    for tags, axis, at in (((SYM_X,), 0, 0.0), ((SYM_Y,), 1, 0.0), ((SYM_Z,), 2, 0.0),
+                           ((OUTER_X,), 0, BOX[0]), ((OUTER_Y,), 1, BOX[1]), ((TOP,), 2, BOX[2])):
+        on_plane = np.unique(mesh.facets[np.isin(mesh.facet_tags, tags)])
+        assert np.allclose(moved.points[on_plane, axis], at, rtol=0, atol=1e-12)
+    assert moved.stats.min_jacobian_ratio > 0.0 and moved.stats.min_quality > 0.0
+
+
+def test_moving_refuses_a_membrane_stretched_beyond_the_limit(sphere_mover):
+    mesh, nodes, mover = sphere_mover
+    stretched = mesh.points[nodes] * np.array([1.0, 1.0, 1.5])
+    assert mover.move(stretched).stats.min_quality > 0.0
+    with pytest.raises(MeshQualityError, match="stretched"):
+        mover.move(stretched, max_stretch=1.3)
+    flattened = mesh.points[nodes] * np.array([0.2, 1.0, 1.0])
+    with pytest.raises(MeshQualityError, match="mean ratio"):
+        mover.move(flattened, min_quality=0.2)
+    with pytest.raises(MeshQualityError, match="Jacobian"):
+        mover.move(flattened, min_jacobian=0.5)
+    with pytest.raises(ValueError, match="targets"):
+        mover.move(mesh.points[nodes][:-1])

@@ -3,7 +3,7 @@ elevation or k-refinement."""
 import numpy as np
 import pytest
 
-from shell_iga.nurbs import NurbsSurface, bspline_basis, elevate_degree, insert_knots, k_refine
+from shell_iga.nurbs import NurbsSurface, bspline_basis, closest_parameters, elevate_degree, insert_knots, k_refine
 
 RNG = np.random.default_rng(0)
 
@@ -187,6 +187,25 @@ def test_polynomial_bspline_has_linear_precision():
                        degree, ctrl)
     u, v = RNG.random((2, 100))
     assert np.allclose(surface.evaluate(u, v), np.stack([u, v, 0 * u], axis=1), atol=1e-14)
+
+
+def test_closest_parameters_recover_points_on_and_off_the_rbc_octant():
+    """Points x(u, v), and x(u, v) + d n within the radius of curvature, project back to (u, v); at the collapsed
+    pole any v is right, so only the point is compared there; on the patch edges the clipped answer is exact."""
+    from shell_iga.geometry import rbc_octant
+    surface, _ = rbc_octant(3, 12)
+    uv = RNG.uniform(0.02, 0.98, (400, 2))
+    uv = np.vstack([uv, [[1.0, 0.0], [1.0, 1.0], [0.5, 0.0], [0.5, 1.0], [1.0, 0.5]]])
+    _, xu, xv, _, _, _ = surface.derivatives(uv[:, 0], uv[:, 1])
+    n = np.cross(xu, xv)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    x = surface.evaluate(uv[:, 0], uv[:, 1])
+    assert np.allclose(closest_parameters(surface, x), uv, rtol=0, atol=1e-9)
+    off = x + 0.05 * n
+    assert np.allclose(closest_parameters(surface, off), uv, rtol=0, atol=1e-7)
+    pole = surface.evaluate([0.0, 0.0], [0.2, 0.7])
+    found = closest_parameters(surface, pole)
+    assert np.allclose(surface.evaluate(found[:, 0], found[:, 1]), pole, rtol=0, atol=1e-12)
 
 
 def test_bad_input_raises():
