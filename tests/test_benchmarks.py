@@ -69,7 +69,7 @@ def test_coupled_quick_report(reports):
     assert r["paper_table4_cpu_s"] == {"iga_p3_quoted": 4959.0, "fem_ref13_quoted": 48075.0}
     # both field mesh motions ran: remeshing calls gmsh at every fixed-point iteration, moving at least once less
     remesh, move = r["motions"]["remesh"], r["motions"]["move"]
-    assert remesh["meshes"] == {"gmsh_meshes": sum(r["fixed_point_iterations_per_step"]), "moved_meshes": 0}
+    assert remesh["meshes"] == {"gmsh_meshes": remesh["fixed_point_iterations_total"], "moved_meshes": 0}
     assert move["meshes"]["moved_meshes"] >= 1
     assert move["meshes"]["gmsh_meshes"] + move["meshes"]["moved_meshes"] == move["fixed_point_iterations_total"]
     assert r["move_vs_remesh"]["mesh_move_over_remesh"] == pytest.approx(
