@@ -30,6 +30,8 @@ PAPER_CPU_S = {"iga_p3_quoted": 4959.0, "fem_ref13_quoted": 48075.0}
 QUICK = ["electric.steps=2", "electric.voltage_V=0.5", "discretization.degree=2", "discretization.ctrl_per_dir=8",
          "field_mesh.membrane_size_um=0.8"]
 PARTS = ("mesh_s", "solve_s", "traction_s", "shell_s")
+MOTIONS = ("remesh", "move")
+FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 
 
 def run_scene(ranks: int, overrides: list[str], folder: Path) -> tuple[float, dict, dict | None]:
@@ -50,10 +52,6 @@ def run_scene(ranks: int, overrides: list[str], folder: Path) -> tuple[float, di
     return wall, results, failure
 
 
-MOTIONS = ("remesh", "move")
-FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
-
-
 def summarise(wall: float, results: dict) -> dict:
     timings = results.get("timings", dict.fromkeys(PARTS, 0.0))
     steps = results["steps"]
@@ -70,7 +68,7 @@ def summarise(wall: float, results: dict) -> dict:
         "fixed_point_iterations_total": sum(fixed_point),
         "field": results.get("field", {}), "shell": results.get("mechanics", {}),
         "meshes": {k: timings.get(k, 0) for k in ("gmsh_meshes", "moved_meshes")},
-        "final": {k: steps[-1][k] for k in ("load", "axial_um", "transverse_um", "polar_um", "force_z_half_pN")},
+        "final": {k: steps[-1][k] for k in ("load",) + FINAL},
     }
 
 

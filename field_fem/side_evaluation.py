@@ -35,11 +35,14 @@ def affine_pull_back(vertices, points):
 def pull_back(nodes, points, geometry_degree):
     """Reference coordinates X (n, 3) with x_cell(X) = point, for each (cell nodes (n, n_g, 3), point) pair."""
     X = affine_pull_back(nodes[:, :4], points)
-    if geometry_degree == 1:
-        return X
+    return X if geometry_degree == 1 else curved_pull_back(nodes, points, X)
+
+
+def curved_pull_back(nodes, points, X):
+    """Newton for x_cell(X) = point on quadratic cells, from the start X (n, 3), which it overwrites and returns."""
     active = np.arange(len(X))
     for _ in range(NEWTON_STEPS):
-        N, dN = _dolfinx.lagrange_tabulate(geometry_degree, X[active])
+        N, dN = _dolfinx.lagrange_tabulate(2, X[active])
         x = np.einsum("qa,qai->qi", N, nodes[active])
         J = np.einsum("qai,qak->qik", nodes[active], dN)
         step = np.linalg.solve(J, (x - points[active])[..., None])[..., 0]
@@ -75,7 +78,7 @@ def local_side_values(u, cells, points):
     X = affine_pull_back(nodes[chosen, :4], points[pair_point])
     if geometry_degree == 2:
         near = np.flatnonzero(outside_score(X) > -AFFINE_MARGIN)
-        X[near] = pull_back(nodes[chosen[near]], points[pair_point[near]], geometry_degree)
+        X[near] = curved_pull_back(nodes[chosen[near]], points[pair_point[near]], X[near])
     score = outside_score(X)
     X = np.nan_to_num(X)  # a candidate whose pull-back failed: its score is NaN and it is never chosen
     N, dN = _dolfinx.lagrange_tabulate(degree, X)

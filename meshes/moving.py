@@ -35,11 +35,9 @@ class MeshMover:
 
     def __init__(self, mesh_data: MeshData, membrane: np.ndarray):
         self.mesh, self.membrane = mesh_data, np.asarray(membrane)
-        vertices = np.unique(mesh_data.cells[:, :4])
-        self.vertices = vertices
+        self.vertices = vertices = np.unique(mesh_data.cells[:, :4])
         local = np.full(len(mesh_data.points), -1)
         local[vertices] = np.arange(len(vertices))
-        self.local = local
         K = _stiffened_laplacian(mesh_data.points, mesh_data.cells[:, :4], local, len(vertices))
         on_membrane = np.zeros(len(mesh_data.points), bool)
         on_membrane[self.membrane] = True
@@ -47,10 +45,9 @@ class MeshMover:
         for tags in _PLANES:
             fixed = on_membrane.copy()
             fixed[np.unique(mesh_data.facets[np.isin(mesh_data.facet_tags, tags)])] = True
-            fixed_v = fixed[vertices]
-            free = np.flatnonzero(~fixed_v)
-            self.solvers.append((free, np.flatnonzero(fixed_v), splu(K[free][:, free].tocsc()),
-                                 K[free][:, np.flatnonzero(fixed_v)]))
+            free, held = np.flatnonzero(~fixed[vertices]), np.flatnonzero(fixed[vertices])
+            K_free = K[free]
+            self.solvers.append((free, held, splu(K_free[:, free].tocsc()), K_free[:, held]))
         ends = mesh_data.facets[mesh_data.facet_tags == MEMBRANE][:, np.array(TRIANGLE_EDGES)].reshape(-1, 2)
         self.membrane_edges = np.unique(np.sort(ends, axis=1), axis=0)
         self.edge_lengths = self._edge_lengths(mesh_data.points)
@@ -80,8 +77,8 @@ class MeshMover:
         d_membrane = np.zeros_like(points)
         d_membrane[self.membrane] = targets - points[self.membrane]
         d_vertex = d_membrane[self.vertices]
-        for k, (free, fixed, lu, K_fc) in enumerate(self.solvers):
-            d_vertex[free, k] = lu.solve(-(K_fc @ d_vertex[fixed, k]))
+        for k, (free, held, lu, K_fh) in enumerate(self.solvers):
+            d_vertex[free, k] = lu.solve(-(K_fh @ d_vertex[held, k]))
         displacement = np.zeros_like(points)
         displacement[self.vertices] = d_vertex
         if self.mesh.order == 2:
