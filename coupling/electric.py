@@ -9,12 +9,13 @@ cut in half (adaptive substepping), at most `solver.max_cuts` times in a row.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
 
+from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
@@ -26,19 +27,21 @@ from field_fem.potential import ElectricalParameters, import_mesh, solve_potenti
 from field_fem.sphere import SingleShellSphere
 from field_fem import units
 from field_fem.traction import membrane_traction
+from meshes.anchors import anchor
 from meshes.domain import build_octant_domain
 from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
-from shell_iga.newton import solve_with_homotopy
+from shell_iga.newton import solve_equilibrium, solve_pseudo_transient, solve_with_homotopy
 from shell_iga.nurbs import closest_parameters
 from shell_iga.quadrature import gauss_quadrature
 
 PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z_half_pN": 140.8}
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
-MESH_INPUT_DECIMALS = 7
+MESH_INPUT_DECIMALS = 3
+MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
 FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
@@ -89,9 +92,14 @@ class FieldSolver:
 
     field_mesh.motion = "remesh" meshes the domain with gmsh for every surface. "move" keeps the last gmsh mesh and
     moves it onto the new surface (meshes.moving): its membrane nodes keep their NURBS parameters, as material
-    points of the membrane, and the domain follows by harmonic extension; gmsh is called again only when the worst
-    cell's mean ratio or Jacobian ratio falls below field_mesh.remesh_quality times its value in the gmsh mesh,
-    or a membrane edge stretches or shrinks by more than a factor remesh_stretch.
+    points of the membrane, and the domain follows by harmonic extension. Whether to call gmsh again is decided
+    only on the first surface of a voltage step (`step_start`), a function of the converged state: the worst cell's
+    mean ratio or Jacobian ratio below field_mesh.remesh_quality times its value in the gmsh mesh, or a membrane
+    edge stretched or shrunk by more than remesh_stretch. Within the step the mesh is only replaced if it breaks
+    (inverted or sliver cells, or twice the stretch), so the fixed point iterates on one smooth map.
+
+    Either way the traction is sampled at the shell's quadrature points through their (u, v) (meshes.anchors):
+    fixed cells and reference coordinates per gmsh mesh, no search.
     """
 
     def __init__(self, scene: dict, quad, comm=MPI.COMM_WORLD):
@@ -104,45 +112,50 @@ class FieldSolver:
         self.motion, self.remesh_quality, self.remesh_stretch = m["motion"], m["remesh_quality"], m["remesh_stretch"]
         self.mover, self.uv = None, None  # MeshMover of the last gmsh mesh, parameters of its membrane nodes
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
+        self.anchors = {}  # per parameter set (the quadrature, output grids): anchors in the last gmsh mesh
+        self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
         self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
         uninterrupted one would have."""
         if self.motion == "move" and control_points is not None:
-            self._set_base(surface.with_control_points(control_points))
+            self._set_base(surface.with_control_points(control_points), count=False)
 
-    def _mesh(self, surface):
+    def _mesh(self, surface, step_start):
         """A mesh conforming to surface and None, or None and why none could be made."""
-        # Mesh generation is discontinuous in its input: round-off differences between rank counts (the Krylov
-        # solve sums in another order) would otherwise give a different mesh, and so ~1e-4 different tractions.
-        # Rounding the net to 1e-7 um hands gmsh the same surface from 1 or 2 ranks (almost always).
-        surface = surface.with_control_points(np.round(surface.control_points, MESH_INPUT_DECIMALS))
-        if self.motion == "remesh":
-            mesh, error = self._gmsh(surface)
-            self.counts["gmsh_meshes"] += mesh is not None
-            return mesh, error
-        if self.mover is not None:
+        if self.motion == "move" and self.mover is not None:
+            q, fresh = self.remesh_quality, self.mover.mesh.stats
+            limits = ((q * fresh.min_quality, q * fresh.min_jacobian_ratio, self.remesh_stretch) if step_start
+                      else (MIN_QUALITY, 0.0, self.remesh_stretch ** 2))
             try:
-                fresh, q = self.mover.mesh.stats, self.remesh_quality
-                mesh = self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1]), q * fresh.min_quality,
-                                       q * fresh.min_jacobian_ratio, self.remesh_stretch)
+                mesh = self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1]), *limits)
                 self.counts["moved_meshes"] += 1
                 return mesh, None
             except MeshQualityError:
                 pass  # too distorted or stretched: mesh again
         error = self._set_base(surface)
-        return (None, error) if error is not None else (self.mover.mesh, None)
+        if error is not None:
+            return None, error
+        return self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1])), None
 
-    def _set_base(self, surface):
-        """gmsh on surface, kept as the mesh to move; the error message if meshing failed, else None."""
-        mesh, error = self._gmsh(surface)
+    def _set_base(self, surface, count=True):
+        """gmsh on surface rounded to MESH_INPUT_DECIMALS, kept as the mesh to move; the error message if meshing
+        failed, else None."""
+        # Mesh generation is discontinuous in its input: round-off differences between runs or rank counts (the
+        # Krylov solve sums in another order) would otherwise give a different mesh, and so ~1e-4 different
+        # tractions. gmsh therefore meshes the net rounded to 1e-3 um, and the mesh is then moved onto the exact
+        # surface (by at most that much): two nets that differ by 1e-9 um get one mesh but with a chance of ~1e-6
+        # per control point.
+        rounded = surface.with_control_points(np.round(surface.control_points, MESH_INPUT_DECIMALS))
+        mesh, error = self._gmsh(rounded)
         if mesh is None:
             return error
-        self.counts["gmsh_meshes"] += 1
+        self.counts["gmsh_meshes"] += count
+        self.generation += 1
         nodes = membrane_nodes(mesh)
-        self.mover, self.uv = MeshMover(mesh, nodes), closest_parameters(surface, mesh.points[nodes])
-        self.base = np.array(surface.control_points)
+        self.mover, self.uv = MeshMover(mesh, nodes), closest_parameters(rounded, mesh.points[nodes])
+        self.base, self.anchors = np.array(rounded.control_points), {}
         return None
 
     def _gmsh(self, surface):
@@ -157,13 +170,36 @@ class FieldSolver:
                 error = str(err)
         return None, error
 
-    def solve(self, surface, load: float) -> MembraneField:
+    def _anchors(self, uv):
+        """Per side (corners, barycentric) of the parameter points uv in the current gmsh mesh (rank 0), cached."""
+        key = (len(uv), float(np.sum(uv[:, 0])), float(np.sum(uv[:, 1])))
+        if key not in self.anchors:
+            a = anchor(self.mover.mesh, self.mover.membrane, self.uv, uv)
+            self.anchors[key] = tuple(zip(a.corners, a.barycentric))
+        return self.anchors[key]
+
+    def sample(self, solution, surface, uv) -> dict:
+        """membrane_traction at the surface points of parameters uv (n, 2) (a collective call; rank 0's data)."""
+        points = normals = anchors = None
+        if self.comm.rank == 0:
+            x, xu, xv = surface.derivatives(uv[:, 0], uv[:, 1])[:3]
+            n = np.cross(xu, xv)
+            norm = np.linalg.norm(n, axis=1)
+            # the collapsed pole has no normal of its own: the axis is the surface normal there
+            points = x
+            normals = np.where(norm[:, None] > 1e-12, n / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+            anchors = self._anchors(uv)
+        return membrane_traction(solution, points, normals, anchors)
+
+    def solve(self, surface, load: float, step_start: bool = True) -> MembraneField:
         e = self.scene["electric"]
         t0 = time.perf_counter()
-        mesh_data, error = None, None
+        mesh_data, error, anchors = None, None, None
         if self.comm.rank == 0:
-            mesh_data, error = self._mesh(surface)
-        error = self.comm.bcast(error)
+            mesh_data, error = self._mesh(surface, step_start)
+            if error is None:
+                anchors = self._anchors(self.quad.uv)
+        error, self.generation = self.comm.bcast((error, self.generation))
         if error is not None:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
         t1 = time.perf_counter()
@@ -177,7 +213,7 @@ class FieldSolver:
         s = current_state(self.quad, surface.control_points.reshape(-1, 3))
         normals, a = normal_and_area(s)
         points = s[:, 0]
-        sample = membrane_traction(solution, points, normals)
+        sample = membrane_traction(solution, points, normals, anchors)
         t3 = time.perf_counter()
         stats = self.comm.bcast(None if mesh_data is None else mesh_data.stats)
         return MembraneField(points, normals, a * self.quad.weight, sample["jump"], sample["traction"], solution,
@@ -274,7 +310,9 @@ class CoupledRun:
         self.field = FieldSolver(scene, self.model.quad, comm)
         self.options, self.max_cuts = newton_options(scene)
         c = scene["coupling"]
-        self.tol, self.max_iterations, self.relaxation = c["tolerance"], c["max_iterations"], c["relaxation"]
+        self.tol, self.max_iterations = c["tolerance"], c["max_iterations"]
+        self.acceleration = make_acceleration(c["acceleration"], c["reuse"])
+        self.fallback, self.drag = scene["solver"]["fallback"], self.model.drag_matrix()
         self.timings = {"mesh_s": 0.0, "solve_s": 0.0, "traction_s": 0.0, "shell_s": 0.0}
         self.log = None  # callable(str) on the root when verbose
 
@@ -285,72 +323,70 @@ class CoupledRun:
     def fixed_point(self, voltage: float, a: np.ndarray) -> FixedPoint:
         """Algorithm 1 at one voltage from the equilibrium a of the previous one.
 
-        gamma^{j+1} = G(gamma^j): field on gamma^j, then the shell equilibrium under its loads. With Aitken's
-        dynamic relaxation the next field is solved on gamma^j + omega_j (G(gamma^j) - gamma^j) instead; omega_1 = 1,
-        so a step that converges in two iterations is plain Algorithm 1. Measured on the default scene at 1.75 V:
-        the plain iteration flips the central dimple between two shapes (pole at x = 0.93 and 1.18 um) and never
-        converges; relaxation damps the flip. Convergence is judged on the unrelaxed update, and the state returned
-        is G(gamma^j), in equilibrium with the last computed loads.
+        x_{j+1} from x_j and G(x_j) (field on x_j, then the shell equilibrium under its loads from x_j) by the scene's
+        acceleration (coupling.acceleration). Converged when the control net's relative change |G(x_j) - x_j| falls
+        below the tolerance (the paper's criterion); the state returned is G(x_j), in equilibrium with the last
+        computed loads. Measured on the default scene at 1.75 V: the plain iteration flips the central dimple between
+        two shapes (pole at x = 0.93 and 1.18 um) and never converges.
         """
-        a_j, changes, newton = a, [], 0
-        omega, r_prev, observed = 1.0, None, None
+        self.acceleration.new_step()
+        x, changes, newton, generation = a, [], 0, None
         for j in range(1, self.max_iterations + 1):
-            field = self.field.solve(self.model.current_surface(a_j), voltage)
+            field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
+            if generation is not None and self.field.generation != generation:
+                self.acceleration.map_changed()  # a new mesh mid-step: G has jumped, take no secant across it
+            generation = self.field.generation
             for key in ("mesh_s", "solve_s", "traction_s"):
                 self.timings[key] += field.timings[key]
             t0 = time.perf_counter()
             payload = None
             if self.root:  # the shell is small: one rank solves it, the others receive the result
-                problem = self.model.with_load_pattern(self.shell_loads(a_j, field))
-                a_next, info = solve_with_homotopy(problem, a_j, 1.0, self.options, self.max_cuts)
-                payload = (a_next, info.converged, info.iterations, info.reason)
-            a_next, converged, iterations, reason = self.comm.bcast(payload)
+                g, info = self.shell_solve(x, field)
+                payload = (g, info.converged, info.iterations, info.reason)
+            g, converged, iterations, reason = self.comm.bcast(payload)
             self.timings["shell_s"] += time.perf_counter() - t0
             newton += iterations
             if not converged:
-                return FixedPoint(False, a, None, j, newton, changes, f"Newton: {reason}")
-            x_j = self.model.current_control_points(a_j)
-            change = float(np.linalg.norm(self.model.current_control_points(a_next) - x_j) / np.linalg.norm(x_j))
+                return FixedPoint(False, a, None, j, newton, changes, f"shell: {reason}")
+            x_j = self.model.current_control_points(x)
+            change = float(np.linalg.norm(self.model.current_control_points(g) - x_j) / np.linalg.norm(x_j))
             changes.append(change)
+            self._log(voltage, j, field, change, iterations)
             if change < self.tol:
-                self._log(voltage, j, field, change, iterations, None)
-                return FixedPoint(True, a_next, field, j, newton, changes)
-            observed, previous = self._observables(a_next, field), observed
-            if j >= 3 and np.max(np.abs(observed - previous) / np.abs(observed)) < self.tol:
-                # The net still moves by more than tol, but diameters and pull are settled to tol: what is left is
-                # remeshing noise in the traction (~1e-3) amplified by a soft mode, the inflating central dimples
-                # that overtake the rim between 1.75 and 1.875 V in the default scene. Voltage cuts cannot
-                # remove it, so the step is accepted on the observables.
-                self._log(voltage, j, field, change, iterations, None, "observables settled")
-                return FixedPoint(True, a_next, field, j, newton, changes, "observables")
-            r = a_next - a_j
-            if self.relaxation == "aitken" and r_prev is not None:
-                dr = r - r_prev
-                omega = float(np.clip(-omega * (r_prev @ dr) / max(dr @ dr, 1e-300), 0.05, 1.0))
-            self._log(voltage, j, field, change, iterations, omega if self.relaxation == "aitken" else None)
-            a_j, r_prev = self._relaxed(a_j, r, omega), r
+                return FixedPoint(True, g, field, j, newton, changes)
+            x = self._feasible_toward(g, self.acceleration.next(x, g))
         return FixedPoint(False, a, None, self.max_iterations, newton, changes,
                           f"fixed point not converged in {self.max_iterations} iterations (last change "
                           f"{changes[-1]:.2e} > {self.tol:g})")
 
-    def _relaxed(self, a_j, r, omega):
-        """a_j + omega r, shortened until every spectrin link is inside the WLC domain (eq. 16_2)."""
-        while omega > 1e-3:
-            trial = a_j + omega * r
+    def shell_solve(self, x, field: MembraneField):
+        """The shell's equilibrium under the frozen loads of field, from x: Newton, and where it fails the scene's
+        fallback (solver.fallback)."""
+        problem = self.model.with_load_pattern(self.shell_loads(x, field))
+        g, info = solve_equilibrium(problem, x, 1.0, self.options)
+        if info.converged:
+            return g, info
+        if self.fallback == "homotopy":
+            return solve_with_homotopy(problem, x, 1.0, self.options, self.max_cuts)
+        g, pt = solve_pseudo_transient(problem, x, 1.0, self.drag, self.options)
+        return g, replace(pt, iterations=info.iterations + pt.iterations,
+                          reason=f"Newton: {info.reason}; {pt.reason}")
+
+    def _feasible_toward(self, g, proposal):
+        """proposal, or the point of the segment from G(x_j) (an equilibrium, so feasible) to it nearest to it
+        where every spectrin link is inside the WLC domain (eq. 16_2), halving."""
+        s = 1.0
+        while s > 1e-3:
+            trial = g + s * (proposal - g)
             if self.model.feasible(trial):
                 return trial
-            omega /= 2
-        return a_j + r
+            s /= 2
+        return g
 
-    def _observables(self, a, field: MembraneField) -> np.ndarray:
-        d = self.model.diameters(a)
-        return np.array([d.axial, d.transverse, d.polar, field.force_z_half()])
-
-    def _log(self, voltage, j, field, change, iterations, omega, note=""):
+    def _log(self, voltage, j, field, change, iterations):
         if self.log:
-            relax = "" if omega is None else f"  omega {omega:.3f}"
             self.log(f"    V = {voltage:.4f} V  iteration {j}: F_z(half) {field.force_z_half():8.3f} pN  "
-                     f"change {change:.2e}  newton {iterations}{relax}{'  ' + note if note else ''}")
+                     f"change {change:.2e}  newton {iterations}  mesh {self.field.generation}")
 
     def advance(self, v_from: float, target: float, a: np.ndarray):
         """From an equilibrium at v_from to one at target, halving the increment when a fixed point fails."""
@@ -410,7 +446,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             t_step = time.perf_counter()
             a, field, work = run.advance(v, target, a)
             v = target
-            samples = _grid_traction(writer, field, model.current_surface(a), comm)
+            grid = np.column_stack([writer.u, writer.v]) if root else None
+            samples = run.field.sample(field.solution, model.current_surface(a), grid)["traction"]
             write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
             if not root:
                 continue
@@ -447,16 +484,3 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
     if root and verbose:
         print(f"[coupled] done in {output.elapsed():.1f} s -> {output.folder}", flush=True)
     return output
-
-
-def _grid_traction(writer, field: MembraneField, surface, comm) -> np.ndarray | None:
-    """The traction at the ParaView grid of the current surface (a collective call: every rank takes part)."""
-    points = normals = None
-    if comm.rank == 0:
-        x, xu, xv = surface.derivatives(writer.u, writer.v)[:3]
-        n = np.cross(xu, xv)
-        norm = np.linalg.norm(n, axis=1)
-        # the collapsed pole row has no normal of its own: the axis is the surface normal there
-        n = np.where(norm[:, None] > 1e-12, n / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
-        points, normals = x, n
-    return membrane_traction(field.solution, points, normals)["traction"]

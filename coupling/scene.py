@@ -120,13 +120,18 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "coupling": {
         "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),
         "max_iterations": Key(int, 12, _ELECTRIC, _at_least(1)),
-        # Aitken's dynamic relaxation of the fixed point (none: Algorithm 1 exactly as printed)
-        "relaxation": Key(str, "aitken", _ELECTRIC, _one_of("aitken", "none")),
+        # coupling.acceleration (none: Algorithm 1 exactly as printed); reuse: converged voltage steps whose
+        # quasi-Newton secants IQN-ILS keeps
+        "acceleration": Key(str, "iqn-ils", _ELECTRIC, _one_of("iqn-ils", "aitken", "none")),
+        "reuse": Key(int, 2, _ELECTRIC, _non_negative),
     },
     "solver": {
         "tolerance": Key(_NUM, 1e-8, _MECH, _positive),
         "max_iterations": Key(int, 30, _MECH, _at_least(1)),
         "max_cuts": Key(int, 8, _MECH, _non_negative),
+        # where Newton fails in the coupled run's shell solve: pseudo-transient continuation (the membrane relaxing
+        # in the fluid) or the residual homotopy r(a) = (1 - t) r(a0)
+        "fallback": Key(str, "pseudo-transient", _ELECTRIC, _one_of("pseudo-transient", "homotopy")),
     },
 }
 

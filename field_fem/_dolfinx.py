@@ -194,6 +194,13 @@ def cell_polynomials(u, cells):
     return msh.geometry.x[x_dofs[cells]], u.x.array[dofs[cells]]
 
 
+def cell_vertex_input_indices(msh, cells):
+    """(n, 4) indices, in the point array the mesh was made from, of the given local cells' vertices (dolfinx's
+    reference order: the first four geometry nodes)."""
+    x_dofs = msh.geometry.dofmap.array.reshape(msh.geometry.dofmap.num_nodes, -1)
+    return np.asarray(msh.geometry.input_global_indices, dtype=np.int64)[x_dofs[cells, :4]]
+
+
 @functools.lru_cache(maxsize=None)
 def _lagrange_element(degree):
     return basix.create_element(basix.ElementFamily.P, basix.CellType.tetrahedron, degree,

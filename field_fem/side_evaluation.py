@@ -59,6 +59,52 @@ def outside_score(X):
     return np.minimum(X.min(axis=1), 1.0 - X.sum(axis=1))
 
 
+def evaluate_in_cells(nodes, values, X):
+    """Phi (n,) and grad Phi (n, 3) at reference coordinates X (n, 3) of cells with geometry nodes (n, n_g, 3) and
+    dof values (n, n_d)."""
+    geometry_degree = 1 if nodes.shape[1] == 4 else 2
+    degree = 1 if values.shape[1] == 4 else 2
+    N, dN = _dolfinx.lagrange_tabulate(degree, X)
+    Ng, dNg = _dolfinx.lagrange_tabulate(geometry_degree, X)
+    J = np.einsum("qai,qak->qik", nodes, dNg)
+    phi = np.einsum("qa,qa->q", N, values)
+    grad_ref = np.einsum("qak,qa->qk", dN, values)
+    return phi, np.linalg.solve(np.transpose(J, (0, 2, 1)), grad_ref[..., None])[..., 0]  # J^-T grad_X
+
+
+def anchored_side_values(u, cells, corners, barycentric, comm):
+    """Phi (n,) and grad Phi (n, 3) of u at points given by the mesh-point indices of their cell's four corners
+    (n, 4) and their barycentric coordinates over them (n, 4), identical on every rank.
+
+    No search: the rank that owns the cell evaluates its polynomial at those reference coordinates (so the value
+    moves smoothly with the mesh), the others add zero. cells: this rank's owned candidate cells.
+    """
+    n = len(corners)
+    phi, grad, found = np.zeros(n, complex), np.zeros((n, 3), complex), np.zeros(n)
+    if len(cells):
+        nodes, values = _dolfinx.cell_polynomials(u, cells)
+        vertices = _dolfinx.cell_vertex_input_indices(u.function_space.mesh, cells)  # (n_c, 4), dolfinx order
+        hit, local = _match_rows(np.sort(corners, axis=1), np.sort(vertices, axis=1))
+        same = vertices[local][:, :, None] == corners[hit][:, None, :]  # (m, 4 local vertices, 4 corners)
+        lam = np.einsum("mkj,mj->mk", same, barycentric[hit])
+        phi[hit], grad[hit] = evaluate_in_cells(nodes[local], values[local], lam[:, 1:])
+        found[hit] = 1.0
+    phi, grad, found = (comm.allreduce(a) for a in (phi, grad, found))
+    if not np.all(found == 1.0):
+        raise ValueError(f"{int(np.sum(found != 1.0))} anchored points found no cell (or more than one)")
+    return phi, grad
+
+
+def _match_rows(queries, table):
+    """Indices of the query rows that occur in table (m,), and the table row of each (m,)."""
+    keys, inverse = np.unique(np.vstack([table, queries]), axis=0, return_inverse=True)
+    row_of_key = np.full(len(keys), -1)
+    row_of_key[inverse[:len(table)]] = np.arange(len(table))
+    rows = row_of_key[inverse[len(table):]]
+    hit = np.flatnonzero(rows >= 0)
+    return hit, rows[hit]
+
+
 def local_side_values(u, cells, points):
     """This rank's N_CANDIDATES cells nearest to each point (by centroid), each with its distance, score, centroid,
     phi and grad phi: arrays (n, k), (n, k), (n, k, 3), (n, k), (n, k, 3)."""
@@ -68,7 +114,6 @@ def local_side_values(u, cells, points):
                 np.zeros((n, k, 3), complex))
     nodes, values = _dolfinx.cell_polynomials(u, cells)
     geometry_degree = 1 if nodes.shape[1] == 4 else 2
-    degree = 1 if values.shape[1] == 4 else 2
     centroids = nodes[:, :4].mean(axis=1)
     k_local = min(k, len(cells))
     distance, candidates = cKDTree(centroids).query(points, k=k_local)
@@ -81,12 +126,7 @@ def local_side_values(u, cells, points):
         X[near] = curved_pull_back(nodes[chosen[near]], points[pair_point[near]], X[near])
     score = outside_score(X)
     X = np.nan_to_num(X)  # a candidate whose pull-back failed: its score is NaN and it is never chosen
-    N, dN = _dolfinx.lagrange_tabulate(degree, X)
-    Ng, dNg = _dolfinx.lagrange_tabulate(geometry_degree, X)
-    J = np.einsum("qai,qak->qik", nodes[chosen], dNg)
-    phi = np.einsum("qa,qa->q", N, values[chosen])
-    grad_ref = np.einsum("qak,qa->qk", dN, values[chosen])
-    grad = np.linalg.solve(np.transpose(J, (0, 2, 1)), grad_ref[..., None])[..., 0]  # J^-T grad_X
+    phi, grad = evaluate_in_cells(nodes[chosen], values[chosen], X)
     pad = k - k_local  # a rank with fewer cells than k pads with candidates that are never chosen
     out = [distance, score.reshape(n, k_local), centroids[candidates], phi.reshape(n, k_local),
            grad.reshape(n, k_local, 3)]

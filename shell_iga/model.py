@@ -7,6 +7,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from shell_iga.assembly import TERMS, ShellEnergy, Tangent
+from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.loads import tweezers_loads
 from shell_iga.quadrature import gauss_quadrature
 from shell_iga.symmetry import symmetry_reduction
@@ -105,6 +106,15 @@ class ShellModel:
         keep, weight, scatter, indices, indptr = pattern[2:]
         data = np.bincount(scatter, weights=weight * K.data[keep], minlength=len(indices))
         return sp.csr_matrix((data, indices, indptr), shape=(self.n_dof, self.n_dof))
+
+    def drag_matrix(self):
+        """Reduced diagonal D = T^T diag(m_I, m_I, m_I) T with m_I = int R_I dA over the reference surface: the
+        drag of a fluid on the membrane, per unit velocity and viscous coefficient, lumped to the control points
+        (for pseudo-transient continuation; partition of unity makes sum m_I the octant's area)."""
+        _, area = normal_and_area(current_state(self.quad, self.X.reshape(-1, 3)))
+        m = np.bincount(self.quad.ctrl.ravel(), weights=(self.quad.R * (area * self.quad.weight)[:, None]).ravel(),
+                        minlength=self.surface.n_ctrl)
+        return sp.diags(self.T_t.multiply(self.T_t) @ np.repeat(m, 3)).tocsr()
 
     def feasible(self, a):
         """Every spectrin link below L_max (eq. 16_2) at every quadrature point."""

@@ -290,3 +290,73 @@ def solve_with_homotopy(problem, a0, load, options=NewtonOptions(), max_cuts=8):
         return a0, replace(info, iterations=info.iterations + homotopy.tangents,
                            reason=f"{info.reason}; homotopy: {err}")
     return a, replace(last, iterations=info.iterations + homotopy.tangents)
+
+
+NEWTON_REGIME = 1e3
+"""dt / dt_0 beyond which the drag term is negligible beside K and a pseudo-transient step is a Newton step."""
+
+
+@dataclass(frozen=True)
+class PseudoTransientOptions:
+    """Pseudo-transient continuation (Kelley and Keyes 1998) of the membrane relaxing in a viscous fluid."""
+
+    max_iterations: int = 120
+    growth: float = 10.0
+    """The time step grows by ||r_old|| / ||r_new|| (switched evolution relaxation), by at most this factor."""
+    shrink: float = 0.25
+    """A rejected step (infeasible, or the residual growing by more than `accept_growth`) shortens dt by this."""
+    accept_growth: float = 4.0
+
+
+def solve_pseudo_transient(problem, a0, load, drag, options=NewtonOptions(), pt=PseudoTransientOptions()):
+    """Equilibrium r(a) = 0 at a fixed load as the end of the motion D da/dt = r(a): the membrane under frozen loads
+    relaxes against the drag D of the fluid around it, backward Euler with growing time steps dt:
+    (K + D / dt) da = r. A small dt makes each step a short descent along the drag-weighted gradient, which stays
+    on one path through a snap-through (past a limit point of the dead-load problem there is no nearby equilibrium
+    for Newton to converge to, but the motion has somewhere to go); as r falls, dt grows and the steps become
+    Newton's, with its quadratic convergence.
+
+    drag: the (n, n) sparse positive diagonal D. dt starts where D / dt matches K's diagonal (a strongly damped
+    Newton step). Convergence as solve_equilibrium; returns (a, info) with info.iterations the number of
+    factorisations, and a0 unchanged on failure.
+    """
+    a0 = np.array(a0, dtype=float)
+    start = _evaluate(problem, a0, load)
+    if start is None:
+        raise ValueError("a0 is infeasible or gives a non-finite energy/residual")
+    a, (energy, residual) = a0, start
+    energies, residuals, steps = [energy], [np.linalg.norm(residual)], []
+
+    def info(converged, reason=""):
+        return NewtonInfo(converged, len(steps), tuple(residuals), tuple(energies), tuple(steps), reason)
+
+    if residuals[0] <= options.residual_atol:
+        return a, info(True)
+    residual_tol = max(options.residual_rtol * residuals[0], options.residual_atol)
+    d = drag.diagonal()
+    dt = dt0 = None
+    for _ in range(pt.max_iterations):
+        tangent = problem.tangent(a, load)
+        if dt is None:
+            dt = dt0 = float(np.median(d) / np.median(np.abs(tangent.sparse.diagonal())))
+        try:
+            solver = TangentSolver(replace(tangent, sparse=tangent.sparse + drag / dt))
+            da = solver.solve(residual)
+        except RuntimeError as error:
+            return a0, info(False, f"pseudo-transient: factorisation failed: {error}")
+        trial = _evaluate(problem, a + da, load) if np.all(np.isfinite(da)) else None
+        steps.append(dt)
+        if trial is None or np.linalg.norm(trial[1]) > pt.accept_growth * residuals[-1]:
+            dt *= pt.shrink
+            continue
+        a, (energy, residual) = a + da, trial
+        norm = np.linalg.norm(residual)
+        dt *= float(np.clip(residuals[-1] / max(norm, 1e-300), pt.shrink, pt.growth))
+        energies.append(energy)
+        residuals.append(norm)
+        if norm <= residual_tol and dt >= NEWTON_REGIME * dt0:  # D / dt negligible: the increment test is Newton's
+            da_next = solver.solve(residual)
+            if np.linalg.norm(da_next) <= options.increment_rtol * max(np.linalg.norm(a), np.linalg.norm(da)):
+                return a, info(True)
+    return a0, info(False, f"pseudo-transient: no convergence in {pt.max_iterations} steps "
+                           f"(|r| {residuals[-1]:.3g}, needed {residual_tol:.3g})")

@@ -6,8 +6,8 @@ import pytest
 import scipy.sparse as sp
 from scipy.optimize import brentq
 
-from shell_iga.newton import (LoadStepError, NewtonOptions, TangentSolver, _Homotopy, follow_load_path,
-                              solve_equilibrium, solve_with_homotopy)
+from shell_iga.newton import (LoadStepError, NewtonOptions, PseudoTransientOptions, TangentSolver, _Homotopy,
+                              follow_load_path, solve_equilibrium, solve_pseudo_transient, solve_with_homotopy)
 
 
 @dataclass(frozen=True)
@@ -206,3 +206,42 @@ def test_homotopy_energy_and_residual_agree_and_interpolate():
 def test_homotopy_gives_up_with_the_start_and_a_reason():
     a, info = solve_with_homotopy(LimitLoad(), np.array([0.0]), 1.5, NewtonOptions(max_iterations=5), max_cuts=2)
     assert not info.converged and a[0] == 0.0 and "homotopy" in info.reason
+
+
+class Fold:
+    """E = a^4 / 4 - a^2 / 2 - load a: a double well whose left equilibrium disappears at the fold load
+    2 / (3 sqrt 3); beyond it the only equilibrium is on the right branch, a^3 - a = load."""
+
+    def energy(self, a, load):
+        return float(a[0] ** 4 / 4 - a[0] ** 2 / 2 - load * a[0])
+
+    def residual(self, a, load):
+        return np.array([load - a[0] ** 3 + a[0]])
+
+    def tangent(self, a, load):
+        return Tangent(sp.csr_matrix([[3 * a[0] ** 2 - 1]]), [])
+
+    def feasible(self, a):
+        return True
+
+
+def test_pseudo_transient_crosses_a_fold_to_the_far_equilibrium():
+    # from the left well at a load past its fold: the drag-weighted descent has only the right branch to go to
+    load = 0.5
+    a, info = solve_pseudo_transient(Fold(), np.array([-1.0]), load, sp.identity(1, format="csr"))
+    assert info.converged
+    assert a[0] == pytest.approx(brentq(lambda t: t ** 3 - t - load, 1.0, 2.0), rel=1e-10)
+    assert info.iterations < 60
+
+
+def test_pseudo_transient_matches_newton_where_both_converge():
+    problem = Quadratic()
+    a_newton, _ = solve_equilibrium(problem, np.zeros(30), 1.0)
+    a, info = solve_pseudo_transient(problem, np.zeros(30), 1.0, sp.identity(30, format="csr"))
+    assert info.converged and np.allclose(a, a_newton, rtol=1e-8, atol=1e-12)
+
+
+def test_pseudo_transient_gives_up_with_the_start_and_a_reason():
+    a, info = solve_pseudo_transient(LimitLoad(), np.array([0.0]), 1.5, sp.identity(1, format="csr"),
+                                     pt=PseudoTransientOptions(max_iterations=10))
+    assert not info.converged and a[0] == 0.0 and "pseudo-transient" in info.reason

@@ -1,0 +1,110 @@
+"""Points of the membrane given by their NURBS parameters, anchored to the field mesh: for each (u, v), the membrane
+facet that holds it and the reference coordinates of that point in the two cells that share the facet.
+
+A mesh made by gmsh knows the parameters of its membrane nodes (`meshes.moving`), and a moved mesh keeps them. So a
+shell quadrature point, known by its (u, v), lies in one fixed facet at fixed facet coordinates for as long as the
+mesh lives, however the mesh moves. Sampling the field there makes the traction a smooth function of the control
+net: a search for the cell nearest to a point in space switches cells as the membrane moves, a jump of the size of
+the discretisation error that the soft modes of the coupled problem amplify (README, coupled run).
+
+Facets are located in the chart zeta = u (cos(pi v / 2), sin(pi v / 2)) rather than in (u, v) itself: u = 0 is the
+collapsed pole, one point for every v, where (u, v) is singular and zeta is not.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from meshes.domain import CELL, FLUID, MEMBRANE, MeshData
+from meshes.simplex import shape_functions
+
+N_CANDIDATES = 8
+NEWTON_STEPS = 10
+SIDES = (CELL, FLUID)
+
+
+@dataclass(frozen=True)
+class MembraneAnchors:
+    """Where each of n parameter points sits in the mesh, per side (0: the cell, 1: the fluid).
+
+    corners (2, n, 4): the mesh's point indices of the four corners of the cell holding the point on that side;
+    barycentric (2, n, 4): the point's barycentric coordinates over those corners (one of them 0: the point is on
+    the membrane face); outside (n,): how far the point lies outside its facet in facet coordinates (0 inside).
+    """
+
+    corners: np.ndarray
+    barycentric: np.ndarray
+    outside: np.ndarray
+
+
+def chart(uv):
+    """zeta(u, v): regular at the collapsed pole u = 0."""
+    uv = np.asarray(uv, dtype=float)
+    angle = 0.5 * np.pi * uv[:, 1]
+    return uv[:, :1] * np.column_stack([np.cos(angle), np.sin(angle)])
+
+
+def anchor(mesh: MeshData, nodes: np.ndarray, node_uv: np.ndarray, uv: np.ndarray) -> MembraneAnchors:
+    """Anchors of the parameter points uv (n, 2), given the parameters node_uv of the membrane nodes `nodes`."""
+    facets = mesh.facets[mesh.facet_tags == MEMBRANE]
+    zeta_nodes = np.full((len(mesh.points), 2), np.nan)
+    zeta_nodes[nodes] = chart(node_uv)
+    zeta_facets = zeta_nodes[facets]  # (m, 3 | 6, 2)
+    if np.isnan(zeta_facets).any():
+        raise ValueError("node_uv must give the parameters of every membrane facet node")
+    xi, best, outside = _locate(zeta_facets, chart(uv), mesh.order)
+    lam = np.column_stack([1.0 - xi.sum(axis=1), xi])  # over the facet's corners
+    cells = facet_cells(mesh, facets[:, :3])  # (m, 2)
+    corners = mesh.cells[cells[best], :4]  # (n, 2, 4)
+    # the point's weight on each cell corner: that of the facet corner it is, 0 for the corner off the membrane
+    same = corners[:, :, :, None] == facets[best, None, None, :3]  # (n, 2, 4, 3)
+    barycentric = np.einsum("nskj,nj->nsk", same, lam)
+    return MembraneAnchors(np.ascontiguousarray(corners.transpose(1, 0, 2)),
+                           np.ascontiguousarray(barycentric.transpose(1, 0, 2)), outside)
+
+
+def _locate(zeta_facets, zeta, order):
+    """Facet coordinates xi (n, 2) of each point in the least-outside of its nearest facets, that facet's index
+    (n,) and how far outside it the point is (n,), with the facet's own (quadratic at order 2) map of zeta."""
+    centroids = zeta_facets[:, :3].mean(axis=1)
+    k = min(N_CANDIDATES, len(centroids))
+    _, candidates = cKDTree(centroids).query(zeta, k=k)
+    candidates = candidates.reshape(len(zeta), k)
+    nodes = zeta_facets[candidates.ravel()]  # (n k, 3 | 6, 2)
+    target = np.repeat(zeta, k, axis=0)
+    xi = np.linalg.solve(np.transpose(nodes[:, 1:3] - nodes[:, :1], (0, 2, 1)),
+                         (target - nodes[:, 0])[..., None])[..., 0]
+    for _ in range(NEWTON_STEPS if order == 2 else 0):
+        N, dN = shape_functions(2, 2, xi)
+        residual = np.einsum("qa,qai->qi", N, nodes) - target
+        J = np.einsum("qai,qak->qik", nodes, dN)
+        step = np.linalg.solve(J, residual[..., None])[..., 0]
+        xi -= step
+        if np.abs(step).max() < 1e-13:
+            break
+    score = np.minimum(xi.min(axis=1), 1.0 - xi.sum(axis=1)).reshape(len(zeta), k)
+    pick = np.argmax(score, axis=1)
+    rows = np.arange(len(zeta))
+    return (xi.reshape(len(zeta), k, 2)[rows, pick], candidates[rows, pick],
+            np.maximum(-score[rows, pick], 0.0))
+
+
+def facet_cells(mesh: MeshData, triangles: np.ndarray) -> np.ndarray:
+    """(m, 2) indices of the cell-side and fluid-side cells that have each triangle (m, 3 corners) as a face."""
+    on_facet = np.zeros(len(mesh.points), bool)
+    on_facet[triangles] = True
+    near = np.flatnonzero(on_facet[mesh.cells[:, :4]].sum(axis=1) >= 3)  # the only cells that can have such a face
+    tets = mesh.cells[near, :4]
+    faces = np.sort(tets[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
+    owner = np.repeat(near, 4)
+    wanted = np.sort(triangles, axis=1)
+    keys, inverse = np.unique(np.vstack([wanted, faces]), axis=0, return_inverse=True)
+    found = np.full((len(keys), 2), -1)
+    face_keys, face_owner = inverse[len(wanted):], owner
+    for s, tag in enumerate(SIDES):
+        side = mesh.cell_tags[face_owner] == tag
+        found[face_keys[side], s] = face_owner[side]
+    cells = found[inverse[:len(wanted)]]
+    if (cells < 0).any():
+        raise ValueError("a membrane facet is not the face of one cell and one fluid cell")
+    return cells
