@@ -1,7 +1,7 @@
 """Accelerations of the staggered fixed point x = G(x) of Algorithm 1 (x: the reduced control-net displacement,
 G: field on x, then the shell equilibrium under its loads). Each is one small object, as in preCICE: `next(x, g)`
 takes the iterate and its image and returns the next iterate; `new_step()` starts a voltage step; `map_changed()`
-says that G itself has changed (a new field mesh), so no difference may be taken across that iteration.
+says that G has jumped (a new field mesh), so no difference may be taken across that iteration.
 
 - `Plain`: x_{j+1} = G(x_j), the printed Algorithm 1.
 - `Aitken`: x_{j+1} = x_j + omega_j r_j with Aitken's dynamic omega (Irons and Tuck 1969; Kuttler and Wall 2008).
@@ -22,6 +22,13 @@ class Plain:
     def new_step(self):
         pass
 
+    def saved(self) -> dict:
+        """What a resumed run needs to continue as this one would (arrays for state.npz): nothing here."""
+        return {}
+
+    def restore(self, saved: dict):
+        pass
+
     def map_changed(self):
         pass
 
@@ -29,7 +36,7 @@ class Plain:
         return g
 
 
-class Aitken:
+class Aitken(Plain):
     """omega_1 = 1 (so a step that converges in two iterations is plain Algorithm 1), then Aitken's update
     omega_j = -omega_{j-1} r_{j-1} . (r_j - r_{j-1}) / |r_j - r_{j-1}|^2, clipped to [0.05, 1]."""
 
@@ -51,7 +58,7 @@ class Aitken:
         return x + self.omega * r
 
 
-class IQNILS:
+class IQNILS(Plain):
     """x_{j+1} = g_j + W alpha, alpha = argmin |V alpha + r_j|: V holds differences of the residuals r = g - x,
     W the matching differences of g. Without a column yet, x_{j+1} = x_j + omega_0 r_j.
 
@@ -73,6 +80,23 @@ class IQNILS:
 
     def map_changed(self):
         self.last = None
+
+    def saved(self) -> dict:
+        """The secants later steps will reuse (this step's first, as new_step would keep them)."""
+        steps = ([(self.V, self.W)] if self.V else []) + list(self.old or ())
+        steps = steps[:self.reuse]
+        if not steps:
+            return {}
+        return {"iqn_counts": np.array([len(V) for V, _ in steps]),
+                "iqn_V": np.array([v for V, _ in steps for v in V]), "iqn_W": np.array([w for _, W in steps for w in W])}
+
+    def restore(self, saved: dict):
+        if not saved or self.old is None:
+            return
+        ends = np.cumsum(saved["iqn_counts"])
+        self.old.extend((list(saved["iqn_V"][end - n:end]), list(saved["iqn_W"][end - n:end]))
+                        for n, end in zip(saved["iqn_counts"], ends))
+        self.V, self.W, self.last = [], [], None
 
     def next(self, x, g):
         r = g - x

@@ -17,9 +17,10 @@ from mpi4py import MPI
 
 from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
+from coupling.stabilisation import NoSpring, SoftModeSpring
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
-                                newton_options, save_state, saved_array)
+                                newton_options, save_state, saved_array, saved_arrays)
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import effects
 from field_fem.output import write_potential
@@ -43,6 +44,7 @@ MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3
 MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
 FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
+ACCELERATION_STATE = ("iqn_counts", "iqn_V", "iqn_W")  # state.npz entries: the secants IQN-ILS reuses
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
@@ -122,9 +124,9 @@ class FieldSolver:
         if self.motion == "move" and control_points is not None:
             self._set_base(surface.with_control_points(control_points), count=False)
 
-    def _mesh(self, surface, step_start):
+    def _mesh(self, surface, step_start, same_mesh):
         """A mesh conforming to surface and None, or None and why none could be made."""
-        if self.motion == "move" and self.mover is not None:
+        if (self.motion == "move" or same_mesh) and self.mover is not None:
             q, fresh = self.remesh_quality, self.mover.mesh.stats
             limits = ((q * fresh.min_quality, q * fresh.min_jacobian_ratio, self.remesh_stretch) if step_start
                       else (MIN_QUALITY, 0.0, self.remesh_stretch ** 2))
@@ -191,12 +193,15 @@ class FieldSolver:
             anchors = self._anchors(uv)
         return membrane_traction(solution, points, normals, anchors)
 
-    def solve(self, surface, load: float, step_start: bool = True) -> MembraneField:
+    def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False) -> MembraneField:
+        """The field on surface at load. step_start: the first surface of a voltage step, where the moving mesh may
+        be replaced; same_mesh: move the last mesh whatever field_mesh.motion says (a finite difference of the
+        field's response must not see a new mesh)."""
         e = self.scene["electric"]
         t0 = time.perf_counter()
         mesh_data, error, anchors = None, None, None
         if self.comm.rank == 0:
-            mesh_data, error = self._mesh(surface, step_start)
+            mesh_data, error = self._mesh(surface, step_start, same_mesh)
             if error is None:
                 anchors = self._anchors(self.quad.uv)
         error, self.generation = self.comm.bcast((error, self.generation))
@@ -313,8 +318,13 @@ class CoupledRun:
         self.tol, self.max_iterations = c["tolerance"], c["max_iterations"]
         self.acceleration = make_acceleration(c["acceleration"], c["reuse"])
         self.fallback, self.drag = scene["solver"]["fallback"], self.model.drag_matrix()
+        self.spring = SoftModeSpring() if c["stabilisation"] else NoSpring()
         self.timings = {"mesh_s": 0.0, "solve_s": 0.0, "traction_s": 0.0, "shell_s": 0.0}
+        self.probes = 0  # field solves that measured a spring's stiffness (beside the fixed-point iterations')
         self.log = None  # callable(str) on the root when verbose
+
+    def counts(self) -> dict:
+        return {**self.field.counts, "spring_probes": self.probes}
 
     def shell_loads(self, a, field: MembraneField) -> np.ndarray:
         """Consistent control-point loads of the traction sampled at the current quadrature points (eq. 34)."""
@@ -330,6 +340,8 @@ class CoupledRun:
         two shapes (pole at x = 0.93 and 1.18 um) and never converges.
         """
         self.acceleration.new_step()
+        if self.root:
+            self.spring.new_step(self.model, a)
         x, changes, newton, generation = a, [], 0, None
         for j in range(1, self.max_iterations + 1):
             field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
@@ -338,6 +350,8 @@ class CoupledRun:
             generation = self.field.generation
             for key in ("mesh_s", "solve_s", "traction_s"):
                 self.timings[key] += field.timings[key]
+            if j == 1:
+                self._stiffen(x, field, voltage)
             t0 = time.perf_counter()
             payload = None
             if self.root:  # the shell is small: one rank solves it, the others receive the result
@@ -360,17 +374,29 @@ class CoupledRun:
                           f"{changes[-1]:.2e} > {self.tol:g})")
 
     def shell_solve(self, x, field: MembraneField):
-        """The shell's equilibrium under the frozen loads of field, from x: Newton, and where it fails the scene's
-        fallback (solver.fallback)."""
-        problem = self.model.with_load_pattern(self.shell_loads(x, field))
+        """The shell's equilibrium under the frozen loads of field, from x, with the soft-mode spring anchored at x
+        (coupling.stabilisation): Newton, and where it fails the scene's fallback (solver.fallback)."""
+        problem = self.spring.problem(self.model.with_load_pattern(self.shell_loads(x, field)), x)
         g, info = solve_equilibrium(problem, x, 1.0, self.options)
-        if info.converged:
-            return g, info
-        if self.fallback == "homotopy":
-            return solve_with_homotopy(problem, x, 1.0, self.options, self.max_cuts)
-        g, pt = solve_pseudo_transient(problem, x, 1.0, self.drag, self.options)
-        return g, replace(pt, iterations=info.iterations + pt.iterations,
-                          reason=f"Newton: {info.reason}; {pt.reason}")
+        if not info.converged and self.fallback == "homotopy":
+            g, info = solve_with_homotopy(problem, x, 1.0, self.options, self.max_cuts)
+        elif not info.converged:
+            g, pt = solve_pseudo_transient(problem, x, 1.0, self.drag, self.options)
+            info = replace(pt, iterations=info.iterations + pt.iterations, reason=f"Newton: {info.reason}; {pt.reason}")
+        return g, info
+
+    def _stiffen(self, x, field: MembraneField, voltage: float):
+        """The step's spring stiffness from the loads at x and at x + eps phi (a collective call)."""
+        probe = self.comm.bcast(self.spring.probe(self.model) if self.root and self.spring.mode is not None else None)
+        if probe is None:
+            return
+        probed = self.field.solve(self.model.current_surface(x + probe), voltage, step_start=False, same_mesh=True)
+        self.probes += 1
+        for key in ("mesh_s", "solve_s", "traction_s"):
+            self.timings[key] += probed.timings[key]
+        if self.root:
+            q = self.model.T_t @ self.shell_loads(x, field)
+            self.spring.measure(probe, q, self.model.T_t @ self.shell_loads(x + probe, probed))
 
     def _feasible_toward(self, g, proposal):
         """proposal, or the point of the segment from G(x_j) (an equilibrium, so feasible) to it nearest to it
@@ -386,7 +412,8 @@ class CoupledRun:
     def _log(self, voltage, j, field, change, iterations):
         if self.log:
             self.log(f"    V = {voltage:.4f} V  iteration {j}: F_z(half) {field.force_z_half():8.3f} pN  "
-                     f"change {change:.2e}  newton {iterations}  mesh {self.field.generation}")
+                     f"change {change:.2e}  newton {iterations}  mesh {self.field.generation}"
+                     f"{self.spring.describe()}")
 
     def advance(self, v_from: float, target: float, a: np.ndarray):
         """From an equilibrium at v_from to one at target, halving the increment when a fixed point fails."""
@@ -438,6 +465,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
                   f"dofs={model.n_dof}; field {m['element']} membrane size {m['membrane_size_um']} um; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
+    if resume:  # the acceleration's secant history lives on every rank
+        run.acceleration.restore(comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE) if root else None))
     targets = _loads(scene)
     try:
         for step, target in enumerate(targets[first:], start=first + 1):
@@ -461,11 +490,12 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                       "wall_s": time.perf_counter() - t_step,
                       "surface_file": writer.write(step, v, model.current_control_points(a),
                                                    {"traction_Pa": samples}),
-                      **{k: round(t, 4) for k, t in run.timings.items()}, **run.field.counts}
+                      **{k: round(t, 4) for k, t in run.timings.items()}, **run.counts()}
             output.set("field", _field_info(scene, field))
             output.add_step(record)
             base = run.field.base
-            save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}))
+            save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
+                       **run.acceleration.saved())
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  fixed-point {record['fixed_point_iterations']}"
                       f"  axial {d.axial:6.3f}  transverse {d.transverse:5.3f}  polar {d.polar:5.3f} um  "
@@ -480,7 +510,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                            extra=("force_z_half_pN", "half-cell z-force [pN]"),
                            reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
                                                                  ("axial_um", "transverse_um", "polar_um")])})
-            output.set("timings", {**run.timings, **run.field.counts})
+            output.set("timings", {**run.timings, **run.counts()})
     if root and verbose:
         print(f"[coupled] done in {output.elapsed():.1f} s -> {output.folder}", flush=True)
     return output

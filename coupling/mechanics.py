@@ -93,11 +93,16 @@ def load_state(folder: Path, n_dof: int):
 
 def saved_array(folder: Path, name: str) -> np.ndarray | None:
     """An array that save_state stored beside the state, or None."""
+    return saved_arrays(folder, (name,)).get(name)
+
+
+def saved_arrays(folder: Path, names) -> dict:
+    """Those of the named arrays that save_state stored beside the state."""
     path = folder / "state.npz"
     if not path.exists():
-        return None
+        return {}
     with np.load(path) as data:
-        return data[name] if name in data.files else None
+        return {name: data[name] for name in names if name in data.files}
 
 
 def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,

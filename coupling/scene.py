@@ -124,6 +124,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # quasi-Newton secants IQN-ILS keeps
         "acceleration": Key(str, "iqn-ils", _ELECTRIC, _one_of("iqn-ils", "aitken", "none")),
         "reuse": Key(int, 2, _ELECTRIC, _non_negative),
+        # the shell solve carries the field's stiffness along the shell's softest mode (coupling.stabilisation)
+        "stabilisation": Key(bool, True, _ELECTRIC),
     },
     "solver": {
         "tolerance": Key(_NUM, 1e-8, _MECH, _positive),
@@ -189,7 +191,7 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
                 raise _complain(name, value, f"unknown key (known: {', '.join(SCHEMA[section])})")
             if not set(spec.effects) & set(effects):
                 raise _complain(name, value, f"read only by effects {list(spec.effects)}, none listed")
-            if isinstance(value, bool) or not isinstance(value, spec.kind):
+            if isinstance(value, bool) != (spec.kind is bool) or not isinstance(value, spec.kind):
                 raise _complain(name, value, f"must be of type {_type_name(spec.kind)}")
             if spec.check is not None and (why := spec.check(value)) is not None:
                 raise _complain(name, value, why)

@@ -87,3 +87,19 @@ def test_qr_filter_drops_dependent_columns_and_factorises_the_rest():
 def test_unknown_acceleration_is_named():
     with pytest.raises(ValueError, match="broyden"):
         make_acceleration("broyden")
+
+
+def test_iqn_ils_restored_from_its_saved_arrays_continues_as_the_original():
+    # a resumed run must take the uninterrupted run's path: the reused secants travel in state.npz
+    G, _ = linear_map([-4.0, -2.0, 0.5, 0.2, 0.0], seed=5)
+    original = IQNILS(reuse=2)
+    for shift in (0.0, 1.0):
+        iterate(original, lambda x, s=shift: G(x) + s, np.zeros(5), 4)
+    saved = {k: np.array(v) for k, v in original.saved().items()}
+    resumed = IQNILS(reuse=2)
+    resumed.restore(saved)
+    x = RNG.normal(size=5)
+    for acceleration in (original, resumed):
+        acceleration.new_step()
+    assert np.array_equal(original.next(x, G(x)), resumed.next(x, G(x)))
+    assert Aitken().saved() == {} and Plain().saved() == {}

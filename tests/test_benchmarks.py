@@ -67,10 +67,17 @@ def test_coupled_quick_report(reports):
     assert r["split_s"]["other_s"] > 0
     assert sum(r["split_share"].values()) == pytest.approx(1.0)
     assert r["paper_table4_cpu_s"] == {"iga_p3_quoted": 4959.0, "fem_ref13_quoted": 48075.0}
-    # both field mesh motions ran: remeshing calls gmsh at every fixed-point iteration, moving at least once less
-    remesh, move = r["motions"]["remesh"], r["motions"]["move"]
-    assert remesh["meshes"] == {"gmsh_meshes": remesh["fixed_point_iterations_total"], "moved_meshes": 0}
+    # the cases ran: remeshing calls gmsh at every fixed-point iteration, the scene's moving mesh at least once less
+    # (a spring probe is one more field solve a step, on the step's mesh moved)
+    remesh, move = r["cases"]["remesh"], r["cases"]["scene"]
+    probes = remesh["meshes"]["spring_probes"]
+    assert probes == 2 and move["meshes"]["spring_probes"] == 2
+    assert remesh["meshes"] == {"gmsh_meshes": remesh["fixed_point_iterations_total"], "moved_meshes": probes,
+                                "spring_probes": probes}
     assert move["meshes"]["moved_meshes"] >= 1
-    assert move["meshes"]["gmsh_meshes"] + move["meshes"]["moved_meshes"] == move["fixed_point_iterations_total"]
-    assert r["move_vs_remesh"]["mesh_move_over_remesh"] == pytest.approx(
-        move["split_s"]["mesh_s"] / remesh["split_s"]["mesh_s"])
+    assert (move["meshes"]["gmsh_meshes"] + move["meshes"]["moved_meshes"]
+            == move["fixed_point_iterations_total"] + probes)
+    assert r["versus_first"]["remesh"]["mesh_s_over_first"] == pytest.approx(
+        remesh["split_s"]["mesh_s"] / move["split_s"]["mesh_s"])
+    assert set(r["cases"]) == {"scene", "aitken", "remesh"}
+    assert all(len(c["newton_iterations_per_step"]) == 2 for c in r["cases"].values())

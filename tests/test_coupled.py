@@ -48,9 +48,7 @@ def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
     assert [x["load"] for x in s] == [0.6, 1.2]
     for x in s:  # a step is on disk only once its fixed point converged; substeps may add iterations
         assert x["fixed_point_iterations"] >= 1
-        assert x["fixed_point_criterion"] in ("control_net", "observables")
-        if x["fixed_point_criterion"] == "control_net":
-            assert x["fixed_point_changes"][-1] < 1e-3
+        assert x["fixed_point_criterion"] == "control_net" and x["fixed_point_changes"][-1] < 1e-3
         assert np.isfinite([x["axial_um"], x["transverse_um"], x["polar_um"], x["force_z_half_pN"]]).all()
     # positive DEP pulls the cell apart along z: axial grows, the cross-section shrinks, the pull grows with V^2
     assert 2 * 3.91 < s[0]["axial_um"] < s[1]["axial_um"]
@@ -98,7 +96,23 @@ def test_moving_the_field_mesh_replaces_gmsh_and_agrees_with_remeshing(serial_fu
     """The moved mesh gives the remeshed run's cell to discretisation error (where the field mesh's nodes sit):
     measured here 2.4e-4 in the axial diameter and 7.5e-4 in the force (P2, 0.8 um), 1e-4 over the default run."""
     remesh, move = (steps(serial_full_runs / m) for m in ("remesh", "move"))
-    assert remesh[-1]["moved_meshes"] == 0
+    assert remesh[-1]["moved_meshes"] == remesh[-1]["spring_probes"]  # a probe moves the step's mesh, never gmsh
     assert move[-1]["moved_meshes"] >= 2 and move[-1]["gmsh_meshes"] < remesh[-1]["gmsh_meshes"]
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
         assert move[-1][key] == pytest.approx(remesh[-1][key], rel=5e-3), key
+
+
+@pytest.mark.mpi
+def test_the_same_run_twice_is_the_same_run(full_run, tmp_path):
+    # One smooth map per voltage step (the mesh is replaced only at a step's start, from the converged state;
+    # tractions through fixed anchors, no search) and gmsh fed a net rounded to 1e-3 um: two 2-rank runs take the
+    # same path to the same state, and one rank agrees with two to the Krylov solver's tolerance.
+    again = tmp_path / "again"
+    coupled(str(SCENE), *COARSE, "--out", str(again))
+    serial = tmp_path / "serial"
+    coupled(str(SCENE), *COARSE, "--out", str(serial), ranks=1)
+    first, second, one = steps(full_run), steps(again), steps(serial)
+    assert [x["fixed_point_iterations"] for x in first] == [x["fixed_point_iterations"] for x in second]
+    for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
+        assert second[-1][key] == pytest.approx(first[-1][key], rel=1e-8, abs=0), key
+        assert one[-1][key] == pytest.approx(first[-1][key], rel=1e-6, abs=0), key

@@ -59,7 +59,7 @@ def test_pole_curvature_spread_shrinks_under_refinement(refinement):
 
 @pytest.mark.slow
 @pytest.mark.mpi
-def test_3_volts_coupled_reached_or_stopped_clearly(tmp_path):
+def test_3_volts_coupled_is_reached(tmp_path):
     coarse = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
               "--set", "electric.steps=6", "--set", "electric.voltage_V=3.0",
               "--set", "field_mesh.element='P1'", "--set", "field_mesh.geometry_order=1",
@@ -67,20 +67,11 @@ def test_3_volts_coupled_reached_or_stopped_clearly(tmp_path):
     out = subprocess.run([sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / "electrodeformation.toml"),
                           *coarse, "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, env=ENV,
                          timeout=3600)
-    assert out.returncode in (0, 1), out.stderr[-3000:]
-    results = json.loads((tmp_path / "results.json").read_text())
-    steps = results["steps"]
-    if out.returncode == 1:
-        lines = out.stderr.strip().splitlines()
-        assert len(lines) == 1 and "last converged voltage" in lines[0], out.stderr
-        assert results["stopped"] in lines[0]
-        reached = float(lines[0].split("last converged voltage ")[1].split()[0])
-        assert reached >= (steps[-1]["load"] if steps else 0.0)
-    else:
-        assert steps[-1]["load"] == 3.0
-    for s in steps:
-        # accepted on the control net's change, or once the observables have settled (coupling.electric)
-        assert s["fixed_point_changes"][-1] < 1e-3 or s["fixed_point_criterion"] == "observables"
+    assert out.returncode == 0, out.stderr[-3000:]
+    steps = json.loads((tmp_path / "results.json").read_text())["steps"]
+    assert steps[-1]["load"] == 3.0
+    for s in steps:  # every step on the paper's criterion: the control net's change below the tolerance
+        assert s["fixed_point_criterion"] == "control_net" and s["fixed_point_changes"][-1] < 1e-3
         assert np.isfinite([s["axial_um"], s["transverse_um"], s["polar_um"], s["force_z_half_pN"]]).all()
     # positive DEP: the cell lengthens along the field and the pull grows with the voltage
     axial = [s["axial_um"] for s in steps]

@@ -230,7 +230,7 @@ def test_pseudo_transient_crosses_a_fold_to_the_far_equilibrium():
     load = 0.5
     a, info = solve_pseudo_transient(Fold(), np.array([-1.0]), load, sp.identity(1, format="csr"))
     assert info.converged
-    assert a[0] == pytest.approx(brentq(lambda t: t ** 3 - t - load, 1.0, 2.0), rel=1e-10)
+    assert a[0] == pytest.approx(brentq(lambda t: t ** 3 - t - load, 1.0, 2.0), rel=1e-7)
     assert info.iterations < 60
 
 
@@ -238,7 +238,8 @@ def test_pseudo_transient_matches_newton_where_both_converge():
     problem = Quadratic()
     a_newton, _ = solve_equilibrium(problem, np.zeros(30), 1.0)
     a, info = solve_pseudo_transient(problem, np.zeros(30), 1.0, sp.identity(30, format="csr"))
-    assert info.converged and np.allclose(a, a_newton, rtol=1e-8, atol=1e-12)
+    # both stop at |r| <= 1e-6 |r_0|: they differ by K^-1 times that
+    assert info.converged and np.allclose(a, a_newton, rtol=1e-5, atol=1e-8)
 
 
 def test_pseudo_transient_gives_up_with_the_start_and_a_reason():
