@@ -107,14 +107,17 @@ class ShellModel:
         data = np.bincount(scatter, weights=weight * K.data[keep], minlength=len(indices))
         return sp.csr_matrix((data, indices, indptr), shape=(self.n_dof, self.n_dof))
 
-    def drag_matrix(self):
-        """Reduced diagonal D = T^T diag(m_I, m_I, m_I) T with m_I = int R_I dA over the reference surface: the
-        drag of a fluid on the membrane, per unit velocity and viscous coefficient, lumped to the control points
-        (for pseudo-transient continuation; partition of unity makes sum m_I the octant's area)."""
+    def lumped_area(self):
+        """m_I = int R_I dA over the reference surface, per control point (n_ctrl,); partition of unity makes
+        sum m_I the octant's area."""
         _, area = normal_and_area(current_state(self.quad, self.X.reshape(-1, 3)))
-        m = np.bincount(self.quad.ctrl.ravel(), weights=(self.quad.R * (area * self.quad.weight)[:, None]).ravel(),
-                        minlength=self.surface.n_ctrl)
-        return sp.diags(self.T_t.multiply(self.T_t) @ np.repeat(m, 3)).tocsr()
+        return np.bincount(self.quad.ctrl.ravel(), weights=(self.quad.R * (area * self.quad.weight)[:, None]).ravel(),
+                           minlength=self.surface.n_ctrl)
+
+    def drag_matrix(self):
+        """Reduced diagonal D = T^T diag(m_I, m_I, m_I) T: the drag of a fluid on the membrane per unit velocity and
+        viscous coefficient, lumped to the control points (for pseudo-transient continuation)."""
+        return sp.diags(self.T_t.multiply(self.T_t) @ np.repeat(self.lumped_area(), 3)).tocsr()
 
     def feasible(self, a):
         """Every spectrin link below L_max (eq. 16_2) at every quadrature point."""

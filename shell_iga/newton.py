@@ -302,7 +302,11 @@ class PseudoTransientOptions:
 
     max_iterations: int = 120
     growth: float = 10.0
-    """The time step grows by ||r_old|| / ||r_new|| (switched evolution relaxation), by at most this factor."""
+    """After a step that lowers the residual, dt grows by ||r_old|| / ||r_new|| (switched evolution relaxation),
+    by at least `min_growth` and at most this factor; after one that raises it, dt shrinks by that ratio."""
+    min_growth: float = 2.0
+    """Measured on the tweezers' 200 pN from the disc (p = 3, 16 x 16): plain SER grows dt by the residual's 3 %
+    per step there and needs 165 steps; doubling dt at least takes 47."""
     shrink: float = 0.25
     """A rejected step (infeasible, or the residual growing by more than `accept_growth`) shortens dt by this."""
     accept_growth: float = 4.0
@@ -351,7 +355,8 @@ def solve_pseudo_transient(problem, a0, load, drag, options=NewtonOptions(), pt=
             continue
         a, (energy, residual) = a + da, trial
         norm = np.linalg.norm(residual)
-        dt *= float(np.clip(residuals[-1] / max(norm, 1e-300), pt.shrink, pt.growth))
+        ratio = residuals[-1] / max(norm, 1e-300)
+        dt *= float(np.clip(ratio, pt.min_growth, pt.growth) if ratio > 1 else max(ratio, pt.shrink))
         energies.append(energy)
         residuals.append(norm)
         if norm <= residual_tol and dt >= NEWTON_REGIME * dt0:  # D / dt negligible: the increment test is Newton's

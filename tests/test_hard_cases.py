@@ -16,8 +16,9 @@ from coupling.scene import load_scene
 from shell_iga.constitutive import small_strain_moduli
 from shell_iga.geometry import rbc_octant
 from shell_iga.kinematics import areal_stretch, current_state, reference_geometry
-from shell_iga.model import tweezers_model
-from shell_iga.newton import (LoadStepError, NewtonOptions, follow_load_path, solve_equilibrium,
+from shell_iga.geometry import sphere_octant
+from shell_iga.model import ShellModel, tweezers_model
+from shell_iga.newton import (LoadStepError, NewtonOptions, follow_load_path, solve_equilibrium, solve_pseudo_transient,
                               solve_with_homotopy)
 from conftest import child_env
 
@@ -207,6 +208,25 @@ def test_homotopy_reaches_the_16_step_state_where_newton_alone_fails(paper_state
                                                                                           200.0))
     assert_sane_state(model, a)
     assert np.linalg.norm(a - a16) <= 1e-5 * np.linalg.norm(a16)
+
+
+def test_pseudo_transient_reaches_the_16_step_state_in_fewer_iterations_than_the_homotopy(paper_states):
+    # the same hard solve as above: the membrane relaxing against the drag lands on the same equilibrium, in under
+    # half the homotopy's Newton iterations (measured 38 against 124 on 10 x 10, 47 against 159 on 16 x 16)
+    model, a16 = paper_states[10]
+    a, info = solve_pseudo_transient(model, np.zeros(model.n_dof), 200.0, model.drag_matrix(), FEW_ITERATIONS)
+    homotopy = solve_with_homotopy(model, np.zeros(model.n_dof), 200.0, FEW_ITERATIONS)[1]
+    assert info.converged and info.iterations < homotopy.iterations / 2
+    assert_sane_state(model, a)
+    assert np.linalg.norm(a - a16) <= 1e-5 * np.linalg.norm(a16)
+
+
+def test_drag_lumps_the_reference_area_and_is_positive():
+    # partition of unity: the lumped areas of the exact sphere octant add up to pi R^2 / 2
+    model = ShellModel(sphere_octant(3.91, 3, 8), material())
+    assert model.lumped_area().sum() == pytest.approx(np.pi * 3.91 ** 2 / 2, rel=1e-7)
+    D = model.drag_matrix()
+    assert np.all(D.diagonal() > 0) and D.nnz == D.shape[0]
 
 
 # ---- 3. p = 5 on a coarse net -----------------------------------------------------------------------------------
