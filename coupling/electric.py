@@ -390,11 +390,12 @@ class CoupledRun:
         probe = self.comm.bcast(self.spring.probe(self.model) if self.root and self.spring.mode is not None else None)
         if probe is None:
             return
+        generation = self.field.generation
         probed = self.field.solve(self.model.current_surface(x + probe), voltage, step_start=False, same_mesh=True)
         self.probes += 1
         for key in ("mesh_s", "solve_s", "traction_s"):
             self.timings[key] += probed.timings[key]
-        if self.root:
+        if self.root and self.field.generation == generation:  # a broken mesh replaced: no difference to take
             q = self.model.T_t @ self.shell_loads(x, field)
             self.spring.measure(probe, q, self.model.T_t @ self.shell_loads(x + probe, probed))
 
