@@ -153,17 +153,36 @@ def solve_equilibrium(problem, a0, load, options=NewtonOptions()):
     return _newton(problem, a0, start, load, options)
 
 
+class _History:
+    """Energies, residual norms and steps of one solve, its residual tolerance, and the NewtonInfo it reports."""
+
+    def __init__(self, energy, residual, options):
+        self.energies, self.residuals, self.steps = [energy], [np.linalg.norm(residual)], []
+        self.tolerance = max(options.residual_rtol * self.residuals[0], options.residual_atol)
+        self.at_rest = self.residuals[0] <= options.residual_atol
+
+    def add(self, energy, residual):
+        self.energies.append(energy)
+        self.residuals.append(np.linalg.norm(residual))
+
+    def info(self, converged, reason=""):
+        return NewtonInfo(converged, len(self.steps), tuple(self.residuals), tuple(self.energies), tuple(self.steps),
+                          reason)
+
+
+def _increment_small(solver, residual, a, da, options):
+    """The next increment predicted with the current factorisation is below increment_rtol (exact for a quadratic
+    energy): with a small residual, the test of convergence."""
+    return np.linalg.norm(solver.solve(residual)) <= options.increment_rtol * max(np.linalg.norm(a), np.linalg.norm(da))
+
+
 def _newton(problem, a0, start, load, options):
     a = a0
     energy, residual = start
-    energies, residuals, steps = [energy], [np.linalg.norm(residual)], []
-
-    def info(converged, reason=""):
-        return NewtonInfo(converged, len(steps), tuple(residuals), tuple(energies), tuple(steps), reason)
-
-    if residuals[0] <= options.residual_atol:
+    history = _History(energy, residual, options)
+    info = history.info
+    if history.at_rest:
         return a, info(True)
-    residual_tol = max(options.residual_rtol * residuals[0], options.residual_atol)
     for _ in range(options.max_iterations):
         try:
             solver = TangentSolver(problem.tangent(a, load))
@@ -177,14 +196,10 @@ def _newton(problem, a0, start, load, options):
             return a0, info(False, "line search found no feasible decreasing step")
         a = a + s * da
         energy, residual = trial
-        energies.append(energy)
-        residuals.append(np.linalg.norm(residual))
-        steps.append(s)
-        if residuals[-1] <= residual_tol:
-            # The next increment predicted with the current factorisation; exact for a quadratic energy.
-            da_next = solver.solve(residual)
-            if np.linalg.norm(da_next) <= options.increment_rtol * max(np.linalg.norm(a), np.linalg.norm(da)):
-                return a, info(True)
+        history.add(energy, residual)
+        history.steps.append(s)
+        if history.residuals[-1] <= history.tolerance and _increment_small(solver, residual, a, da, options):
+            return a, info(True)
     return a0, info(False, f"no convergence in {options.max_iterations} iterations")
 
 
@@ -329,14 +344,10 @@ def solve_pseudo_transient(problem, a0, load, drag, options=NewtonOptions(), pt=
     if start is None:
         raise ValueError("a0 is infeasible or gives a non-finite energy/residual")
     a, (energy, residual) = a0, start
-    energies, residuals, steps = [energy], [np.linalg.norm(residual)], []
-
-    def info(converged, reason=""):
-        return NewtonInfo(converged, len(steps), tuple(residuals), tuple(energies), tuple(steps), reason)
-
-    if residuals[0] <= options.residual_atol:
+    history = _History(energy, residual, options)
+    info, residuals = history.info, history.residuals
+    if history.at_rest:
         return a, info(True)
-    residual_tol = max(options.residual_rtol * residuals[0], options.residual_atol)
     d = drag.diagonal()
     dt = dt0 = None
     for _ in range(pt.max_iterations):
@@ -349,7 +360,7 @@ def solve_pseudo_transient(problem, a0, load, drag, options=NewtonOptions(), pt=
         except RuntimeError as error:
             return a0, info(False, f"pseudo-transient: factorisation failed: {error}")
         trial = _evaluate(problem, a + da, load) if np.all(np.isfinite(da)) else None
-        steps.append(dt)
+        history.steps.append(dt)
         if trial is None or np.linalg.norm(trial[1]) > pt.accept_growth * residuals[-1]:
             dt *= pt.shrink
             continue
@@ -357,11 +368,10 @@ def solve_pseudo_transient(problem, a0, load, drag, options=NewtonOptions(), pt=
         norm = np.linalg.norm(residual)
         ratio = residuals[-1] / max(norm, 1e-300)
         dt *= float(np.clip(ratio, pt.min_growth, pt.growth) if ratio > 1 else max(ratio, pt.shrink))
-        energies.append(energy)
-        residuals.append(norm)
-        if norm <= residual_tol and dt >= NEWTON_REGIME * dt0:  # D / dt negligible: the increment test is Newton's
-            da_next = solver.solve(residual)
-            if np.linalg.norm(da_next) <= options.increment_rtol * max(np.linalg.norm(a), np.linalg.norm(da)):
-                return a, info(True)
+        history.add(energy, residual)
+        # with D / dt negligible beside K the step is Newton's, and so is the test of convergence
+        if norm <= history.tolerance and dt >= NEWTON_REGIME * dt0 and _increment_small(solver, residual, a, da,
+                                                                                          options):
+            return a, info(True)
     return a0, info(False, f"pseudo-transient: no convergence in {pt.max_iterations} steps "
-                           f"(|r| {residuals[-1]:.3g}, needed {residual_tol:.3g})")
+                           f"(|r| {residuals[-1]:.3g}, needed {history.tolerance:.3g})")
