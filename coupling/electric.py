@@ -45,6 +45,7 @@ MESH_INPUT_DECIMALS = 3
 MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
 FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
 ACCELERATION_STATE = ("iqn_counts", "iqn_V", "iqn_W")  # state.npz entries: the secants IQN-ILS reuses
+PREVIOUS_STATE = ("previous_load", "previous_a")  # and the converged state before the last (the predictor's)
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
@@ -139,7 +140,12 @@ class FieldSolver:
         error = self._set_base(surface)
         if error is not None:
             return None, error
-        return self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1])), None
+        try:  # onto the exact surface, from the rounded one gmsh meshed
+            return self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1])), None
+        except MeshQualityError:
+            # a curved cell that gmsh left nearly flat can invert under even that move (seen once at 2.9 V): the
+            # mesh of the rounded net is then the one, 1e-3 um off the membrane at most
+            return self.mover.mesh, None
 
     def _set_base(self, surface, count=True):
         """gmsh on surface rounded to MESH_INPUT_DECIMALS, kept as the mesh to move; the error message if meshing
@@ -321,7 +327,15 @@ class CoupledRun:
         self.spring = SoftModeSpring() if c["stabilisation"] else NoSpring()
         self.timings = {"mesh_s": 0.0, "solve_s": 0.0, "traction_s": 0.0, "shell_s": 0.0}
         self.probes = 0  # field solves that measured a spring's stiffness (beside the fixed-point iterations')
+        self.previous = None  # (voltage, state) converged before the last one: the predictor's second point
         self.log = None  # callable(str) on the root when verbose
+
+    def saved_previous(self) -> dict:
+        return {} if self.previous is None else {"previous_load": self.previous[0], "previous_a": self.previous[1]}
+
+    def restore_previous(self, saved: dict):
+        if "previous_a" in saved:
+            self.previous = (float(saved["previous_load"]), np.array(saved["previous_a"]))
 
     def counts(self) -> dict:
         return {**self.field.counts, "spring_probes": self.probes}
@@ -330,7 +344,7 @@ class CoupledRun:
         """Consistent control-point loads of the traction sampled at the current quadrature points (eq. 34)."""
         return traction_loads(self.model.quad, self.model.current_control_points(a), field.traction)
 
-    def fixed_point(self, voltage: float, a: np.ndarray) -> FixedPoint:
+    def fixed_point(self, voltage: float, a: np.ndarray, start: np.ndarray | None = None) -> FixedPoint:
         """Algorithm 1 at one voltage from the equilibrium a of the previous one.
 
         x_{j+1} from x_j and G(x_j) (field on x_j, then the shell equilibrium under its loads from x_j) by the scene's
@@ -339,10 +353,11 @@ class CoupledRun:
         computed loads. Measured on the default scene at 1.75 V: the plain iteration flips the central dimple between
         two shapes (pole at x = 0.93 and 1.18 um) and never converges.
         """
+        x = a if start is None else start
         self.acceleration.new_step()
         if self.root:
-            self.spring.new_step(self.model, a)
-        x, changes, newton, generation = a, [], 0, None
+            self.spring.new_step(self.model, x)
+        changes, newton, generation = [], 0, None
         for j in range(1, self.max_iterations + 1):
             field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
             if generation is not None and self.field.generation != generation:
@@ -416,13 +431,23 @@ class CoupledRun:
                      f"change {change:.2e}  newton {iterations}  mesh {self.field.generation}"
                      f"{self.spring.describe()}")
 
+    def predict(self, v, a, target):
+        """The first iterate at target: the secant through the last two converged states in V^2 (the loads scale
+        with V^2), where it keeps every link inside the WLC domain, else a itself. Measured on the default scene:
+        36 fixed-point iterations in 16 steps instead of 42, 175 Newton iterations instead of 205."""
+        if self.previous is None or self.previous[0] == v:
+            return a
+        v_prev, a_prev = self.previous
+        trial = a + (target ** 2 - v ** 2) / (v ** 2 - v_prev ** 2) * (a - a_prev)
+        return trial if self.model.feasible(trial) else a
+
     def advance(self, v_from: float, target: float, a: np.ndarray):
         """From an equilibrium at v_from to one at target, halving the increment when a fixed point fails."""
         increment, cuts, v = target - v_from, 0, v_from
         iterations, newton, substeps, last = 0, 0, 0, None
         while v < target:
             trial = min(v + increment, target)
-            fp = self.fixed_point(trial, a)
+            fp = self.fixed_point(trial, a, self.predict(v, a, trial))
             iterations += fp.iterations
             newton += fp.newton_iterations
             if not fp.converged:
@@ -434,6 +459,7 @@ class CoupledRun:
                 if self.log:
                     self.log(f"    cut: {fp.reason}; retrying with increment {increment:.4g} V")
                 continue
+            self.previous = (v, a)
             a, v, last, substeps, cuts = fp.a, trial, fp, substeps + 1, 0
         return a, last.field, {"fixed_point_iterations": iterations, "newton_iterations": newton,
                                "substeps": substeps, "changes": last.changes,
@@ -466,8 +492,10 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
                   f"dofs={model.n_dof}; field {m['element']} membrane size {m['membrane_size_um']} um; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
-    if resume:  # the acceleration's secant history lives on every rank
-        run.acceleration.restore(comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE) if root else None))
+    if resume:  # the acceleration's secant history and the predictor's second point live on every rank
+        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE) if root else None)
+        run.acceleration.restore({k: saved[k] for k in ACCELERATION_STATE if k in saved})
+        run.restore_previous(saved)
     targets = _loads(scene)
     try:
         for step, target in enumerate(targets[first:], start=first + 1):
@@ -496,7 +524,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             output.add_step(record)
             base = run.field.base
             save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
-                       **run.acceleration.saved())
+                       **run.acceleration.saved(), **run.saved_previous())
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  fixed-point {record['fixed_point_iterations']}"
                       f"  axial {d.axial:6.3f}  transverse {d.transverse:5.3f}  polar {d.polar:5.3f} um  "
