@@ -10,14 +10,16 @@ from pathlib import Path
 import numpy as np
 
 from coupling.errors import RunFailed
-from coupling.materials import parameter_set
+from coupling.materials import parameter_set, resolved_material
 from coupling.outputs import RunOutput, mirrored_cell_surface, plot_diameters, write_pvd, write_surface_vtu
 from coupling.scene import MECHANICS, effects
 from shell_iga.geometry import rbc_octant, sphere_octant
+from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path
 from shell_iga.model import ShellModel, tweezers_model
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
+OCTANTS = 8  # the modelled octant is one eighth of the cell
 
 
 def membrane_patch(scene: dict):
@@ -40,37 +42,82 @@ def newton_options(scene: dict) -> tuple[NewtonOptions, int]:
 
 def mechanics_info(scene: dict, model: ShellModel, fit_error: float) -> dict:
     d = scene["discretization"]
+    params = model.shell.params
     return {"degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"], "n_ctrl": int(model.surface.n_ctrl),
             "n_dof": int(model.n_dof), "n_dof_unreduced": 3 * int(model.surface.n_ctrl),
-            "terms": list(energy_terms(scene)), "fit_error_um": float(fit_error)}
+            "terms": list(energy_terms(scene)), "fit_error_um": float(fit_error),
+            "material": resolved_material(params, OCTANTS * model.shell.reference_volume)}
+
+
+def cell_measures(model: ShellModel, a: np.ndarray) -> dict:
+    """Whole-cell area and enclosed volume (eq. 8) and their changes relative to the reference cell: what the local
+    area and volume penalties hold (the README's polar-gap argument rests on them)."""
+    def area(x):
+        return OCTANTS * float(model.quad.weight @ normal_and_area(current_state(model.quad, x))[1])
+
+    x = model.current_control_points(a)
+    area, area0 = area(x), area(model.X)
+    volume, volume0 = OCTANTS * model.shell.volume(x.ravel()), OCTANTS * model.shell.reference_volume
+    return {"area_um2": area, "area_change": area / area0 - 1.0, "volume_um3": volume,
+            "volume_change": volume / volume0 - 1.0}
+
+
+def state_record(model: ShellModel, step: int, load: float, a: np.ndarray) -> dict:
+    """The per-step values every mechanics-bearing run reports: load, diameters, area and volume."""
+    d = model.diameters(a)
+    return {"step": step, "load": float(load), "axial_um": d.axial, "transverse_um": d.transverse,
+            "polar_um": d.polar, **cell_measures(model, a)}
 
 
 class SurfaceWriter:
-    """Whole-cell ParaView surfaces per step (mirrored octant on a fine parameter grid) and their .pvd series."""
+    """Whole-cell ParaView surfaces per step (the mirrored octant on a parameter grid) and their .pvd series.
 
-    def __init__(self, output: RunOutput, reference, n_grid: int | None = None):
-        n = n_grid or max(41, 3 * reference.shape[0])
-        t = np.linspace(0.0, 1.0, n)
-        self.u, self.v = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
-        self.shape = (n, n, 3)
-        self.ctrl, self.R = reference.basis(self.u, self.v, nders=0)[:2]
-        self.X = self._points(reference.control_points)
-        self.folder = output.folder / "surfaces"
-        self.folder.mkdir(exist_ok=True)
-        self.entries = [(s["load"], s["surface_file"]) for s in output.steps if "surface_file" in s]
+    The grid has output.surface_samples_per_element points per knot span and direction plus one (43 x 43 per
+    octant for p = 3 on 24 x 24), so the files grow with the shell's resolution; 0 writes no surfaces. Each point
+    carries the displacement, the principal stretches lambda_1 >= lambda_2 of the membrane (eigenvalues of
+    C = A^-1 a, A and a the reference and current metrics) and the relative area change lambda_1 lambda_2 - 1.
+    """
 
-    def _points(self, control_points):
-        return np.einsum("na,nak->nk", self.R, control_points.reshape(-1, 3)[self.ctrl])
+    def __init__(self, output: RunOutput, reference, samples_per_element: int):
+        self.enabled = samples_per_element > 0
+        self.root = output.folder
+        self.entries = [(r["load"], r["surface_file"]) for r in output.rows() if r.get("surface_file")]
+        if not self.enabled:
+            return
+        t_u, t_v = (np.linspace(0.0, 1.0, samples_per_element * (len(np.unique(k)) - 1) + 1) for k in reference.knots)
+        self.u, self.v = (g.ravel() for g in np.meshgrid(t_u, t_v, indexing="ij"))
+        self.shape = (t_u.size, t_v.size, 3)
+        # the metric is singular on the collapsed pole row u = 0: take its limit there from u = 1e-6
+        self.ctrl, _, self.dR = reference.basis(np.maximum(self.u, 1e-6), self.v, nders=1)[:3]
+        self.A = self._metric(reference.control_points)
+        self.X = reference.evaluate(self.u, self.v)
+        (self.root / "surfaces").mkdir(exist_ok=True)
 
-    def write(self, step: int, load: float, control_points, point_data: dict | None = None) -> str:
-        x = self._points(control_points)
-        data = {"displacement_um": (x - self.X).reshape(self.shape)}
+    def _metric(self, control_points):
+        g = np.einsum("nac,nak->nck", self.dR, control_points.reshape(-1, 3)[self.ctrl])
+        return np.einsum("nck,ndk->ncd", g, g)
+
+    def _stretches(self, control_points) -> np.ndarray:
+        a = self._metric(control_points)
+        lam2 = np.linalg.eigvals(np.linalg.solve(self.A, a)).real  # C is self-adjoint in A: real eigenvalues
+        return np.sqrt(np.sort(lam2, axis=1)[:, ::-1])
+
+    def write(self, step: int, load: float, surface, point_data: dict | None = None,
+              odd_in_z: tuple[str, ...] = ()) -> str | None:
+        """Write the cell at this step; returns the file name (relative to the run folder) or None when off."""
+        if not self.enabled:
+            return None
+        x = surface.evaluate(self.u, self.v)
+        lam = self._stretches(surface.control_points)
+        data = {"displacement_um": (x - self.X).reshape(self.shape),
+                "stretch_1": lam[:, 0].reshape(self.shape[:2]), "stretch_2": lam[:, 1].reshape(self.shape[:2]),
+                "area_change": (lam[:, 0] * lam[:, 1] - 1.0).reshape(self.shape[:2])}
         data.update({k: v.reshape(self.shape[:2] + (-1,)) for k, v in (point_data or {}).items()})
-        pts, tri, pdata = mirrored_cell_surface(x.reshape(self.shape), data)
+        pts, tri, pdata = mirrored_cell_surface(x.reshape(self.shape), data, odd_in_z)
         name = f"surfaces/cell_{step:03d}.vtu"
-        write_surface_vtu(self.folder.parent / name, pts, tri, pdata)
+        write_surface_vtu(self.root / name, pts, tri, pdata)
         self.entries.append((load, name))
-        write_pvd(self.folder.parent / "cell.pvd", self.entries)
+        write_pvd(self.root / "cell.pvd", self.entries)
         return name
 
 
@@ -100,23 +147,27 @@ def saved_array(folder: Path, name: str) -> np.ndarray | None:
         return data[name] if name in data.files else None
 
 
+def write_rest(output: RunOutput, surfaces: SurfaceWriter, model: ShellModel, **zeros) -> None:
+    """The unloaded cell as step 0 (load 0), once per run: history.csv, the plots and cell.pvd start there."""
+    if "rest" not in output.results:
+        output.results["rest"] = {**state_record(model, 0, 0.0, np.zeros(model.n_dof)), **zeros,
+                                  "surface_file": surfaces.write(0, 0.0, model.surface)}
+
+
 def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
-                 stop_after: int | None = None) -> RunOutput:
+                 stop_after: int | None = None, resumed_with: dict | None = None) -> RunOutput:
     """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes."""
     t_start = time.perf_counter()
     surface, fit_error = membrane_patch(scene)
     tw = scene["tweezers"]
     model = tweezers_model(surface, parameter_set(scene["material"]), energy_terms(scene),
                            contact_diameter_um=tw["contact_diameter_um"])
-    output = RunOutput(out, scene, resume=resume)
-    output.set("mechanics", mechanics_info(scene, model, fit_error))
-    surfaces = SurfaceWriter(output, surface)
+    output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
+    output.results["mechanics"] = mechanics_info(scene, model, fit_error)
+    surfaces = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"])
+    write_rest(output, surfaces, model, newton_iterations=0)
+    output.flush()
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
-    del output.steps[first:]
-    output.results.pop("stopped", None)
-    if first == 0:
-        surfaces.entries = []
-        surfaces.write(0, 0.0, surface.control_points)
     loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:(stop_after or tw["steps"]) + 1]
     options, max_cuts = newton_options(scene)
     clock = {"t": time.perf_counter(), "step": first}
@@ -128,18 +179,17 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     def on_step(load, a, info):
         clock["step"] += 1
         step = clock["step"]
-        d = model.diameters(a)
+        record = {**state_record(model, step, load, a), "newton_iterations": info.iterations,
+                  "surface_file": surfaces.write(step, load, model.current_surface(a))}
         now = time.perf_counter()
-        record = {"step": step, "load": float(load), "axial_um": d.axial, "transverse_um": d.transverse,
-                  "polar_um": d.polar, "newton_iterations": info.iterations, "wall_s": now - clock["t"],
-                  "surface_file": surfaces.write(step, load, model.current_control_points(a))}
+        record["wall_s"] = now - clock["t"]
         clock["t"] = now
         output.add_step(record)
         save_state(output.folder, step, load, a)
         if verbose:
-            print(f"[tweezers] step {step:2d}/{tw['steps']}  F = {load:7.2f} pN  axial {d.axial:7.3f}  "
-                  f"transverse {d.transverse:6.3f}  polar {d.polar:6.3f} um  newton {info.iterations:2d}  "
-                  f"{output.elapsed():6.2f} s", flush=True)
+            print(f"[tweezers] step {step:2d}/{tw['steps']}  F = {load:7.2f} pN  axial {record['axial_um']:7.3f}  "
+                  f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "
+                  f"newton {info.iterations:2d}  {output.elapsed():6.2f} s", flush=True)
 
     try:
         follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
@@ -148,11 +198,9 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
         raise RunFailed(f"tweezers stopped: {err}; {len(output.steps)} converged steps kept in {output.folder}") \
             from None
     finally:
-        if output.steps:
-            plot_diameters(output.folder / "diameters.png", output.steps, "bead force F [pN]",
-                           reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
-                           if scene["geometry"]["shape"] == "rbc" else None)
+        plot_diameters(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
+                       reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
+                       if scene["geometry"]["shape"] == "rbc" else None)
         output.flush()
-    if verbose:
-        print(f"[tweezers] done in {output.elapsed():.2f} s -> {output.folder}", flush=True)
+    output.finish(tw["steps"], "tweezers", verbose)
     return output

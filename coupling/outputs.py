@@ -24,9 +24,15 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 class RunOutput:
-    """The output folder of one run: results.json, history.csv, surfaces/, PNG plots."""
+    """The output folder of one run: results.json, history.csv, surfaces/, PNG plots.
 
-    def __init__(self, folder: str | Path, scene: dict, resume: bool = False):
+    `results["rest"]` is the unloaded state (step 0), `results["steps"]` the converged load steps; history.csv has
+    one row for each, every column a per-step value (run totals are in results.json). A resumed run keeps the
+    stored scene and records any setting it was allowed to change (coupling.run_folder.SAFE_ON_RESUME) under
+    `resumed_with`.
+    """
+
+    def __init__(self, folder: str | Path, scene: dict, resume: bool = False, resumed_with: dict | None = None):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.t0 = time.perf_counter()
@@ -34,13 +40,19 @@ class RunOutput:
         if resume and path.exists():
             self.results = json.loads(path.read_text())
             self.t0 -= self.results.get("wall_s", 0.0)
+            self.results.pop("stopped", None)
+            if resumed_with:
+                self.results["resumed_with"] = {**self.results.get("resumed_with", {}), **resumed_with}
         else:
             self.results = {"scene": scene, "steps": [], "wall_s": 0.0}
-        self.results["scene"] = scene
 
     @property
     def steps(self) -> list[dict]:
         return self.results["steps"]
+
+    def rows(self) -> list[dict]:
+        """The rest state (when the run has one) and every converged step: what history.csv and the plots show."""
+        return ([self.results["rest"]] if "rest" in self.results else []) + self.steps
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -56,15 +68,25 @@ class RunOutput:
     def flush(self) -> None:
         self.results["wall_s"] = self.elapsed()
         _write_atomic(self.folder / "results.json", json.dumps(_plain(self.results), indent=1))
-        if self.steps:
-            keys = [k for k in self.steps[0] if not isinstance(self.steps[0][k], (dict, list))]
-            rows = [[s.get(k, "") for k in keys] for s in self.steps]
+        rows = self.rows()
+        if rows:
+            keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], (dict, list))))
             tmp = self.folder / "history.csv.tmp"
             with tmp.open("w", newline="") as fh:
                 w = csv.writer(fh)
                 w.writerow(keys)
-                w.writerows(rows)
+                w.writerows([[r.get(k, "") for k in keys] for r in rows])
             os.replace(tmp, self.folder / "history.csv")
+
+    def finish(self, total_steps: int, tag: str, verbose: bool) -> None:
+        """Record how many load steps remain (0 for a finished run) and say so: stopping early is not finishing."""
+        remaining = total_steps - len(self.steps)
+        self.set("remaining_steps", remaining)
+        if remaining:
+            print(f"[{tag}] stopped after step {len(self.steps)} of {total_steps} as asked: {remaining} steps remain "
+                  f"(continue with --resume {self.folder}); {self.elapsed():.1f} s", flush=True)
+        elif verbose:
+            print(f"[{tag}] done in {self.elapsed():.2f} s -> {self.folder}", flush=True)
 
 
 def _plain(obj):
@@ -80,10 +102,12 @@ def _plain(obj):
     return obj
 
 
-def mirrored_cell_surface(points: np.ndarray, point_data: dict[str, np.ndarray] | None = None):
+def mirrored_cell_surface(points: np.ndarray, point_data: dict[str, np.ndarray] | None = None,
+                          odd_in_z: tuple[str, ...] = ()):
     """The whole cell from an octant sampled on a (m, n) parameter grid: 8 mirrored copies as triangles.
 
-    `points` is (m, n, 3); vector point data (m, n, 3) is mirrored with the points, scalar data copied.
+    `points` is (m, n, 3); vector point data (m, n, 3) is mirrored with the points, scalar data copied, except the
+    scalars named in `odd_in_z`, which change sign with z (the membrane jump: the potential about V/2 is odd in z).
     Triangles of an odd number of reflections are flipped so that all normals point outward.
     """
     m, n, _ = points.shape
@@ -98,7 +122,7 @@ def mirrored_cell_surface(points: np.ndarray, point_data: dict[str, np.ndarray] 
         all_tri.append(t + k * flat.shape[0])
         for name, values in (point_data or {}).items():
             v = values.reshape(flat.shape[0], -1)
-            data[name].append(v * s if v.shape[1] == 3 else v)
+            data[name].append(v * s if v.shape[1] == 3 else v * s[2] if name in odd_in_z else v)
     pts = np.concatenate(all_points)
     cells = np.concatenate(all_tri)
     return pts, cells, {k: np.concatenate(v) for k, v in data.items()}

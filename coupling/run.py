@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 # The shell's sparse LU and small dense blocks gain nothing from BLAS threads, and two MPI ranks on two cores would
@@ -17,7 +18,8 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from coupling.errors import RunFailed
-from coupling.scene import SceneError, effects, load_scene, resolve
+from coupling.run_folder import check_state, prepare_new, resume_scene
+from coupling.scene import SceneError, effects, load_scene
 
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "electrodeformation.toml"
 INPUT_ERROR, RUN_FAILED = 2, 1
@@ -32,29 +34,36 @@ def parse_args(argv=None):
     p = _Parser(prog="python -m coupling.run", description=__doc__.splitlines()[0])
     p.add_argument("scene", nargs="?", default=None, help=f"scene TOML (default {DEFAULT_SCENE.name})")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    p.add_argument("--out", default=None, help="output folder (default results/<scene name>)")
-    p.add_argument("--resume", default=None, metavar="DIR", help="continue a stopped run from its folder")
+    p.add_argument("--out", default=None, help="output folder (default results/<scene name>); must be new or empty")
+    p.add_argument("--overwrite", action="store_true", help="clear the --out folder of an earlier run first")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue a stopped run from its folder (the problem may not change)")
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="stop after N converged load steps in all (as if interrupted; continue with --resume)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
 
 
-def _rank() -> int:
-    # Only the field needs MPI; a mechanics scene must not import mpi4py just to learn its rank.
-    for var in ("OMPI_COMM_WORLD_RANK", "PMI_RANK"):
-        if var in os.environ:
-            return int(os.environ[var])
-    return 0
+def _world() -> tuple[int, int]:
+    """(rank, size) from the launcher's environment: a mechanics scene must not import mpi4py just to learn it."""
+    for rank, size in (("OMPI_COMM_WORLD_RANK", "OMPI_COMM_WORLD_SIZE"), ("PMI_RANK", "PMI_SIZE")):
+        if rank in os.environ:
+            return int(os.environ[rank]), int(os.environ.get(size, 1))
+    return 0, 1
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    rank, size = _world()
+    # Several ranks share one folder: all read the scene (the same on each), only rank 0 checks and writes the
+    # folder. A mechanics scene has nothing to distribute, so under mpirun rank 0 runs it and the others wait.
+    comm = None
+    if size > 1:
+        from mpi4py import MPI
+
+        comm = MPI.COMM_WORLD
     try:
-        if args.resume:
-            scene = resume_scene(Path(args.resume), args.overrides)
-        else:
-            scene = load_scene(args.scene or DEFAULT_SCENE, args.overrides)
+        scene, changed = _scene(args)
         out = Path(args.resume or args.out or Path("results") / scene["scene"]["name"])
         fx = effects(scene)
         if "electric" in fx:
@@ -65,25 +74,70 @@ def main(argv=None) -> int:
             raise SceneError(f"scene.effects = {sorted(fx)}: no load (add tweezers or electric)")
         if args.stop_after is not None and args.stop_after < 1:
             raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
-        runner(scene, out, resume=bool(args.resume), verbose=not args.quiet and _rank() == 0,
-               stop_after=args.stop_after)
+        _on_root(comm, lambda: _prepare(args, out))
     except SceneError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return INPUT_ERROR
-    except RunFailed as err:
-        print(f"error: {err}", file=sys.stderr)
-        return RUN_FAILED
+        return _fail(rank, err, INPUT_ERROR)
+    verbose = not args.quiet and rank == 0
+    if verbose and size > 1:
+        print(f"[run] {size} ranks: " + ("the field solve is distributed over all of them, the shell is solved on "
+                                         "rank 0" if "electric" in fx else "a mechanics scene has nothing to "
+                                         f"distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
+    run = lambda: runner(scene, out, resume=bool(args.resume), verbose=verbose, stop_after=args.stop_after,
+                         resumed_with=changed)
+    try:
+        if "electric" in fx or comm is None:
+            run()
+        else:
+            _on_root(comm, run)
+    except (SceneError, RunFailed) as err:
+        return _fail(rank, err, INPUT_ERROR if isinstance(err, SceneError) else RUN_FAILED)
     return 0
 
 
-def resume_scene(folder: Path, overrides: list[str]) -> dict:
-    """The resolved scene stored in a stopped run's results.json (a resolved scene is valid scene input)."""
-    import json
+def _scene(args) -> tuple[dict, dict]:
+    if args.resume:
+        return resume_scene(Path(args.resume), args.scene, args.overrides)
+    return load_scene(args.scene or DEFAULT_SCENE, args.overrides), {}
 
-    path = folder / "results.json"
-    if not path.exists():
-        raise SceneError(f"--resume = {str(folder)!r}: no results.json in that folder")
-    return resolve(json.loads(path.read_text())["scene"], overrides)
+
+def _prepare(args, out: Path) -> None:
+    if args.resume and args.overwrite:
+        raise SceneError("--overwrite with --resume: a resume continues its folder, it cannot clear it")
+    if args.resume:
+        check_state(out)
+    else:
+        prepare_new(out, args.overwrite)
+
+
+def _on_root(comm, work) -> None:
+    """work() on rank 0 alone; every rank then raises what it raised there (a SceneError or RunFailed with the same
+    message; anything else is re-raised with its traceback on rank 0 and ends the other ranks as RunFailed)."""
+    if comm is None:
+        return work()
+    outcome, error = None, None
+    if comm.rank == 0:
+        try:
+            work()
+        except Exception as err:  # the other ranks must learn of it, or they would wait for ever
+            outcome = (type(err) if isinstance(err, (SceneError, RunFailed)) else RunFailed, str(err))
+            error = err
+        comm.Ibarrier().Wait()
+    else:
+        # A blocking MPI wait spins a core at 100 %: poll a non-blocking barrier instead.
+        request = comm.Ibarrier()
+        while not request.Test():
+            time.sleep(0.05)
+    outcome = comm.bcast(outcome)
+    if error is not None:
+        raise error
+    if outcome is not None:
+        raise outcome[0](outcome[1])
+
+
+def _fail(rank: int, err: Exception, code: int) -> int:
+    if rank == 0:  # once, not once per rank
+        print(f"error: {err}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

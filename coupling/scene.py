@@ -7,6 +7,8 @@ out of range is a `SceneError` whose one-line message names the key and the valu
 from __future__ import annotations
 
 import copy
+import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,6 +125,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # Aitken's dynamic relaxation of the fixed point (none: Algorithm 1 exactly as printed)
         "relaxation": Key(str, "aitken", _ELECTRIC, _one_of("aitken", "none")),
     },
+    "output": {
+        # points per knot span and direction of the ParaView surfaces (0: none); see coupling.mechanics.SurfaceWriter
+        "surface_samples_per_element": Key(int, 2, ANY, _non_negative),
+        # measured diameters to overlay on diameters.png: CSV with columns load (pN or V), axial_um and optionally
+        # transverse_um, axial_sd_um, transverse_sd_um; '#' lines are comments. "" for none.
+        "measured_csv": Key(str, "", _MECH + _ELECTRIC),
+    },
     "solver": {
         "tolerance": Key(_NUM, 1e-8, _MECH, _positive),
         "max_iterations": Key(int, 30, _MECH, _at_least(1)),
@@ -135,15 +144,22 @@ def _complain(key: str, value: Any, why: str) -> SceneError:
     return SceneError(f"{key} = {value!r}: {why}")
 
 
+_BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_.+-]*")
+
+
 def parse_override(text: str) -> tuple[str, str, Any]:
-    """`section.key=value` with value in TOML syntax (bare words are strings)."""
+    """`section.key=value` with value in TOML syntax; a lone bare word (`P1`, `move`) is taken as a string, but
+    anything else TOML cannot read is an error: `[membrane,tweezers]` would otherwise become one string."""
     if "=" not in text or "." not in text.split("=", 1)[0]:
         raise SceneError(f"--set {text!r}: expected section.key=value")
     path, raw = text.split("=", 1)
     section, key = path.strip().split(".", 1)
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except tomllib.TOMLDecodeError as err:
+        if not _BARE_WORD.fullmatch(raw.strip()):
+            raise SceneError(f"--set {text!r}: the value is not valid TOML ({err}); quote strings, "
+                             "e.g. ['membrane', 'tweezers']") from None
         value = raw.strip()
     return section, key, value
 
@@ -186,6 +202,8 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
                 raise _complain(name, value, f"read only by effects {list(spec.effects)}, none listed")
             if isinstance(value, bool) or not isinstance(value, spec.kind):
                 raise _complain(name, value, f"must be of type {_type_name(spec.kind)}")
+            if not _finite(value):  # TOML reads inf and nan as floats; no check below is meant for them
+                raise _complain(name, value, "must be a finite number")
             if spec.check is not None and (why := spec.check(value)) is not None:
                 raise _complain(name, value, why)
     for section, keys in SCHEMA.items():
@@ -201,6 +219,14 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
     return resolved
 
 
+def _finite(value) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    return True
+
+
 def _type_name(kind) -> str:
     kinds = kind if isinstance(kind, tuple) else (kind,)
     return " or ".join({int: "integer", float: "number", str: "string", list: "list"}[k] for k in kinds)
@@ -214,9 +240,17 @@ def _check_relations(s: dict) -> None:
         from coupling.materials import parameter_set  # raises SceneError naming the key
 
         parameter_set(s["material"])
-    box = s.get("field_mesh", {}).get("box_um")
-    if box is not None and s["geometry"]["shape"] == "rbc" and box[2] <= s["geometry"]["radius_um"]:
-        raise _complain("field_mesh.box_um", box, "the top electrode must lie beyond the cell (Lz > radius)")
+    if "electric" in s:
+        e, m = s["electric"], s["field_mesh"]
+        if e["membrane_C_F_per_m2"] == 0 and e["membrane_G_S_per_m2"] == 0:
+            raise _complain("electric.membrane_C_F_per_m2", e["membrane_C_F_per_m2"],
+                            "the membrane admittance G + i omega C is zero (give C or electric.membrane_G_S_per_m2)")
+        if m["membrane_size_um"] > m["max_size_um"]:
+            raise _complain("field_mesh.membrane_size_um", m["membrane_size_um"],
+                            f"must be at most field_mesh.max_size_um = {m['max_size_um']!r}")
+        box = m["box_um"]
+        if s["geometry"]["shape"] == "rbc" and box[2] <= s["geometry"]["radius_um"]:
+            raise _complain("field_mesh.box_um", box, "the top electrode must lie beyond the cell (Lz > radius)")
 
 
 def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
