@@ -18,7 +18,7 @@ from mpi4py import MPI
 from coupling.errors import RunFailed
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
-                                newton_options, save_state, saved_array)
+                                newton_options, save_state, saved_array, state_record, write_rest)
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import effects
 from field_fem.output import write_potential
@@ -41,6 +41,7 @@ MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 7
 FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
 CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
+JUMP_COLUMNS = ("jump_re_V", "jump_im_V")  # surface point data odd in z (coupling.outputs.mirrored_cell_surface)
 
 
 def electrical_parameters(scene: dict, voltage: float) -> ElectricalParameters:
@@ -171,8 +172,11 @@ class FieldSolver:
         dirichlet = None
         if e["applied"] == "uniform":
             dirichlet = exact_sphere(self.scene, load).box_dirichlet()
-        solution = solve_potential(field_mesh, electrical_parameters(self.scene, load), degree=self.degree,
-                                   solver=self.solver, dirichlet=dirichlet)
+        try:
+            solution = solve_potential(field_mesh, electrical_parameters(self.scene, load), degree=self.degree,
+                                       solver=self.solver, dirichlet=dirichlet)
+        except RuntimeError as err:  # the Krylov solver's failure, raised on every rank together
+            raise RunFailed(f"field solve at load {load:g} failed: {err}") from None
         t2 = time.perf_counter()
         s = current_state(self.quad, surface.control_points.reshape(-1, 3))
         normals, a = normal_and_area(s)
@@ -202,42 +206,58 @@ def _loads(scene: dict) -> np.ndarray:
     return np.linspace(0.0, top, e["steps"] + 1)[1:]
 
 
-def run_electric(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None):
+def run_electric(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+                 resumed_with: dict | None = None):
     if set(energy_terms(scene)):
-        return run_coupled(scene, out, resume, verbose, stop_after)
-    return run_field(scene, out, verbose)
+        return run_coupled(scene, out, resume, verbose, stop_after, resumed_with)
+    return run_field(scene, out, resume, verbose, stop_after, resumed_with)
 
 
-def run_field(scene: dict, out: Path, verbose: bool = True):
-    """The field around a fixed membrane at each load level (sphere_field, rbc_field)."""
+def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+              resumed_with: dict | None = None):
+    """The field around a fixed membrane at each load level (sphere_field, rbc_field). The levels are independent,
+    so a resumed run solves those not yet on disk."""
     comm = MPI.COMM_WORLD
     surface, fit_error = membrane_patch(scene)
     quad = gauss_quadrature(surface)
     solver = FieldSolver(scene, quad, comm)
-    output = RunOutput(out, scene) if comm.rank == 0 else None
-    unit = "V" if scene["electric"]["applied"] == "electrodes" else "V/m"
-    for step, load in enumerate(_loads(scene), start=1):
-        field = solver.solve(surface, load)
-        write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
-        if comm.rank != 0:
-            continue
-        field.write_csv(output.folder / f"membrane_{step:03d}.csv")
-        record = {"step": step, "load": float(load), "force_z_half_pN": field.force_z_half(),
-                  "force_z_octant_pN": field.force_z_half() / 4, "jump_max_V": float(np.abs(field.jump).max()),
-                  **field.timings}
-        if scene["electric"]["applied"] == "uniform":
-            record.update(_sphere_errors(scene, load, field))
-        output.set("field", _field_info(scene, field))
-        output.add_step(record)
-        if verbose:
-            extra = "".join(f"  {k} {record[k]:.3g}" for k in ("jump_rel_l2", "traction_rel_l2") if k in record)
-            print(f"[field] step {step} load {load:g} {unit}  dofs {field.stats['n_dof']}  "
-                  f"F_z(half) {record['force_z_half_pN']:.4g} pN{extra}  mesh {field.timings['mesh_s']:.2f} s  "
-                  f"solve {field.timings['solve_s']:.2f} s  {output.elapsed():.1f} s", flush=True)
+    output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with) if comm.rank == 0 else None
+    writer = None
     if comm.rank == 0:
         output.set("mechanics", {"degree": scene["discretization"]["degree"],
                                  "ctrl_per_dir": scene["discretization"]["ctrl_per_dir"],
                                  "n_ctrl": int(surface.n_ctrl), "n_dof": 0, "fit_error_um": float(fit_error)})
+        writer = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"])
+    first = comm.bcast(len(output.steps) if comm.rank == 0 else None)
+    unit = "V" if scene["electric"]["applied"] == "electrodes" else "V/m"
+    targets = _loads(scene)
+    try:
+        for step, load in enumerate(targets[first:stop_after], start=first + 1):
+            field = solver.solve(surface, load)
+            write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
+            samples = _grid_samples(writer, field, surface, comm)
+            if comm.rank != 0:
+                continue
+            field.write_csv(output.folder / f"membrane_{step:03d}.csv")
+            record = {"step": step, "load": float(load), "force_z_half_pN": field.force_z_half(),
+                      "force_z_octant_pN": field.force_z_half() / 4, "jump_max_V": float(np.abs(field.jump).max()),
+                      **field.timings,
+                      "surface_file": writer.write(step, load, surface, samples, odd_in_z=JUMP_COLUMNS)}
+            if scene["electric"]["applied"] == "uniform":
+                record.update(_sphere_errors(scene, load, field))
+            output.set("field", _field_info(scene, field))
+            output.add_step(record)
+            if verbose:
+                extra = "".join(f"  {k} {record[k]:.3g}" for k in ("jump_rel_l2", "traction_rel_l2") if k in record)
+                print(f"[field] step {step} load {load:g} {unit}  dofs {field.stats['n_dof']}  "
+                      f"F_z(half) {record['force_z_half_pN']:.4g} pN{extra}  mesh {field.timings['mesh_s']:.2f} s  "
+                      f"solve {field.timings['solve_s']:.2f} s  {output.elapsed():.1f} s", flush=True)
+    except RunFailed as err:
+        if comm.rank == 0:
+            output.set("stopped", str(err))  # where and why, beside the solved levels
+        raise
+    if comm.rank == 0:
+        output.finish(len(targets), "field", verbose)
     return output
 
 
@@ -376,26 +396,25 @@ class CoupledRun:
                                "criterion": last.reason or "control_net"}
 
 
-def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None):
-    """16 voltage steps to V_max (Sec. 5.2); every converged step is on disk as it completes."""
+def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+                resumed_with: dict | None = None):
+    """16 voltage steps to V_max (Sec. 5.2); every converged step is on disk as it completes. Each step's record
+    holds that step's own work (seconds, meshes); results.json's timings are their sums over the run."""
     comm = MPI.COMM_WORLD
     run = CoupledRun(scene, comm)
     model, root = run.model, run.root
-    output = RunOutput(out, scene, resume=resume) if root else None
+    output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with) if root else None
     first, v, a = (load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))) \
         if root else (None, None, None)
     first, v, a = comm.bcast((first, v, a))
     writer = None
     if root:
-        del output.steps[first:]
-        output.results.pop("stopped", None)
         if resume:
             run.field.restore_base(run.surface, saved_array(output.folder, FIELD_MESH_BASE))
-        output.set("mechanics", mechanics_info(scene, model, run.fit_error))
-        writer = SurfaceWriter(output, run.surface, n_grid=41)
-        if first == 0:
-            writer.entries = []
-            writer.write(0, 0.0, run.surface.control_points)
+        output.results["mechanics"] = mechanics_info(scene, model, run.fit_error)
+        writer = SurfaceWriter(output, run.surface, scene["output"]["surface_samples_per_element"])
+        write_rest(output, writer, model, force_z_half_pN=0.0, fixed_point_iterations=0, newton_iterations=0)
+        output.flush()
         if verbose:
             run.log = lambda line: print(line, flush=True)
             m = scene["field_mesh"]
@@ -404,53 +423,55 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     targets = _loads(scene)
     try:
-        for step, target in enumerate(targets[first:], start=first + 1):
-            if stop_after is not None and step > stop_after:
-                break
+        for step, target in enumerate(targets[first:stop_after], start=first + 1):
             t_step = time.perf_counter()
+            work_before = {**run.timings, **run.field.counts}
             a, field, work = run.advance(v, target, a)
             v = target
-            samples = _grid_traction(writer, field, model.current_surface(a), comm)
+            surface = model.current_surface(a)
+            samples = _grid_samples(writer, field, surface, comm)
             write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
             if not root:
                 continue
-            d = model.diameters(a)
             field.write_csv(output.folder / f"membrane_{step:03d}.csv")
-            record = {"step": step, "load": float(v), "axial_um": d.axial, "transverse_um": d.transverse,
-                      "polar_um": d.polar, "force_z_half_pN": field.force_z_half(),
+            record = {**state_record(model, step, v, a), "force_z_half_pN": field.force_z_half(),
                       "fixed_point_iterations": work["fixed_point_iterations"],
                       "newton_iterations": work["newton_iterations"], "substeps": work["substeps"],
                       "fixed_point_changes": work["changes"], "fixed_point_criterion": work["criterion"],
-                      "wall_s": time.perf_counter() - t_step,
-                      "surface_file": writer.write(step, v, model.current_control_points(a),
-                                                   {"traction_Pa": samples}),
-                      **{k: round(t, 4) for k, t in run.timings.items()}, **run.field.counts}
-            output.set("field", _field_info(scene, field))
+                      "surface_file": writer.write(step, v, surface, samples, odd_in_z=JUMP_COLUMNS),
+                      **{k: total - work_before[k] for k, total in {**run.timings, **run.field.counts}.items()},
+                      "wall_s": time.perf_counter() - t_step}
+            output.results["field"] = _field_info(scene, field)
+            output.results["timings"] = {k: sum(s[k] for s in output.steps + [record]) for k in work_before}
             output.add_step(record)
             base = run.field.base
             save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}))
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  fixed-point {record['fixed_point_iterations']}"
-                      f"  axial {d.axial:6.3f}  transverse {d.transverse:5.3f}  polar {d.polar:5.3f} um  "
-                      f"F_z(half) {record['force_z_half_pN']:7.2f} pN  {output.elapsed():7.1f} s", flush=True)
+                      f"  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "
+                      f"polar {record['polar_um']:5.3f} um  F_z(half) {record['force_z_half_pN']:7.2f} pN  "
+                      f"{output.elapsed():7.1f} s", flush=True)
     except RunFailed as err:
         if root:
             output.set("stopped", str(err))  # where and why, beside the converged steps
         raise
     finally:
-        if root and output.steps:
-            plot_diameters(output.folder / "diameters.png", output.steps, "top electrode voltage [V]",
+        if root:
+            plot_diameters(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
                            extra=("force_z_half_pN", "half-cell z-force [pN]"),
                            reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
                                                                  ("axial_um", "transverse_um", "polar_um")])})
-            output.set("timings", {**run.timings, **run.field.counts})
-    if root and verbose:
-        print(f"[coupled] done in {output.elapsed():.1f} s -> {output.folder}", flush=True)
+            output.flush()
+    if root:
+        output.finish(len(targets), "coupled", verbose)
     return output
 
 
-def _grid_traction(writer, field: MembraneField, surface, comm) -> np.ndarray | None:
-    """The traction at the ParaView grid of the current surface (a collective call: every rank takes part)."""
+def _grid_samples(writer, field: MembraneField, surface, comm) -> dict | None:
+    """The traction and the jump at the ParaView grid of the surface, on rank 0 (a collective call: every rank
+    takes part; None where nothing is written)."""
+    if not comm.bcast(writer is not None and writer.enabled):
+        return None
     points = normals = None
     if comm.rank == 0:
         x, xu, xv = surface.derivatives(writer.u, writer.v)[:3]
@@ -459,4 +480,8 @@ def _grid_traction(writer, field: MembraneField, surface, comm) -> np.ndarray | 
         # the collapsed pole row has no normal of its own: the axis is the surface normal there
         n = np.where(norm[:, None] > 1e-12, n / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
         points, normals = x, n
-    return membrane_traction(field.solution, points, normals)["traction"]
+    sample = membrane_traction(field.solution, points, normals)
+    if comm.rank != 0:
+        return None
+    return {"traction_Pa": sample["traction"], JUMP_COLUMNS[0]: sample["jump"].real,
+            JUMP_COLUMNS[1]: sample["jump"].imag}

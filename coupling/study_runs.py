@@ -53,8 +53,7 @@ def table_row(spec: RunSpec, scene: dict, results: dict | None, wall: float, cpu
     last = steps[-1] if steps else {}
     mech, fld = results.get("mechanics", {}), results.get("field", {})
     m = scene.get("field_mesh", {})
-    timings = results.get("timings") or {k: last.get(k, NAN) for k in ("mesh_s", "solve_s", "traction_s",
-                                                                      "shell_s")}
+    timings = results.get("timings", {})  # the run's totals (a step's record holds that step's share)
     coupled = "electric" in effects(scene)
     done = bool(steps) and math.isclose(last["load"], target, rel_tol=1e-9)
     if not message and not done:

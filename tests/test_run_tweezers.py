@@ -33,8 +33,8 @@ def test_tweezers_run_writes_outputs_and_imports_no_field_library(tmp_path):
     transverse = [s["transverse_um"] for s in steps]
     assert 2 * 3.91 < axial[0] < axial[1] < axial[2]
     assert transverse[0] > transverse[1] > transverse[2]
-    with (tmp_path / "history.csv").open() as fh:
-        assert len(list(csv.DictReader(fh))) == 3
+    with (tmp_path / "history.csv").open() as fh:  # the rest state (step 0) and the three steps
+        assert [float(r["load"]) for r in csv.DictReader(fh)] == [0.0, 20.0, 40.0, 60.0]
     assert (tmp_path / "diameters.png").stat().st_size > 1000
     assert (tmp_path / "cell.pvd").exists() and len(list((tmp_path / "surfaces").glob("cell_*.vtu"))) == 4
 
