@@ -336,7 +336,7 @@ def test_every_parameter_set_converges_holding_volume_and_area(name):
 
 # ---- 6. the field from 1 kHz to 100 MHz -------------------------------------------------------------------------
 
-FREQUENCIES = (1e3, 1e4, 1e5, 1e6, 1e7, 1e8)
+FREQUENCIES = (1e3, 1e4, 1e5, 2e5, 5e5, 1e6, 2e6, 1e7, 1e8)  # dense about the membrane's corner, ~0.3-0.5 MHz
 FIELD_COARSE = ["field_mesh.membrane_size_um=0.8", "field_mesh.element='P1'", "field_mesh.geometry_order=1",
                 "field_mesh.max_size_um=5.0"]
 
@@ -409,6 +409,47 @@ def test_transmembrane_potential_follows_the_single_shell_trend(field_sweep):
     assert np.all((0.5 < jump / sphere) & (jump / sphere < 2.0))
 
 
+def single_shell_corner(electric, a_um, n):
+    """Corner frequency [Hz] of the membrane's charging for an ellipsoid of semi-axis a along the field and
+    depolarisation factor n (thin membrane, media conductive): V_m = E a / (1 - n) / (1 + i w tau) with
+    tau = a C (1 / sigma_in + n / ((1 - n) sigma_out)); n = 1/3 is Schwan's sphere, tau = a C (1/s_i + 1/(2 s_o)).
+    (High-frequency limit: V_m -> J_n / (i w C), J_n = sigma_in E_in, E_in of the conducting ellipsoid.)"""
+    tau = a_um * 1e-6 * electric["membrane_C_F_per_m2"] * (
+        1 / electric["sigma_in_S_per_m"] + n / ((1 - n) * electric["sigma_out_S_per_m"]))
+    return 1 / (2 * np.pi * tau)
+
+
+def corners(f, g):
+    """The corner frequency each sample implies under the first-order law g = g_0 / sqrt(1 + (f / f_c)^2), with
+    g_0 = g(1 kHz), at the samples where g has fallen by 5 to 80 %."""
+    ratio = g / g[0]
+    use = (ratio < 0.95) & (ratio > 0.2)
+    return f[use] / np.sqrt(ratio[use] ** -2 - 1)
+
+
+def test_jump_falls_off_past_the_single_shell_corner_frequency(field_sweep):
+    sweep, a = field_sweep
+    electric = load_scene(ROOT / "scenes" / "rbc_field.toml", FIELD_COARSE)["electric"]
+    f = np.array([s["f"] for s in sweep])
+    E = np.array([s["E"] for s in sweep]) * 1e-6  # V/um: the double layers' part divided out
+    g_rbc = np.array([abs(s["jump"][-1]) for s in sweep]) / (E * a)
+    g_sphere = np.array([abs(s["sphere"]) for s in sweep]) / (E * a)
+    # the exact sphere is Schwan's first-order law up to 1 MHz (above it the media's displacement currents,
+    # w eps_out ~ sigma_out at 10 MHz, add a second relaxation)
+    fc_sphere = single_shell_corner(electric, a, 1 / 3)
+    low = f <= 1e6
+    assert g_sphere[low] == pytest.approx(1.5 / np.sqrt(1 + (f[low] / fc_sphere) ** 2), rel=0.03)
+    # The cell is no ellipsoid: the corner its samples imply drifts (measured 0.39 MHz at 0.2 MHz to 0.51 at 2 MHz),
+    # but stays within 1.5x and where the first-order law puts an in-plane axis of an oblate body, 0 < n < 1/3:
+    # above the sphere's corner and below the n -> 0 limit sigma_in / (2 pi a C) (2.0 MHz here).
+    fc = corners(f, g_rbc)
+    assert len(fc) >= 4 and fc.max() < 1.5 * fc.min()
+    assert fc_sphere < fc.min() and fc.max() < single_shell_corner(electric, a, 0.0)
+    # past the corner the jump falls as 1/f to within the media's own relaxation: from 1 to 2 MHz by 1.6-2x
+    k = list(f).index(1e6)
+    assert 1.6 < g_rbc[k] / g_rbc[k + 1] < 2.0
+
+
 # ---- 8. one process and two agree on a coupled step -------------------------------------------------------------
 
 COUPLED_COARSE = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
@@ -441,3 +482,23 @@ def test_one_and_two_ranks_agree_on_a_coupled_step(tmp_path):
     for key in ("axial_um", "transverse_um", "force_z_half_pN"):
         assert parallel[key] == pytest.approx(serial[key], rel=5e-3)
     assert np.linalg.norm(a2 - a1) <= 5e-2 * np.linalg.norm(a1)
+
+
+# ---- 9. a Krylov failure stops the run with a record (issue 11, item 6) -------------------------------------------
+
+def test_a_krylov_failure_stops_the_run_with_a_record(tmp_path, monkeypatch, capsys):
+    import coupling.electric
+    from coupling.run import RUN_FAILED, main
+
+    def failing(*args, **kwargs):  # what field_fem._dolfinx raises when GMRES does not converge
+        raise RuntimeError("linear solver gamg did not converge (reason -3)")
+
+    monkeypatch.setattr(coupling.electric, "solve_potential", failing)
+    code = main([str(ROOT / "scenes" / "sphere_field.toml"), "--set", "field_mesh.element='P1'",
+                 "--set", "field_mesh.geometry_order=1", "--set", "field_mesh.membrane_size_um=1.5",
+                 "--out", str(tmp_path), "--quiet"])
+    assert code == RUN_FAILED
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: field solve at load 100000 failed: linear solver gamg did not converge (reason -3)"]
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert "did not converge" in results["stopped"] and results["steps"] == []

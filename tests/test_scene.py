@@ -62,3 +62,49 @@ def test_cli_bad_input_one_line_exit_2(override, key, tmp_path):
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in out.stderr
+
+
+ELECTRO = ROOT / "scenes" / "electrodeformation.toml"
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan"])
+@pytest.mark.parametrize("key", ["tweezers.force_pN", "tweezers.contact_diameter_um", "material.kc_kBT",
+                                 "geometry.radius_um", "solver.tolerance"])
+def test_every_float_key_refuses_inf_and_nan_by_name(key, value):
+    with pytest.raises(SceneError, match=rf"^{key.replace('.', '[.]')} = .*: must be a finite number$"):
+        load_scene(TWEEZERS, [f"{key}={value}"])
+
+
+def test_a_list_of_floats_refuses_inf():
+    with pytest.raises(SceneError, match=r"^field_mesh\.box_um = .*finite"):
+        load_scene(ELECTRO, ["field_mesh.box_um=[25.0, inf, 10.0]"])
+
+
+def test_L0_message_is_in_the_keys_own_unit():
+    with pytest.raises(SceneError) as caught:
+        load_scene(TWEEZERS, ["material.L0_nm=300"])
+    # set 1's L_max is 166.1 nm (Table 2); the key is in nm, so is the message
+    assert str(caught.value) == "material.L0_nm = 300: L0 must be below Lmax (Lmax = 166.1 nm in set1)"
+
+
+def test_an_unreadable_set_value_says_it_is_not_toml():
+    with pytest.raises(SceneError, match=r"not valid TOML.*quote strings"):
+        load_scene(TWEEZERS, ["scene.effects=[membrane,tweezers]"])
+    # a lone bare word stays a string, as before
+    assert load_scene(ELECTRO, ["field_mesh.element=P1"])["field_mesh"]["element"] == "P1"
+
+
+@pytest.mark.parametrize("overrides, key", [
+    # issue 11, item 6: passed the scene check, then raised in ElectricalParameters
+    (["electric.membrane_C_F_per_m2=0"], "electric.membrane_C_F_per_m2"),
+    # issue 11, item 6: was retried silently at 0.8 and 0.64 times the size
+    (["field_mesh.membrane_size_um=5.0", "field_mesh.max_size_um=4.0"], "field_mesh.membrane_size_um"),
+])
+def test_electric_relations_are_checked_by_the_scene(overrides, key):
+    with pytest.raises(SceneError, match=rf"^{key.replace('.', '[.]')} = "):
+        load_scene(ELECTRO, overrides)
+
+
+def test_a_conducting_membrane_without_capacitance_is_valid():
+    e = load_scene(ELECTRO, ["electric.membrane_C_F_per_m2=0", "electric.membrane_G_S_per_m2=1.0"])["electric"]
+    assert e["membrane_C_F_per_m2"] == 0 and e["membrane_G_S_per_m2"] == 1.0
