@@ -18,7 +18,8 @@ from mpi4py import MPI
 from coupling.errors import RunFailed
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
-                                newton_options, save_state, saved_array, state_record, write_rest)
+                                measured_diameters, newton_options, save_state, saved_array, state_record,
+                                write_rest)
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import effects
 from field_fem.output import write_potential
@@ -460,7 +461,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             plot_diameters(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
                            extra=("force_z_half_pN", "half-cell z-force [pN]"),
                            reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
-                                                                 ("axial_um", "transverse_um", "polar_um")])})
+                                                                 ("axial_um", "transverse_um", "polar_um")])},
+                           measured=measured_diameters(scene))
             output.flush()
     if root:
         output.finish(len(targets), "coupled", verbose)

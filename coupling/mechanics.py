@@ -11,6 +11,7 @@ import numpy as np
 
 from coupling.errors import RunFailed
 from coupling.materials import parameter_set, resolved_material
+from coupling.measured import read_measured_csv
 from coupling.outputs import RunOutput, mirrored_cell_surface, plot_diameters, write_pvd, write_surface_vtu
 from coupling.scene import MECHANICS, effects
 from shell_iga.geometry import rbc_octant, sphere_octant
@@ -147,6 +148,12 @@ def saved_array(folder: Path, name: str) -> np.ndarray | None:
         return data[name] if name in data.files else None
 
 
+def measured_diameters(scene: dict) -> dict | None:
+    """The scene's measured diameters for diameters.png (output.measured_csv), or None."""
+    path = scene["output"]["measured_csv"]
+    return read_measured_csv(path) if path else None
+
+
 def write_rest(output: RunOutput, surfaces: SurfaceWriter, model: ShellModel, **zeros) -> None:
     """The unloaded cell as step 0 (load 0), once per run: history.csv, the plots and cell.pvd start there."""
     if "rest" not in output.results:
@@ -200,7 +207,7 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     finally:
         plot_diameters(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                        reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
-                       if scene["geometry"]["shape"] == "rbc" else None)
+                       if scene["geometry"]["shape"] == "rbc" else None, measured=measured_diameters(scene))
         output.flush()
     output.finish(tw["steps"], "tweezers", verbose)
     return output

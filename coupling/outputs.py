@@ -145,8 +145,9 @@ def write_pvd(path: Path, entries: list[tuple[float, str]]) -> None:
 
 
 def plot_diameters(path: Path, steps: list[dict], load_label: str, extra: tuple[str, str] | None = None,
-                   reference: dict | None = None) -> None:
-    """Axial, transverse and polar diameters (and optionally one more quantity on a second axis) against load."""
+                   reference: dict | None = None, measured: dict | None = None) -> None:
+    """Axial, transverse and polar diameters (and optionally one more quantity on a second axis) against load,
+    with measured diameters (coupling.measured columns) as points with their error bars when given."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -160,6 +161,10 @@ def plot_diameters(path: Path, steps: list[dict], load_label: str, extra: tuple[
     if reference:
         for label, (x, y) in reference.items():
             ax.plot(x, y, "k*", ms=9, label=label)
+    for key, color in (("axial_um", "C0"), ("transverse_um", "C1")):
+        if measured and key in measured:
+            ax.errorbar(measured["load"], measured[key], yerr=measured.get(key.replace("_um", "_sd_um")), fmt="x",
+                        color=color, ms=6, capsize=2, label=f"measured {key.split('_')[0]}")
     ax.set_xlabel(load_label)
     ax.set_ylabel("diameter [µm]")
     ax.grid(alpha=0.3)

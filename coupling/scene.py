@@ -240,6 +240,10 @@ def _check_relations(s: dict) -> None:
         from coupling.materials import parameter_set  # raises SceneError naming the key
 
         parameter_set(s["material"])
+    if s["output"]["measured_csv"]:
+        from coupling.measured import read_measured_csv  # raises SceneError naming the key
+
+        read_measured_csv(s["output"]["measured_csv"])
     if "electric" in s:
         e, m = s["electric"], s["field_mesh"]
         if e["membrane_C_F_per_m2"] == 0 and e["membrane_G_S_per_m2"] == 0:

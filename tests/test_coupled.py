@@ -1,6 +1,7 @@
 """The staggered electro-mechanical scheme on a coarse discretisation: under `mpirun -n 2` it converges and moves the
 cell the way a positive dielectrophoretic field does; a stopped run resumed with --resume ends bit for bit where an
 uninterrupted run ends (on one rank, where the chain is deterministic)."""
+import csv
 import json
 import subprocess
 import sys
@@ -65,6 +66,12 @@ def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
     assert header == "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
     results = json.loads((folder / "results.json").read_text())
     assert set(results["field"]) >= {"element", "n_dof", "n_cells", "mesh_s", "solve_s"}
+    # every fixed-point iteration solves the field on one mesh, made by gmsh or moved: a step's own counts
+    for x in s:
+        assert x["gmsh_meshes"] + x["moved_meshes"] == x["fixed_point_iterations"]
+    assert results["timings"]["moved_meshes"] == sum(x["moved_meshes"] for x in s)
+    assert results["rest"]["load"] == 0.0 and results["rest"]["force_z_half_pN"] == 0.0
+    assert results["remaining_steps"] == 0
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +99,27 @@ def test_resumed_run_ends_where_the_uninterrupted_run_ends(serial_full_runs, tmp
     assert [x["load"] for x in resumed] == [x["load"] for x in uninterrupted]
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN", "fixed_point_changes"):
         assert resumed[-1][key] == uninterrupted[-1][key]
+    # and the folder reads as the uninterrupted one's, seconds apart: each step's own meshes (the mesh the resume
+    # rebuilds to move belongs to no step), the run's totals, the rest state in history.csv and cell.pvd
+    full = serial_full_runs / motion
+    assert untimed(json.loads((part / "results.json").read_text())) == \
+        untimed(json.loads((full / "results.json").read_text()))
+    assert untimed_history(part) == untimed_history(full)
+    assert (part / "cell.pvd").read_text() == (full / "cell.pvd").read_text()
+
+
+def untimed(obj):
+    """obj without its seconds (every key ending in _s)."""
+    if isinstance(obj, dict):
+        return {k: untimed(v) for k, v in obj.items() if not k.endswith("_s")}
+    if isinstance(obj, list):
+        return [untimed(v) for v in obj]
+    return obj
+
+
+def untimed_history(folder):
+    with (Path(folder) / "history.csv").open() as fh:
+        return [untimed(row) for row in csv.DictReader(fh)]
 
 
 def test_moving_the_field_mesh_replaces_gmsh_and_agrees_with_remeshing(serial_full_runs):

@@ -220,3 +220,40 @@ def test_surface_sampling_is_selectable_and_can_be_switched_off(tmp_path):
     assert out.returncode == 0, out.stderr
     assert not (tmp_path / "off" / "surfaces").exists() and not (tmp_path / "off" / "cell.pvd").exists()
     assert len(results(tmp_path / "off")["steps"]) == 3
+
+
+def test_field_scene_writes_the_traction_and_jump_on_the_whole_cell(tmp_path):
+    import meshio
+
+    from coupling.electric import exact_sphere
+    from coupling.run import main
+    from coupling.scene import load_scene
+
+    overrides = ["field_mesh.element='P1'", "field_mesh.geometry_order=1", "field_mesh.membrane_size_um=1.0"]
+    assert main([str(ROOT / "scenes" / "sphere_field.toml"), *[a for o in overrides for a in ("--set", o)],
+                 "--out", str(tmp_path), "--quiet"]) == 0
+    assert "surfaces/cell_001.vtu" in (tmp_path / "cell.pvd").read_text()
+    cell = meshio.read(tmp_path / "surfaces" / "cell_001.vtu")
+    x, jump = cell.points, cell.point_data["jump_re_V"].ravel() + 1j * cell.point_data["jump_im_V"].ravel()
+    # all eight octants, the jump odd in z like the exact one, the traction a mirrored vector field
+    exact = exact_sphere(load_scene(ROOT / "scenes" / "sphere_field.toml", overrides), 1e5).jump(x)
+    top = x[:, 2] > 0.5
+    assert np.all(np.sign(jump.real[top]) == np.sign(exact.real[top]))
+    assert np.abs(jump - exact).max() < 0.1 * np.abs(exact).max()  # coarse P1 (jump_rel_l2 measured 4 %)
+    f = cell.point_data["traction_Pa"]
+    mirror = np.argmin(np.linalg.norm(x[None, :, :] - (x[top][:50] * [1, 1, -1])[:, None, :], axis=2), axis=1)
+    assert np.allclose(f[mirror], f[top][:50] * [1, 1, -1], atol=1e-9 * np.abs(f).max())
+
+
+def test_diameters_plot_takes_measured_data_and_bad_data_is_refused(tmp_path):
+    data = tmp_path / "measured.csv"
+    data.write_text("# bead force and diameters\nload,axial_um,axial_sd_um\n20,9.5,0.3\n60,11.5,0.4\n")
+    out = run(str(SCENE), *SMALL, "--set", f"output.measured_csv='{data}'", "--out", str(tmp_path / "m"), "--quiet")
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "m" / "diameters.png").stat().st_size > 1000
+    data.write_text("load,axial_um\n20,nan\n")
+    bad = run(str(SCENE), *SMALL, "--set", f"output.measured_csv='{data}'", "--out", str(tmp_path / "b"), "--quiet")
+    assert_input_error(bad, "output.measured_csv", "row 1, axial_um", "not a finite number")
+    data.write_text("load,transverse_um\n20,7\n")
+    bad = run(str(SCENE), *SMALL, "--set", f"output.measured_csv='{data}'", "--out", str(tmp_path / "c"), "--quiet")
+    assert_input_error(bad, "output.measured_csv", "missing column(s) axial_um")
