@@ -448,8 +448,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             base = run.field.base
             save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}))
             if verbose:
-                print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  fixed-point {record['fixed_point_iterations']}"
-                      f"  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "
+                print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  "
+                      f"fixed-point {record['fixed_point_iterations']}  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "
                       f"polar {record['polar_um']:5.3f} um  F_z(half) {record['force_z_half_pN']:7.2f} pN  "
                       f"{output.elapsed():7.1f} s", flush=True)
     except RunFailed as err:

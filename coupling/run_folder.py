@@ -15,8 +15,10 @@ from coupling.scene import SceneError, load_scene, resolve
 
 # Keys a resume may change: limits on iterations and cuts decide whether a step converges, not the state it
 # converges to (each step is still solved to solver.tolerance / coupling.tolerance, which may not change).
+# The output keys change what is drawn, not what is solved.
 SAFE_ON_RESUME = {("scene", "description"), ("solver", "max_iterations"), ("solver", "max_cuts"),
-                  ("coupling", "max_iterations"), ("output", "surface_samples_per_element"), ("output", "measured_csv")}
+                  ("coupling", "max_iterations"), ("output", "surface_samples_per_element"),
+                  ("output", "measured_csv")}
 
 
 def prepare_new(folder: Path, overwrite: bool) -> None:

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from coupling.run_folder import prepare_new
 from coupling.scene import effects, load_scene
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -87,6 +88,7 @@ def run_mechanics(spec: RunSpec, folder: Path) -> dict:
     scene = load_scene(SCENES / spec.scene, list(spec.overrides))
     wall0, cpu0, message = time.perf_counter(), time.process_time(), ""
     try:
+        prepare_new(folder, overwrite=True)  # a rerun row starts from an empty folder, as coupling.run --overwrite
         run_tweezers(scene, folder, verbose=False)
     except Exception as err:  # LoadStepError -> RunFailed, and anything else: the study goes on
         message = f"{type(err).__name__}: {err}".splitlines()[0]
@@ -103,7 +105,7 @@ def run_coupled(spec: RunSpec, folder: Path, ranks: int = 2, timeout_s: float | 
     """A coupled run under `mpirun -n ranks` in a subprocess; non-zero exit or timeout becomes a failed row."""
     scene = load_scene(SCENES / spec.scene, list(spec.overrides))
     command = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", str(SCENES / spec.scene),
-               *[arg for o in spec.overrides for arg in ("--set", o)], "--quiet", "--out", str(folder)]
+               *[arg for o in spec.overrides for arg in ("--set", o)], "--quiet", "--out", str(folder), "--overwrite"]
     env = {**os.environ, **MPI_ENV, "OPENBLAS_NUM_THREADS": "1"}
     wall0, cpu0, message, timed_out = time.perf_counter(), _children_cpu(), "", False
     # its own session, so that a timeout ends mpirun and both ranks together
