@@ -66,6 +66,8 @@ def check_state(folder: Path) -> None:
     """state.npz must be the state of results.json's last step (or absent with no step)."""
     results = stored_results(folder)
     steps = results.get("steps", [])
+    if results.get("mechanics", {}).get("n_dof") == 0:
+        return  # a field-only run has no shell state: its load levels are independent
     path = folder / "state.npz"
     if not path.exists():
         if steps:

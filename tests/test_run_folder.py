@@ -222,18 +222,23 @@ def test_surface_sampling_is_selectable_and_can_be_switched_off(tmp_path):
     assert len(results(tmp_path / "off")["steps"]) == 3
 
 
-def test_field_scene_writes_the_traction_and_jump_on_the_whole_cell(tmp_path):
+def test_field_scene_resumes_and_writes_the_traction_and_jump_on_the_whole_cell(tmp_path):
     import meshio
 
     from coupling.electric import exact_sphere
     from coupling.run import main
     from coupling.scene import load_scene
 
-    overrides = ["field_mesh.element='P1'", "field_mesh.geometry_order=1", "field_mesh.membrane_size_um=1.0"]
+    overrides = ["field_mesh.element='P1'", "field_mesh.geometry_order=1", "field_mesh.membrane_size_um=1.0",
+                 "electric.steps=2"]
+    # stopped after the first field level and resumed: the levels are independent, the second is still solved
     assert main([str(ROOT / "scenes" / "sphere_field.toml"), *[a for o in overrides for a in ("--set", o)],
-                 "--out", str(tmp_path), "--quiet"]) == 0
-    assert "surfaces/cell_001.vtu" in (tmp_path / "cell.pvd").read_text()
-    cell = meshio.read(tmp_path / "surfaces" / "cell_001.vtu")
+                 "--out", str(tmp_path), "--quiet", "--stop-after", "1"]) == 0
+    assert results(tmp_path)["remaining_steps"] == 1
+    assert main(["--resume", str(tmp_path), "--quiet"]) == 0
+    assert [s["load"] for s in results(tmp_path)["steps"]] == [5e4, 1e5]
+    assert "surfaces/cell_002.vtu" in (tmp_path / "cell.pvd").read_text()
+    cell = meshio.read(tmp_path / "surfaces" / "cell_002.vtu")
     x, jump = cell.points, cell.point_data["jump_re_V"].ravel() + 1j * cell.point_data["jump_im_V"].ravel()
     # all eight octants, the jump odd in z like the exact one, the traction a mirrored vector field
     exact = exact_sphere(load_scene(ROOT / "scenes" / "sphere_field.toml", overrides), 1e5).jump(x)
