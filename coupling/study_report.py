@@ -11,6 +11,7 @@ from coupling.study_summary import LEVELS
 # Table 4 of the paper (quoted, not measured): shell N_ctrl^(1/2), shell N_dof, field N_ctrl^(1/3), field N_dof, CPU s
 PAPER_TABLE4 = {"NURBS, p = 3 (paper)": (24, 1740, 28, 22040, 4959.0),
                 "FEM [13] (paper)": (49, 7032, 54, 159329, 48075.0)}
+PAPER_VOLTAGE = 2.0  # V, the top electrode's final voltage in Sec. 5.2 and Table 4
 
 
 def _f(x, fmt="{:.4g}") -> str:
@@ -96,8 +97,8 @@ def _electro_section(rows, s) -> list[str]:
     ref = s["reference"]
     lines += [_fit_line("shell direction (finest field)", s["shell_fit"]),
               _fit_line("field direction (n = 1 / membrane size, finest shell)", s["field_fit"]), "",
-              f"**Reference (ours): {ref['value']:.4f} µm ± {_f(ref['error'], '{:.1e}')}** ({ref['method']}); "
-              f"the paper's axial diameter at 2 V is {PAPER_AXIAL_2V} µm (quoted).", ""]
+              f"**Reference (ours): {ref['value']:.4f} µm ± {_f(ref['error'], '{:.1e}')}** ({ref['method']}) "
+              f"{_at_voltage(ok)}; the paper's axial diameter at 2 V is {PAPER_AXIAL_2V} µm (quoted).", ""]
     lines += _table(["run", "shell p / ctrl / N_dof", "field element / h [µm] / N_dof", "axial [µm]", "rel. error",
                      "wall [s]", "CPU [s]", "shell [s]", "field mesh / solve / traction [s]"],
                     [[r["label"], f"{r['degree']} / {r['ctrl_per_dir']} / {r['shell_n_dof']}",
@@ -121,11 +122,20 @@ def _table4(rows) -> list[str]:
     body = [[name, *[f"{v:,}" if isinstance(v, int) else f"{v:,.0f} s" for v in values], "quoted"]
             for name, values in PAPER_TABLE4.items()]
     for r in sorted(ok, key=lambda r: r["wall_s"]):
+        unlike = "" if r["target_load"] == PAPER_VOLTAGE else f", not the paper's {PAPER_VOLTAGE:g} V: not comparable"
         body.append([f"ours `{r['label']}`", r["ctrl_per_dir"], f"{r['shell_n_dof']:,}",
                      f"{r['field_n_dof'] ** (1 / 3):.0f}", f"{r['field_n_dof']:,}",
-                     f"{r['cpu_s']:,.0f} s (wall {r['wall_s']:,.0f} s)", f"measured, to {r['target_load']:g} V"])
+                     f"{r['cpu_s']:,.0f} s (wall {r['wall_s']:,.0f} s)",
+                     f"measured, to {r['target_load']:g} V{unlike}"])
     return lines + _table(["discretisation", "shell N_ctrl^(1/2)", "shell N_dof", "field N_ctrl^(1/3)",
                            "field N_dof", "CPU time", "source"], body) + [""]
+
+
+def _at_voltage(ok: list[dict]) -> str:
+    """At which voltage our runs end, said beside any value set next to the paper's 2 V one."""
+    volts = sorted({r["target_load"] for r in ok})
+    at = f"at {', '.join(f'{v:g}' for v in volts)} V"
+    return at if volts == [PAPER_VOLTAGE] else f"{at}, not the paper's {PAPER_VOLTAGE:g} V: not comparable"
 
 
 def _lessons(rows: list[dict], summary: dict) -> list[str]:
@@ -136,7 +146,10 @@ def _lessons(rows: list[dict], summary: dict) -> list[str]:
         for level in LEVELS:
             entry = tw["levels"][f"{level:g}"]
             reached = {g: c for g, c in entry["by_group"].items() if c is not None}
-            if reached:
+            if not entry["resolvable"]:  # as the level table says: finer than the reference can tell
+                out.append(f"- Shell (tweezers), {100 * level:g} % on the axial diameter: not judged (below the "
+                           "reference's own uncertainty).")
+            elif reached:
                 costs = "; ".join(f"{g}: {c['shell_n_dof']} unknowns, {c['wall_s']:.1f} s" for g, c in reached.items())
                 missing = [g for g, c in entry["by_group"].items() if c is None]
                 out.append(f"- Shell (tweezers), {100 * level:g} % on the axial diameter: {costs}"
@@ -147,7 +160,8 @@ def _lessons(rows: list[dict], summary: dict) -> list[str]:
         share = {k: 100 * r[k] / r["wall_s"] for k in ("shell_s", "mesh_s", "solve_s", "traction_s")}
         out.append(f"- Coupled run `{r['label']}` ({r['wall_s']:.0f} s wall): shell {share['shell_s']:.0f} %, "
                    f"field mesh {share['mesh_s']:.0f} %, field solve {share['solve_s']:.0f} %, traction sampling "
-                   f"{share['traction_s']:.0f} % of the wall time, with {r['shell_n_dof']} shell unknowns against "
+                   f"{share['traction_s']:.0f} %, the rest ({100 - sum(share.values()):.0f} %: start-up, imports, "
+                   f"form compilation, output) of the wall time, with {r['shell_n_dof']} shell unknowns against "
                    f"{r['field_n_dof']} field unknowns.")
     return ["Measured here:", ""] + out if out else []
 

@@ -161,3 +161,23 @@ def test_rerunning_one_run_keeps_the_other_rows(tmp_path):
     assert [r["label"] for r in kept] == ["tw_p2_n7"]
     with pytest.raises(ValueError, match="run = 'nope'"):
         run_study(tmp_path, quick=True, only=("tweezers",), labels=("nope",))
+
+
+def test_report_says_beside_the_paper_when_rows_are_unlike_it():
+    """Issue 12, item 8: quick 1 V rows beside Table 4 and the paper's 2 V value, a level the table calls not
+    judged, and a time split that leaves part of the wall time out, each said in the same line."""
+    from coupling.study_report import _at_voltage, _lessons, _table4
+
+    row = {"study": "electro", "status": "ok", "label": "ed_quick", "ctrl_per_dir": 8, "shell_n_dof": 93,
+           "field_n_dof": 1000, "cpu_s": 20.0, "wall_s": 12.0, "target_load": 1.0, "shell_s": 1.0, "mesh_s": 1.0,
+           "solve_s": 1.0, "traction_s": 0.0}
+    ours = [line for line in _table4([row]) if "ed_quick" in line]
+    assert len(ours) == 1 and "not the paper's 2 V: not comparable" in ours[0]
+    assert "not comparable" in _at_voltage([row]) and "not comparable" not in _at_voltage([{**row, "target_load": 2.0}])
+    level = {"resolvable": False, "cheapest": None, "by_group": {"p=3": {"shell_n_dof": 399, "wall_s": 1.7}}}
+    summary = {"tweezers": {"levels": {"0.01": level, "0.001": level}}}
+    lines = _lessons([row], summary)
+    assert [line for line in lines if ", 1 % on" in line] == \
+        ["- Shell (tweezers), 1 % on the axial diameter: not judged (below the reference's own uncertainty)."]
+    split = next(line for line in lines if "Coupled run" in line)
+    assert "the rest (75 %" in split  # 3 of the 12 s are shell, mesh and solve
