@@ -413,7 +413,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
         if resume:
             run.field.restore_base(run.surface, saved_array(output.folder, FIELD_MESH_BASE))
         output.results["mechanics"] = mechanics_info(scene, model, run.fit_error)
-        writer = SurfaceWriter(output, run.surface, scene["output"]["surface_samples_per_element"])
+        writer = SurfaceWriter(output, run.surface, scene["output"]["surface_samples_per_element"], model)
         write_rest(output, writer, model, force_z_half_pN=0.0, fixed_point_iterations=0, newton_iterations=0)
         output.flush()
         if verbose:

@@ -15,9 +15,11 @@ from coupling.measured import read_measured_csv
 from coupling.outputs import RunOutput, mirrored_cell_surface, plot_diameters, write_pvd, write_surface_vtu
 from coupling.scene import MECHANICS, effects
 from shell_iga.geometry import rbc_octant, sphere_octant
-from shell_iga.kinematics import current_state, normal_and_area
+from shell_iga.energies import membrane_tension
+from shell_iga.kinematics import current_metric, current_state, normal_and_area, reference_geometry
 from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path
 from shell_iga.model import ShellModel, tweezers_model
+from shell_iga.quadrature import SurfaceQuadrature
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 OCTANTS = 8  # the modelled octant is one eighth of the cell
@@ -75,11 +77,13 @@ class SurfaceWriter:
 
     The grid has output.surface_samples_per_element points per knot span and direction plus one (43 x 43 per
     octant for p = 3 on 24 x 24), so the files grow with the shell's resolution; 0 writes no surfaces. Each point
-    carries the displacement, the principal stretches lambda_1 >= lambda_2 of the membrane (eigenvalues of
-    C = A^-1 a, A and a the reference and current metrics) and the relative area change lambda_1 lambda_2 - 1.
+    carries the displacement, the principal stretches lambda_1 >= lambda_2 of the membrane (square roots of the
+    eigenvalues of C = A^-1 a, A and a the reference and current metrics), the relative area change
+    lambda_1 lambda_2 - 1 and, given the shell's material, the mean membrane tension of its in-plane terms
+    (shell_iga.energies.membrane_tension).
     """
 
-    def __init__(self, output: RunOutput, reference, samples_per_element: int):
+    def __init__(self, output: RunOutput, reference, samples_per_element: int, model: ShellModel | None = None):
         self.enabled = samples_per_element > 0
         self.root = output.folder
         self.entries = [(r["load"], r["surface_file"]) for r in output.rows() if r.get("surface_file")]
@@ -88,20 +92,24 @@ class SurfaceWriter:
         t_u, t_v = (np.linspace(0.0, 1.0, samples_per_element * (len(np.unique(k)) - 1) + 1) for k in reference.knots)
         self.u, self.v = (g.ravel() for g in np.meshgrid(t_u, t_v, indexing="ij"))
         self.shape = (t_u.size, t_v.size, 3)
-        # the metric is singular on the collapsed pole row u = 0: take its limit there from u = 1e-6
-        self.ctrl, _, self.dR = reference.basis(np.maximum(self.u, 1e-6), self.v, nders=1)[:3]
-        self.A = self._metric(reference.control_points)
+        # the grid as a "quadrature" for the shell's kinematics; the metric is singular on the collapsed pole row
+        # u = 0, so the kinematics take their limit there from u = 1e-6
+        u = np.maximum(self.u, 1e-6)
+        self.grid = SurfaceQuadrature(*reference.basis(u, self.v, nders=2), weight=np.ones_like(u),
+                                      uv=np.column_stack([u, self.v]), element=np.zeros(u.size, dtype=int))
+        self.reference = reference_geometry(self.grid, reference.control_points.reshape(-1, 3))
         self.X = reference.evaluate(self.u, self.v)
+        self.material = None if model is None else (model.shell.params, model.shell.terms)
         (self.root / "surfaces").mkdir(exist_ok=True)
 
-    def _metric(self, control_points):
-        g = np.einsum("nac,nak->nck", self.dR, control_points.reshape(-1, 3)[self.ctrl])
-        return np.einsum("nck,ndk->ncd", g, g)
-
-    def _stretches(self, control_points) -> np.ndarray:
-        a = self._metric(control_points)
-        lam2 = np.linalg.eigvals(np.linalg.solve(self.A, a)).real  # C is self-adjoint in A: real eigenvalues
-        return np.sqrt(np.sort(lam2, axis=1)[:, ::-1])
+    def _membrane_fields(self, control_points) -> dict:
+        s = current_state(self.grid, control_points.reshape(-1, 3))
+        lam2 = np.linalg.eigvals(np.linalg.solve(self.reference.metric, current_metric(s))).real  # C: A-self-adjoint
+        lam = np.sqrt(np.sort(lam2, axis=1)[:, ::-1])
+        fields = {"stretch_1": lam[:, 0], "stretch_2": lam[:, 1], "area_change": lam[:, 0] * lam[:, 1] - 1.0}
+        if self.material is not None:
+            fields["tension_pN_per_um"] = membrane_tension(s, self.reference, *self.material)
+        return fields
 
     def write(self, step: int, load: float, surface, point_data: dict | None = None,
               odd_in_z: tuple[str, ...] = ()) -> str | None:
@@ -109,11 +117,8 @@ class SurfaceWriter:
         if not self.enabled:
             return None
         x = surface.evaluate(self.u, self.v)
-        lam = self._stretches(surface.control_points)
-        data = {"displacement_um": (x - self.X).reshape(self.shape),
-                "stretch_1": lam[:, 0].reshape(self.shape[:2]), "stretch_2": lam[:, 1].reshape(self.shape[:2]),
-                "area_change": (lam[:, 0] * lam[:, 1] - 1.0).reshape(self.shape[:2])}
-        data.update({k: v.reshape(self.shape[:2] + (-1,)) for k, v in (point_data or {}).items()})
+        data = {"displacement_um": x - self.X, **self._membrane_fields(surface.control_points), **(point_data or {})}
+        data = {k: v.reshape(self.shape[:2] + (-1,)) for k, v in data.items()}
         pts, tri, pdata = mirrored_cell_surface(x.reshape(self.shape), data, odd_in_z)
         name = f"surfaces/cell_{step:03d}.vtu"
         write_surface_vtu(self.root / name, pts, tri, pdata)
@@ -171,7 +176,7 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
                            contact_diameter_um=tw["contact_diameter_um"])
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
     output.results["mechanics"] = mechanics_info(scene, model, fit_error)
-    surfaces = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"])
+    surfaces = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model)
     write_rest(output, surfaces, model, newton_iterations=0)
     output.flush()
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))

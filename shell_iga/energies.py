@@ -397,3 +397,16 @@ def volume_point(s, with_hessian=True):
     zero = np.zeros((6, st.n))
     grad, packed = _chain_rule(st, zero, np.zeros((6, 6, st.n)) if with_hessian else None, 1.0 / 3.0)
     return st.triple_product(X) / 3.0, np.ascontiguousarray(np.moveaxis(grad, -1, 0)), _hessian_out(packed, None)
+
+
+def membrane_tension(s, ref, params, terms=("membrane", "area")):
+    """Mean in-plane Cauchy tension (N_11 + N_22) / 2 [pN/um] of the in-plane terms at the points of s.
+
+    With W their integrand per parametric area, a function of g_1 and g_2, the membrane stress resultant per current
+    area is N = (1/a) sum_a dW/dg_a (x) g_a (a = |g_1 x g_2|), so tr N = (1/a) sum_a dW/dg_a . g_a.
+    """
+    st = LocalState(s)
+    in_plane = tuple(t for t in terms if t in ("membrane", "area"))
+    _, grad, _ = local_terms(st, point_constants(ref), params, in_plane, 1)
+    work = sum(_dot(grad[slot], np.moveaxis(s[:, slot], -1, 0)) for slot in (G1, G2))
+    return 0.5 * work / np.linalg.norm(np.cross(s[:, G1], s[:, G2]), axis=1)

@@ -228,3 +228,27 @@ def test_current_state_rejects_wrong_size(rbc):
     quad, X, _ = rbc
     with pytest.raises(ValueError, match="x_ctrl"):
         current_state(quad, X[:-1])
+
+
+def test_membrane_tension_is_zero_at_rest_and_the_area_modulus_times_the_area_strain():
+    """Under an isotropic stretch lambda the mean tension is K (Lambda - 1) + O(Lambda - 1)^2, K the small-strain
+    area modulus of the linearised law (network plus local area penalty), and 0 in the stress-free reference."""
+    from shell_iga.constitutive import PARAMETER_SETS, small_strain_moduli
+    from shell_iga.energies import membrane_tension
+    from shell_iga.geometry import sphere_octant
+    from shell_iga.kinematics import current_state, reference_geometry
+    from shell_iga.quadrature import gauss_quadrature
+
+    params = PARAMETER_SETS["set1"]
+    surface = sphere_octant(3.91, 3, 8)
+    quad = gauss_quadrature(surface)
+    X = surface.control_points.reshape(-1, 3)
+    ref = reference_geometry(quad, X)
+    _, K = small_strain_moduli(params)
+    assert np.abs(membrane_tension(current_state(quad, X), ref, params)).max() < 1e-12 * K
+    gaps = []
+    for d in (1e-3, 1e-4):
+        tension = membrane_tension(current_state(quad, X * (1 + d)), ref, params)
+        assert np.ptp(tension) < 1e-9 * tension.mean()  # uniform on the sphere
+        gaps.append(abs(tension.mean() / ((1 + d) ** 2 - 1) - K))
+    assert gaps[1] < 0.2 * gaps[0] and gaps[1] < 1e-3 * K

@@ -207,11 +207,17 @@ def test_surfaces_carry_principal_stretches_and_area_change(full_small_run):
     rest, loaded = (meshio.read(full_small_run / "surfaces" / f"cell_00{k}.vtu") for k in (0, 3))
     # p = 2 on 8 x 8: 6 knot spans per direction, 2 samples each plus one, 8 octants
     assert rest.points.shape == (8 * 13 * 13, 3)
-    for name in ("stretch_1", "stretch_2", "area_change"):
+    for name in ("stretch_1", "stretch_2", "area_change"):  # the reference state
         assert np.allclose(rest.point_data[name], {"area_change": 0.0}.get(name, 1.0), atol=1e-9), name
     l1, l2 = (loaded.point_data[f"stretch_{k}"].ravel() for k in (1, 2))
     assert np.all(l1 >= l2) and l1.max() > 1.05  # the beads stretch the membrane near the contact
-    assert np.allclose(loaded.point_data["area_change"].ravel(), l1 * l2 - 1)
+    area_change = loaded.point_data["area_change"].ravel()
+    assert np.allclose(area_change, l1 * l2 - 1)
+    # the reference is stress-free; under load the local area penalty (k_s = 436 of the area modulus K = 448 pN/um,
+    # set 1) dominates the mean tension, which therefore follows the area change
+    assert np.abs(rest.point_data["tension_pN_per_um"]).max() < 1e-9
+    tension = loaded.point_data["tension_pN_per_um"].ravel()
+    assert tension.max() > 0 and np.corrcoef(tension, area_change)[0, 1] > 0.95
 
 
 def test_surface_sampling_is_selectable_and_can_be_switched_off(tmp_path):
