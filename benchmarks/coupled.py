@@ -6,7 +6,8 @@ With `--motion both` (the default) it runs the scene twice, meshing with gmsh at
 and final diameters; the top-level figures are those of the scene's own setting.
 
 `.venv/bin/python -m benchmarks.coupled [--quick]` runs coupling.run as a subprocess and reads its results.json
-("timings" are rank 0's cumulative seconds, one entry per converged step); it writes benchmarks/out/coupled.json
+("timings" are rank 0's seconds summed over the run; each step's record holds its own); it writes
+benchmarks/out/coupled.json
 and keeps the run's folder beside it (coupled_run/). A run that stops is reported with its converged steps and its
 output, and the script exits 1. One run: at minutes per run, repeats do not fit.
 """

@@ -1,8 +1,9 @@
-"""`python -m coupling.run [SCENE] [--set section.key=value ...] [--out DIR] [--resume DIR]`.
+"""`python -m coupling.run [SCENE] [--set section.key=value ...] [--out DIR [--overwrite]] [--resume DIR]`.
 
 Runs one scene. The effects it lists decide what is built: a scene without `electric` imports neither gmsh nor
-dolfinx. Bad input ends with a one-line error naming the key and exit code 2; a run that cannot reach a load step
-says where it stopped, keeps every converged step and exits with code 1.
+dolfinx. Bad input (a scene key, a folder that holds another run, a resume that would change the problem) ends with
+a one-line error naming the key and exit code 2; a run that cannot reach a load step says where it stopped, keeps
+every converged step and exits with code 1. Under mpirun only rank 0 writes (coupling.run_folder, coupling.outputs).
 """
 from __future__ import annotations
 
