@@ -83,8 +83,10 @@ def main(argv=None) -> int:
         print(f"[run] {size} ranks: " + ("the field solve is distributed over all of them, the shell is solved on "
                                          "rank 0" if "electric" in fx else "a mechanics scene has nothing to "
                                          f"distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
-    run = lambda: runner(scene, out, resume=bool(args.resume), verbose=verbose, stop_after=args.stop_after,
-                         resumed_with=changed)
+    def run():
+        runner(scene, out, resume=bool(args.resume), verbose=verbose, stop_after=args.stop_after,
+               resumed_with=changed)
+
     try:
         if "electric" in fx or comm is None:
             run()
