@@ -6,10 +6,10 @@ IQN-ILS, then gmsh at every fixed-point iteration instead of the moving mesh) an
 time ratios, fixed-point totals and the relative difference of the final diameters and force.
 
 `.venv/bin/python -m benchmarks.coupled [--quick] [--cases scene aitken none remesh homotopy]` runs coupling.run as
-a subprocess and reads its results.json ("timings" are rank 0's cumulative seconds); it writes
-benchmarks/out/coupled.json and keeps each run's folder beside it (coupled_<case>_run/). A run that stops is
-reported with its converged steps and its output, and the script exits 1. One run per case: at minutes per run,
-repeats do not fit.
+a subprocess and reads its results.json ("timings" are rank 0's seconds summed over the run; each step's record
+holds its own); it writes benchmarks/out/coupled.json and keeps each run's folder beside it (coupled_<case>_run/).
+A run that stops is reported with its converged steps and its output, and the script exits 1. One run per case:
+at minutes per run, repeats do not fit.
 """
 from __future__ import annotations
 

@@ -94,7 +94,10 @@ class IQNILS(Plain):
         if not saved or self.old is None:
             return
         ends = np.cumsum(saved["iqn_counts"])
-        self.old.extend((list(saved["iqn_V"][end - n:end]), list(saved["iqn_W"][end - n:end]))
+        # fresh arrays, not rows of the saved matrix: a dot product's rounding can depend on its operands'
+        # alignment, and a resumed run must repeat the uninterrupted one bit for bit
+        self.old.extend(([np.array(v) for v in saved["iqn_V"][end - n:end]],
+                         [np.array(w) for w in saved["iqn_W"][end - n:end]])
                         for n, end in zip(saved["iqn_counts"], ends))
         self.V, self.W, self.last = [], [], None
 

@@ -1,6 +1,7 @@
 """The staggered electro-mechanical scheme on a coarse discretisation: under `mpirun -n 2` it converges and moves the
 cell the way a positive dielectrophoretic field does; a stopped run resumed with --resume ends bit for bit where an
 uninterrupted run ends (on one rank, where the chain is deterministic)."""
+import csv
 import json
 import subprocess
 import sys
@@ -19,7 +20,10 @@ COARSE = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_
 # The one-rank runs compare two field meshes, so they use curved P2, whose error at 0.8 um is small enough to see
 # the difference between meshes rather than that of P1 (the moved and remeshed forces differ 1.8 % with P1).
 SERIAL = COARSE + ["--set", "field_mesh.element='P2'", "--set", "field_mesh.geometry_order=2"]
-ENV = child_env(OPENBLAS_NUM_THREADS="1")
+# One hash seed for every child: two uninterrupted one-rank runs of the remeshing case with different seeds end
+# 4e-15 apart (measured: 9.57500129483661 against ...646 um; the field solve, the shell and its softest mode alone
+# repeat bit for bit across seeds), and the resume test below asks for bits.
+ENV = child_env(OPENBLAS_NUM_THREADS="1", PYTHONHASHSEED="0")
 
 
 def coupled(*args, ranks=2):
@@ -63,6 +67,13 @@ def test_two_step_coupled_run_converges_and_stretches_along_the_field(full_run):
     assert header == "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
     results = json.loads((folder / "results.json").read_text())
     assert set(results["field"]) >= {"element", "n_dof", "n_cells", "mesh_s", "solve_s"}
+    # every fixed-point iteration and spring probe solves the field on one mesh, made by gmsh or moved: a step's
+    # own counts
+    for x in s:
+        assert x["gmsh_meshes"] + x["moved_meshes"] == x["fixed_point_iterations"] + x["spring_probes"]
+    assert results["timings"]["moved_meshes"] == sum(x["moved_meshes"] for x in s)
+    assert results["rest"]["load"] == 0.0 and results["rest"]["force_z_half_pN"] == 0.0
+    assert results["remaining_steps"] == 0
 
 
 @pytest.fixture(scope="module")
@@ -77,9 +88,8 @@ def serial_full_runs(tmp_path_factory):
 @pytest.mark.parametrize("motion", ["remesh", "move"])
 def test_resumed_run_ends_where_the_uninterrupted_run_ends(serial_full_runs, tmp_path, motion):
     # On one rank the whole chain (gmsh, dolfinx, the shell) is deterministic, so the resumed run must end on the
-    # uninterrupted run's state bit for bit. Under mpirun -n 2 two runs differ by up to ~1e-2 (measured 7.6e-3 in
-    # the force): the distributed solve is not repeatable and the fixed point stops at its 1e-3 tolerance. A moving
-    # mesh is rebuilt on resume from the control net it was made on (kept in state.npz).
+    # uninterrupted run's state bit for bit: a moving mesh is rebuilt on resume from the control net it was made on,
+    # and IQN-ILS's reused secants and the predictor's previous state travel in state.npz too.
     part = tmp_path / "part"
     coupled(str(SCENE), *SERIAL, "--set", f"field_mesh.motion={motion}", "--out", str(part), "--stop-after", "1",
             ranks=1)
@@ -90,6 +100,27 @@ def test_resumed_run_ends_where_the_uninterrupted_run_ends(serial_full_runs, tmp
     assert [x["load"] for x in resumed] == [x["load"] for x in uninterrupted]
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN", "fixed_point_changes"):
         assert resumed[-1][key] == uninterrupted[-1][key]
+    # and the folder reads as the uninterrupted one's, seconds apart: each step's own meshes (the mesh the resume
+    # rebuilds to move belongs to no step), the run's totals, the rest state in history.csv and cell.pvd
+    full = serial_full_runs / motion
+    assert untimed(json.loads((part / "results.json").read_text())) == \
+        untimed(json.loads((full / "results.json").read_text()))
+    assert untimed_history(part) == untimed_history(full)
+    assert (part / "cell.pvd").read_text() == (full / "cell.pvd").read_text()
+
+
+def untimed(obj):
+    """obj without its seconds (every key ending in _s)."""
+    if isinstance(obj, dict):
+        return {k: untimed(v) for k, v in obj.items() if not k.endswith("_s")}
+    if isinstance(obj, list):
+        return [untimed(v) for v in obj]
+    return obj
+
+
+def untimed_history(folder):
+    with (Path(folder) / "history.csv").open() as fh:
+        return [untimed(row) for row in csv.DictReader(fh)]
 
 
 def test_moving_the_field_mesh_replaces_gmsh_and_agrees_with_remeshing(serial_full_runs):
