@@ -52,7 +52,7 @@ class Recorder:
 
     def __init__(self):
         self.pairs = []
-        self._solve = electric.solve_with_homotopy
+        self._solve = self.__wrapped__ = electric.solve_with_homotopy
 
     def __call__(self, problem, a0, load, options, max_cuts):
         a, info = self._solve(problem, a0, load, options, max_cuts)
@@ -97,24 +97,29 @@ class Analysis:
         w, V = np.linalg.eigh(D)
         return w[:k], V[:, :k], float(np.median(np.diag(D)))
 
-    def shell_fold(self, a, q, factors=(1.0, 1.1, 1.25, 1.5, 2.0)):
-        """Shell alone under lambda q (frozen pattern): K's lowest eigenvalue along lambda; stops where Newton
-        fails (a fold: no nearby equilibrium) and returns the path."""
+    def shell_fold(self, a, q, factors=(0.9, 0.95, 1.0, 1.02, 1.04, 1.06, 1.08, 1.1, 1.15, 1.25, 1.5)):
+        """Shell alone under lambda q (frozen pattern), lambda up through factors from a, then back down from the
+        last state: K's two lowest eigenvalues and the pole's x along both sweeps. A limit point shows as mu1 -> 0,
+        a snap (a jump of the pole between neighbouring lambdas) and, past a pair of folds, as hysteresis: two
+        stable equilibria at the same lambda."""
         problem = self.model.with_load_pattern(q)
         options = NewtonOptions(residual_rtol=1e-8, increment_rtol=1e-8, max_iterations=60)
-        path, state = [], np.array(a)
-        for lam in factors:
-            trial, info = solve_equilibrium(problem, state, lam, options)
-            if not info.converged:
-                path.append({"factor": lam, "converged": False, "reason": info.reason})
-                break
-            state = trial
-            mu = self.shell_spectrum(state, 2)[0]
-            d = self.model.diameters(state)
-            path.append({"factor": lam, "converged": True, "mu": mu.tolist(), "polar_um": d.polar,
-                         "pole_x_um": float(self.model.current_control_points(state)[0, 0]),
-                         "rms_from_start_um": self.rms(state - a)})
-        return path
+        sweeps, state = {}, np.array(a)
+        for name, lams in (("up", factors), ("down", factors[::-1][1:])):
+            path = []
+            for lam in lams:
+                trial, info = solve_equilibrium(problem, state, lam, options)
+                if not info.converged:
+                    path.append({"factor": lam, "converged": False, "reason": info.reason})
+                    continue
+                jump = self.rms(trial - state)
+                state = trial
+                mu = self.shell_spectrum(state, 2)[0]
+                path.append({"factor": lam, "converged": True, "mu": mu.tolist(), "polar_um": self.model.diameters(
+                    state).polar, "pole_x_um": float(self.model.current_control_points(state)[0, 0]),
+                             "rms_from_start_um": self.rms(state - a), "rms_from_previous_um": jump})
+            sweeps[name] = path
+        return sweeps
 
     # ---- coupled map -------------------------------------------------------------------------------------------
     def jacobian(self, a, voltage, field0, seeds, n_products, h):
@@ -149,6 +154,28 @@ class Analysis:
         theta, Y = theta[order], Y[:, order]
         residuals = np.linalg.norm(W @ Y - (S @ Y) * theta, axis=0) / np.linalg.norm(S @ Y, axis=0)
         return {"ritz": theta, "residuals": residuals, "vectors": S @ Y, "directional": directional}
+
+    def amplitude_scan(self, a, voltage, mode, amplitudes):
+        """The real map G (field solve, then the shell's Newton as in fixed_point) at a +- s u, u the mode scaled to
+        1 um RMS: the secant eigenvalue u.(G(a + s u) - G(a - s u)) / (2 s u.u) against s, and the pole's x."""
+        u = mode / self.rms(mode)
+        rows = []
+        for s in amplitudes:
+            out = {}
+            for sign in (1, -1):
+                trial = a + sign * s * u
+                field = self.field(trial, voltage)
+                problem = self.model.with_load_pattern(self.loads(trial, field))
+                g, info = electric.solve_with_homotopy.__wrapped__(problem, trial, 1.0, self.run.options,
+                                                                   self.run.max_cuts)
+                out[sign] = (g, info.converged)
+            secant = float(u @ (out[1][0] - out[-1][0]) / (2 * s * (u @ u)))
+            pole = [float(self.model.current_control_points(out[k][0])[0, 0]) for k in (1, -1)]
+            rows.append({"amplitude_um": s, "secant_lambda": secant, "pole_x_plus_um": pole[0],
+                         "pole_x_minus_um": pole[1], "converged": bool(out[1][1] and out[-1][1])})
+            self.log(f"  G along the softest mode, +-{s:g} um RMS: secant lambda {secant:.3f}; pole x "
+                     f"{pole[0]:.3f} / {pole[1]:.3f}")
+        return rows
 
     # ---- the map's noise ---------------------------------------------------------------------------------------
     def side_choice(self, field, a):
@@ -268,6 +295,8 @@ def main(argv=None):
     parser.add_argument("--noise-at", type=float, default=1.75)
     parser.add_argument("--deltas", default="1e-6,1e-5,1e-4")
     parser.add_argument("--no-fold", action="store_true")
+    parser.add_argument("--amplitudes", default="0.001,0.01,0.03,0.1",
+                        help="um RMS along the softest mode for the real map G at --noise-at ('' to skip)")
     args = parser.parse_args(argv)
     if MPI.COMM_WORLD.size != 1:
         raise SystemExit("run on one rank")
@@ -281,7 +310,7 @@ def main(argv=None):
     voltages = [float(x) for x in args.voltages.split(",")]
     deltas = [float(x) for x in args.deltas.split(",")]
     a, v = an.a0, an.v0
-    records, modes = [], {}
+    records, modes, states = [], {}, {}
     for target in voltages:
         first = len(an.recorder.pairs)
         if target > v + 1e-12:
@@ -315,11 +344,11 @@ def main(argv=None):
         log(f"  J_G Ritz values {np.array2string(ritz[:4], precision=3)} (residuals "
             f"{np.array2string(jac['residuals'][:4], precision=2)}); |<dominant, softest shell mode>| {overlap:.3f};"
             f" phi_1^T J phi_1 = {jac['directional'][0]['rayleigh']:.3f}")
-        fold = [] if args.no_fold else an.shell_fold(a, q_last)
-        if fold:
-            log("  shell alone under lambda q_frozen: " + "; ".join(
-                f"{p['factor']:.2f}: " + (f"mu1 {p['mu'][0]:.4g} pole x {p['pole_x_um']:.3f}" if p["converged"]
-                                          else "Newton failed") for p in fold))
+        fold = {} if args.no_fold else an.shell_fold(a, q_last)
+        for name, path in (fold or {}).items():
+            log(f"  shell alone under lambda q_frozen, {name}: " + "; ".join(
+                f"{p['factor']:.2f}: " + (f"mu1 {p['mu'][0]:.3g} x_pole {p['pole_x_um']:.3f}" if p["converged"]
+                                          else "Newton failed") for p in path))
         record = {"voltage": v, "fixed_point_iterations": work["fixed_point_iterations"],
                   "changes": work["changes"], "criterion": work["criterion"],
                   "shell_eigenvalues": mu.tolist(), "shell_eigenvalues_rel_rest": (mu / an.mu_rest[0]).tolist(),
@@ -335,6 +364,8 @@ def main(argv=None):
         uu, vv, x, wn, _ = normal_mode_grid(an, a, V[:, 0])
         record["mode_rms_pole_fraction"] = float(np.sum(wn[uu < 0.35] ** 2) / np.sum(wn ** 2))
         modes[v] = (a, V[:, 0], V[:, 1], jac["vectors"][:, 0].real)
+        states[f"a_{v:.4f}"], states[f"q_{v:.4f}"] = a, q_last
+        np.savez(args.out / "states.npz", **states)
         if abs(v - args.noise_at) < 1e-9:
             rows, jumps = an.noise(a, v, field0, V[:, 0], deltas)
             # the wander noise makes: K^-1 T^T (even part at the smallest delta), and through (I - J)^-1 along the mode
@@ -349,6 +380,9 @@ def main(argv=None):
             record["noise"] = {"rows": rows, "cell_jumps": jumps, "net_rms_um": x_rms,
                                "tolerance_as_rms_um": run.tol * x_rms}
             log(f"  cell-switch jumps: {json.dumps(jumps)}")
+            if args.amplitudes:
+                record["amplitude_scan"] = an.amplitude_scan(a, v, V[:, 0],
+                                                             [float(x) for x in args.amplitudes.split(",")])
         records.append(record)
         log(f"  {an.n_field} field solves so far")
         (args.out / "instability.json").write_text(json.dumps(
