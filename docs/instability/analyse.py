@@ -9,14 +9,16 @@ voltage cuts) is continued and at the converged state a* (an exact shell equilib
 last field) the script records:
 
 * the lowest eigenvalues of the reduced shell tangent K = T^T K_int T (dense, rank-one volume term included) under
-  the frozen load pattern q_j, and the fold of the shell alone: Newton under lambda q_j for growing lambda, with
-  K's lowest eigenvalue at each lambda (a limit point is where it reaches 0);
+  the frozen load pattern q_j (with --sweep also Newton under lambda q_j up and down in lambda: snaps and
+  hysteresis; docs/instability/fold.py follows the whole path of the shell alone under the frozen loads);
 * the coupled map G (field on gamma, then shell equilibrium under its loads): J_G = K^-1 L with L = d(T^T q)/da
   the load's sensitivity to the net (field solve on the moved mesh, traction, consistent loads), by forward finite
   differences of step --fd-step um RMS; a small block Krylov space started from the two softest shell modes and
   the fixed point's last iterate difference gives Ritz values of J_G (the contraction factor of the plain
   iteration is the largest |lambda|);
 * the Aitken history: lambda_implied = 1 - 1/omega (the scalar secant model Aitken fits) at every iteration;
+* at --noise-at: the real map G (field, then the shell's Newton) at a* +- s u along the softest mode u for
+  s = --amplitudes um RMS: how far the linearisation holds (secant eigenvalue against s, the pole's x);
 * at --noise-at: the map's noise, traction and loads on nets moved by +-delta um RMS (random and along the
   softest mode), the odd part (linear response) and the even part (which for a smooth map is O(delta^2)), and how
   many side values changed their least-outside cell; the size of the jump a change of cell makes (best against
@@ -294,7 +296,8 @@ def main(argv=None):
     parser.add_argument("--fd-step", type=float, default=1e-4, help="um RMS")
     parser.add_argument("--noise-at", type=float, default=1.75)
     parser.add_argument("--deltas", default="1e-6,1e-5,1e-4")
-    parser.add_argument("--no-fold", action="store_true")
+    parser.add_argument("--sweep", action="store_true",
+                        help="also sweep lambda q_frozen up and down at every voltage (fold.py does it better)")
     parser.add_argument("--amplitudes", default="0.001,0.01,0.03,0.1",
                         help="um RMS along the softest mode for the real map G at --noise-at ('' to skip)")
     args = parser.parse_args(argv)
@@ -344,7 +347,7 @@ def main(argv=None):
         log(f"  J_G Ritz values {np.array2string(ritz[:4], precision=3)} (residuals "
             f"{np.array2string(jac['residuals'][:4], precision=2)}); |<dominant, softest shell mode>| {overlap:.3f};"
             f" phi_1^T J phi_1 = {jac['directional'][0]['rayleigh']:.3f}")
-        fold = {} if args.no_fold else an.shell_fold(a, q_last)
+        fold = an.shell_fold(a, q_last) if args.sweep else {}
         for name, path in (fold or {}).items():
             log(f"  shell alone under lambda q_frozen, {name}: " + "; ".join(
                 f"{p['factor']:.2f}: " + (f"mu1 {p['mu'][0]:.3g} x_pole {p['pole_x_um']:.3f}" if p["converged"]
