@@ -325,6 +325,13 @@ def main(argv=None):
         v = target
         pairs = an.recorder.pairs[first:]
         a_last, a_star, _, q_last = pairs[-1]
+        # every shell solve of this step (cuts included): the pole of its start and result, and K's mu1 there
+        iterates = [{"pole_x_in_um": float(model.current_control_points(p[0])[0, 0]),
+                     "pole_x_out_um": float(model.current_control_points(p[1])[0, 0]),
+                     "mu1_out": float(np.linalg.eigvalsh(an.tangent(p[1]).toarray())[0]), "converged": p[2]}
+                    for p in pairs]
+        log("  shell solves, pole x in -> out (mu1 out): " + "; ".join(
+            f"{it['pole_x_in_um']:.3f}->{it['pole_x_out_um']:.3f} ({it['mu1_out']:.2g})" for it in iterates))
         assert np.allclose(a_star, a)
         # Aitken's scalar model: omega = 1 / (1 - lambda)
         implied = []
@@ -358,7 +365,7 @@ def main(argv=None):
                   "median_diagonal": median_diag, "polar_um": d.polar, "axial_um": d.axial,
                   "transverse_um": d.transverse, "force_z_half_pN": field0.force_z_half(),
                   "pole_x_um": float(model.current_control_points(a)[0, 0]),
-                  "secant_lambda_history": implied,
+                  "secant_lambda_history": implied, "iterates": iterates,
                   "ritz_real": ritz.real.tolist(), "ritz_imag": ritz.imag.tolist(),
                   "ritz_residuals": jac["residuals"].tolist(), "dominant_overlap_softest_mode": float(overlap),
                   "directional": jac["directional"], "shell_fold": fold,

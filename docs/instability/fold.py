@@ -8,7 +8,8 @@ by controlling the pole's x displacement (the dimple's amplitude, the softest mo
 (a, lambda) with a bordered Newton: lambda(x_pole) then shows a limit point as a maximum (a snap-through of the
 dimple under fixed loads, past which no nearby equilibrium exists), and K's lowest eigenvalue there is 0. A
 monotonic lambda(x_pole) means the shell alone is stable along the path, however soft.
-Writes OUT/fold.json and OUT/fold.png.
+Writes OUT/fold.json, OUT/fold.png and OUT/mode_profile.png (the softest mode in (u, v), along the meridians,
+and the cell's meridian sections).
 """
 from __future__ import annotations
 
@@ -30,26 +31,24 @@ def pole_dof(model):
     return int(row.indices[0]), float(row.data[0])
 
 
-def controlled_path(model, a, q, targets, k, w, tol=1e-9, max_iter=40):
+def controlled_path(model, a, q, targets, k, w, tol=1e-9, max_iter=25, max_halvings=3):
     """Equilibria r(a, lam) = lam T^T q - T^T q_int(a) = 0 with the pole x displacement prescribed at each target
-    (in order, each from the previous solution): list of dicts with lam, mu1, mu2, pole x."""
+    (in order, each from the previous solution; a failed step is retried from the last solution with half the
+    increment, at most max_halvings times): list of dicts with lam, mu1, mu2, pole x."""
     shell = model.with_load_pattern(q)
     f = shell.reduced_load
     n = model.n_dof
     free = np.setdiff1d(np.arange(n), [k])
-    lam, state, path = 1.0, np.array(a), []
-    for target in targets:
+
+    def solve(state, lam, target):
         state = state.copy()
         state[k] = target / w
-        ok = False
         for _ in range(max_iter):
             r = shell.residual(state, lam)
-            if np.linalg.norm(r) < tol * np.linalg.norm(f) * max(lam, 1e-3):
-                ok = True
-                break
+            if np.linalg.norm(r) < tol * np.linalg.norm(f) * max(abs(lam), 1e-3):
+                return state, lam
             Kd = shell.tangent(state, lam).toarray()
-            # unknowns (a_free, lam): d r = -K da + f dlam
-            A = np.zeros((n, n))
+            A = np.zeros((n, n))  # unknowns (a_free, lam): d r = -K da + f dlam
             A[:, :n - 1] = -Kd[:, free]
             A[:, n - 1] = f
             step = np.linalg.solve(A, -r)
@@ -61,7 +60,26 @@ def controlled_path(model, a, q, targets, k, w, tol=1e-9, max_iter=40):
                     break
                 s /= 2
             state, lam = trial, lam + s * step[n - 1]
-        if not ok:
+        return None
+
+    lam, state, path = 1.0, np.array(a), []
+    u_last = w * a[k]
+    for target in targets:
+        result, halvings, goal = None, 0, target
+        while True:
+            result = solve(state, lam, goal)
+            if result is not None:
+                state, lam = result
+                u_last = goal
+                if goal == target:
+                    break
+                goal = target  # the intermediate point worked: try the target again from it
+                continue
+            if halvings == max_halvings:
+                break
+            halvings += 1
+            goal = 0.5 * (u_last + goal)
+        if result is None or u_last != target:
             path.append({"pole_u_um": float(target), "converged": False})
             break
         mu = np.linalg.eigvalsh(shell.tangent(state, lam).toarray())[:2]
@@ -110,6 +128,68 @@ def main(argv=None):
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "fold.json").write_text(json.dumps(out, indent=1))
     plot(args.out, out)
+    plot_mode(args.out, model, states, voltages)
+
+
+def _normal_component(model, a, vector, u, v):
+    """Points of the surface at a and the normal component of the displacement field T vector there."""
+    surface = model.current_surface(a)
+    x, xu, xv = surface.derivatives(u, v)[:3]
+    normal = np.cross(xu, xv)
+    norm = np.linalg.norm(normal, axis=1)
+    normal = np.where(norm[:, None] > 1e-12, normal / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+    ctrl, R = surface.basis(u, v, nders=0)[:2]
+    d = np.einsum("na,nak->nk", R, model.displacement(vector).reshape(-1, 3)[ctrl])
+    return x, np.sum(d * normal, axis=1)
+
+
+def plot_mode(out_dir, model, states, voltages, show="1.7500"):
+    """The softest mode of K at `show`: its normal component over the octant's (u, v) and along the meridian in
+    the plane z = 0; the meridian sections of the cell at every voltage (the dimple overtaking the rim)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    show = show if f"a_{show}" in states.files else voltages[len(voltages) // 2]
+    a = states[f"a_{show}"]
+    w, V = np.linalg.eigh(model.tangent(a, 1.0).toarray())
+    phi = V[:, 0] / model.displacement(V[:, 0]).reshape(-1, 3)[0, 0]  # +1 um at the pole
+    n = 81
+    t = np.linspace(0, 1, n)
+    uu, vv = np.meshgrid(t, t, indexing="ij")
+    x, wn = _normal_component(model, a, phi, uu.ravel(), vv.ravel())
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.3))
+    m = ax[0].pcolormesh(t, t, wn.reshape(n, n).T, cmap="coolwarm", shading="auto",
+                         vmin=-np.abs(wn).max(), vmax=np.abs(wn).max())
+    fig.colorbar(m, ax=ax[0], label="normal displacement per um at the pole")
+    ax[0].set_xlabel("u (0: pole = dimple centre, 1: rim)")
+    ax[0].set_ylabel("v (0: plane z = 0, 1: plane y = 0, along the field)")
+    ax[0].set_title(f"softest mode of K at {float(show):g} V (mu_1 = {w[0]:.2g}, rest 0.023)", fontsize=9)
+    u_line = np.linspace(0, 1, 400)
+    for v_line, style in ((0.0, "-"), (1.0, "--")):
+        x_l, wn_l = _normal_component(model, a, phi, u_line, np.full_like(u_line, v_line))
+        r = np.hypot(x_l[:, 1], x_l[:, 2])
+        ax[1].plot(r, wn_l, style, label=f"meridian v = {v_line:g} ({'y' if v_line == 0 else 'z'} direction)")
+    ax[1].axhline(0, color="k", lw=0.6)
+    ax[1].set_xlabel("distance from the axis [um]")
+    ax[1].set_ylabel("normal displacement per um at the pole")
+    ax[1].set_title("softest mode along the meridians", fontsize=9)
+    ax[1].legend(fontsize=7)
+    X0 = model.current_control_points(np.zeros(model.n_dof))
+    for v in voltages:
+        for v_line, style in ((0.0, "-"), (1.0, "--")):
+            x_l = model.current_surface(states[f"a_{v}"]).evaluate(u_line, np.full_like(u_line, v_line))
+            r = np.hypot(x_l[:, 1], x_l[:, 2])
+            ax[2].plot(r, x_l[:, 0], style, lw=1, label=f"{float(v):g} V" if v_line == 0 else None,
+                       color=plt.cm.viridis(voltages.index(v) / max(len(voltages) - 1, 1)))
+    x_l = model.current_surface(np.zeros(model.n_dof)).evaluate(u_line, np.zeros_like(u_line))
+    ax[2].plot(np.hypot(x_l[:, 1], x_l[:, 2]), x_l[:, 0], color="0.6", lw=0.8, label="rest")
+    ax[2].set_xlabel("distance from the axis [um] (solid: y, dashed: z meridian)")
+    ax[2].set_ylabel("x (half thickness) [um]")
+    ax[2].set_title("meridian sections: the dimple inflates past the rim", fontsize=9)
+    ax[2].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "mode_profile.png", dpi=130)
+    plt.close(fig)
 
 
 def plot(out_dir, out):
