@@ -271,9 +271,8 @@ class Analysis:
         return rows, jumps
 
 
-def normal_mode_grid(analysis, a, mode, n=41):
+def normal_mode_grid(model, a, mode, n=41):
     """Normal component of the mode's displacement over the octant's (u, v) grid and the deformed points."""
-    model = analysis.model
     surface = model.current_surface(a)
     t = np.linspace(0, 1, n)
     u, v = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
@@ -300,7 +299,11 @@ def main(argv=None):
                         help="also sweep lambda q_frozen up and down at every voltage (fold.py does it better)")
     parser.add_argument("--amplitudes", default="0.001,0.01,0.03,0.1",
                         help="um RMS along the softest mode for the real map G at --noise-at ('' to skip)")
+    parser.add_argument("--replot", action="store_true",
+                        help="only redraw the figures from OUT/instability.json and OUT/states.npz")
     args = parser.parse_args(argv)
+    if args.replot:
+        return replot(args.run_dir, args.out, args.noise_at)
     if MPI.COMM_WORLD.size != 1:
         raise SystemExit("run on one rank")
     t_start = time.perf_counter()
@@ -371,10 +374,11 @@ def main(argv=None):
                   "directional": jac["directional"], "shell_fold": fold,
                   "mode_rms_pole_fraction": None}
         # where the softest mode lives: share of its normal motion within the dimple (u < 0.35)
-        uu, vv, x, wn, _ = normal_mode_grid(an, a, V[:, 0])
+        uu, vv, x, wn, _ = normal_mode_grid(model, a, V[:, 0])
         record["mode_rms_pole_fraction"] = float(np.sum(wn[uu < 0.35] ** 2) / np.sum(wn ** 2))
         modes[v] = (a, V[:, 0], V[:, 1], jac["vectors"][:, 0].real)
         states[f"a_{v:.4f}"], states[f"q_{v:.4f}"] = a, q_last
+        states[f"ritz_{v:.4f}"] = jac["vectors"][:, 0].real
         np.savez(args.out / "states.npz", **states)
         if abs(v - args.noise_at) < 1e-9:
             rows, jumps = an.noise(a, v, field0, V[:, 0], deltas)
@@ -398,11 +402,30 @@ def main(argv=None):
         (args.out / "instability.json").write_text(json.dumps(
             {"run_dir": str(args.run_dir), "rest_shell_eigenvalues": an.mu_rest.tolist(), "fd_step_um": args.fd_step,
              "records": records, "wall_s": time.perf_counter() - t_start, "field_solves": an.n_field}, indent=1))
-    plots(args.out, records, an, modes, args.noise_at)
+    plots(args.out, records, model, modes, args.noise_at)
     log(f"done: {an.n_field} field solves, {time.perf_counter() - t_start:.0f} s -> {args.out}")
 
 
-def plots(out, records, an, modes, noise_at):
+def replot(run_dir, out, noise_at):
+    from coupling.materials import parameter_set
+    from coupling.mechanics import energy_terms, membrane_patch
+    from shell_iga.model import ShellModel
+    scene = json.loads((run_dir / "results.json").read_text())["scene"]
+    model = ShellModel(membrane_patch(scene)[0], parameter_set(scene["material"]), energy_terms(scene))
+    records = json.loads((out / "instability.json").read_text())["records"]
+    states = np.load(out / "states.npz")
+    modes = {}
+    for r in records:
+        key = f"{r['voltage']:.4f}"
+        if abs(r["voltage"] - noise_at) > 1e-9 and r is not records[len(records) // 2]:
+            continue
+        a = states[f"a_{key}"]
+        V = np.linalg.eigh(model.tangent(a, 1.0).toarray())[1]
+        modes[r["voltage"]] = (a, V[:, 0], V[:, 1], states[f"ritz_{key}"] if f"ritz_{key}" in states.files else None)
+    plots(out, records, model, modes, noise_at)
+
+
+def plots(out, records, model, modes, noise_at):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -435,9 +458,10 @@ def plots(out, records, an, modes, noise_at):
     v_show = noise_at if noise_at in modes else sorted(modes)[len(modes) // 2]
     a, m1, m2, dom = modes[v_show]
     fig = plt.figure(figsize=(13, 4.2))
-    for i, (vec, title) in enumerate(((m1, "softest shell mode"), (m2, "2nd shell mode"),
-                                      (dom, "dominant J_G Ritz vector"))):
-        uu, vv, x, wn, d = normal_mode_grid(an, a, vec)
+    panels = [(m1, "softest shell mode"), (m2, "2nd shell mode")]
+    panels += [] if dom is None else [(dom, "dominant J_G Ritz vector")]
+    for i, (vec, title) in enumerate(panels):
+        uu, vv, x, wn, d = normal_mode_grid(model, a, vec)
         wn = wn / np.abs(wn).max()
         axi = fig.add_subplot(1, 3, i + 1, projection="3d")
         sc = axi.scatter(x[..., 0].ravel(), x[..., 1].ravel(), x[..., 2].ravel(), c=wn.ravel(), cmap="coolwarm",
@@ -460,11 +484,11 @@ def plots(out, records, an, modes, noise_at):
         d = np.array([r["delta_um"] for r in rows])
         for key, ls in (("traction_rel_odd", "-"), ("traction_rel_even", "--"), ("loads_rel_even", ":")):
             ax.loglog(d, [r[key] for r in rows], marker=marker, ls=ls, label=f"{name}: {key.replace('_rel', '')}")
-        odd = rows[-1]["traction_rel_odd"]
-        ax.loglog(d, odd * d / d[-1], color="gray", lw=0.6)
+        odd = rows[0]["traction_rel_odd"]  # the smallest move: no cell has switched
+        ax.loglog(d, odd * d / d[0], color="gray", lw=0.6)
     ax.set_xlabel("net perturbation delta [um RMS]")
     ax.set_ylabel("relative L2 change")
-    ax.set_title(f"map noise at {rec['voltage']:g} V (grey: linear prediction)")
+    ax.set_title(f"map noise at {rec['voltage']:g} V (grey: linear prediction from 1e-6 um)", fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "noise.png", dpi=130)

@@ -45,13 +45,18 @@ def controlled_path(model, a, q, targets, k, w, tol=1e-9, max_iter=25, max_halvi
         state[k] = target / w
         for _ in range(max_iter):
             r = shell.residual(state, lam)
+            if not np.all(np.isfinite(r)):
+                return None
             if np.linalg.norm(r) < tol * np.linalg.norm(f) * max(abs(lam), 1e-3):
                 return state, lam
             Kd = shell.tangent(state, lam).toarray()
             A = np.zeros((n, n))  # unknowns (a_free, lam): d r = -K da + f dlam
             A[:, :n - 1] = -Kd[:, free]
             A[:, n - 1] = f
-            step = np.linalg.solve(A, -r)
+            try:
+                step = np.linalg.solve(A, -r)
+            except np.linalg.LinAlgError:  # singular bordered system: no solution through this pole position
+                return None
             s = 1.0
             while s > 1e-3:
                 trial = state.copy()
@@ -212,6 +217,10 @@ def plot(out_dir, out):
     ax[1].set_ylabel("lowest eigenvalue of K (reduced)")
     ax[1].set_title("shell tangent's mu_1 along the path")
     ax[0].legend(fontsize=7)
+    ax[0].set_xlim(0.85, 1.3)
+    ax[0].set_ylim(0.8, 1.3)
+    ax[1].set_xlim(0.85, 1.3)
+    ax[1].set_ylim(-0.008, 0.03)
     fig.tight_layout()
     fig.savefig(out_dir / "fold.png", dpi=130)
     plt.close(fig)
