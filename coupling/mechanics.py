@@ -12,20 +12,29 @@ import numpy as np
 from coupling.errors import RunFailed
 from coupling.materials import parameter_set
 from coupling.outputs import RunOutput, mirrored_cell_surface, plot_diameters, write_pvd, write_surface_vtu
-from coupling.scene import MECHANICS, effects
-from shell_iga.geometry import rbc_octant, sphere_octant
+from coupling.scene import GRADE_TOWARD, MECHANICS, effects
+from shell_iga.geometry import UNIFORM, rbc_octant, sphere_octant
 from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path
 from shell_iga.model import ShellModel, tweezers_model
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 
 
+def knot_grading(discretization: dict) -> tuple:
+    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) the scene asks for."""
+    ratio = discretization["grading_ratio"]
+    ratio_u, ratio_v = ratio if isinstance(ratio, list) and len(ratio) == 2 else (np.ravel(ratio)[0],) * 2
+    toward_u, toward_v = GRADE_TOWARD[discretization["grade_toward"]]
+    return (float(ratio_u), toward_u), (UNIFORM if toward_v is None else (float(ratio_v), toward_v))
+
+
 def membrane_patch(scene: dict):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
     g, d = scene["geometry"], scene["discretization"]
+    grading = knot_grading(d)
     if g["shape"] == "sphere":
-        return sphere_octant(g["radius_um"], d["degree"], d["ctrl_per_dir"]), 0.0
-    return rbc_octant(d["degree"], d["ctrl_per_dir"], R=g["radius_um"])
+        return sphere_octant(g["radius_um"], d["degree"], d["ctrl_per_dir"], grading), 0.0
+    return rbc_octant(d["degree"], d["ctrl_per_dir"], R=g["radius_um"], grading=grading)
 
 
 def energy_terms(scene: dict) -> tuple[str, ...]:
@@ -40,7 +49,9 @@ def newton_options(scene: dict) -> tuple[NewtonOptions, int]:
 
 def mechanics_info(scene: dict, model: ShellModel, fit_error: float) -> dict:
     d = scene["discretization"]
-    return {"degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"], "n_ctrl": int(model.surface.n_ctrl),
+    return {"degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"], "grading_ratio": d["grading_ratio"],
+            "grade_toward": d["grade_toward"], "knots_u": model.surface.knots[0].tolist(),
+            "knots_v": model.surface.knots[1].tolist(), "n_ctrl": int(model.surface.n_ctrl),
             "n_dof": int(model.n_dof), "n_dof_unreduced": 3 * int(model.surface.n_ctrl),
             "terms": list(energy_terms(scene)), "fit_error_um": float(fit_error)}
 

@@ -45,6 +45,18 @@ def _one_of(*options):
     return lambda v: None if v in options else f"must be one of {', '.join(map(str, options))}"
 
 
+# where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction
+GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None)}
+
+
+def _grading_ratio(v):
+    ratios = v if isinstance(v, list) else [v]
+    if len(ratios) not in (1, 2) or any(isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 1
+                                        for r in ratios):
+        return "must be a number >= 1 or a pair [u, v] of them"
+    return None
+
+
 def _box(v):
     if len(v) != 3 or any(not isinstance(c, (int, float)) or c <= 0 for c in v):
         return "must be three positive lengths [Lx, Ly, Lz]"
@@ -68,6 +80,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "discretization": {
         "degree": Key(int, 3, check=_at_least(2)),
         "ctrl_per_dir": Key(int, 24, check=_at_least(3)),
+        # knot spans in geometric progression: the span at the graded end `grading_ratio` times shorter than the
+        # span at the other end (1: uniform); a number, or [u, v] for the two directions
+        "grading_ratio": Key((int, float, list), 1.0, check=_grading_ratio),
+        # z_tip: u toward the rim and v toward the plane y = 0, i.e. toward the point where the z axis (beads,
+        # field) pierces the membrane; rim / pole: u only
+        "grade_toward": Key(str, "z_tip", check=_one_of(*GRADE_TOWARD)),
     },
     "material": {
         "parameter_set": Key(str, "set1", MECHANICS, _one_of("set1", "set2", "set3", "set4")),
@@ -210,6 +228,9 @@ def _check_relations(s: dict) -> None:
     p, n = s["discretization"]["degree"], s["discretization"]["ctrl_per_dir"]
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
+    ratio, toward = s["discretization"]["grading_ratio"], s["discretization"]["grade_toward"]
+    if isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
+        raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} grades u only (v ratio 1)")
     if "material" in s:
         from coupling.materials import parameter_set  # raises SceneError naming the key
 

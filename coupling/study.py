@@ -25,15 +25,25 @@ TWEEZERS = "optical_tweezers.toml"
 ELECTRO = "electrodeformation.toml"
 
 
-def _shell(p: int, n: int) -> tuple[str, ...]:
-    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}")
+# Grading ratio of the graded tweezers rows per degree, knots toward the bead (the scene's grade_toward = z_tip):
+# the best of 8, 16, 32 at 10 x 10 and 14 x 14 (docs/study/report.md).
+GRADED = {2: 32.0, 3: 16.0, 4: 16.0, 5: 16.0}
+
+
+def _shell(p: int, n: int, ratio: float = 1.0) -> tuple[str, ...]:
+    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}", f"discretization.grading_ratio={ratio}")
 
 
 def tweezers_specs(quick: bool) -> list[RunSpec]:
-    """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first."""
+    """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first, on uniform knots
+    (as the paper) and then on knots graded toward the bead (the same degrees, the finest size left out)."""
     degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
-    return [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
-            for n in sizes for p in degrees]
+    uniform = [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
+               for n in sizes for p in degrees]
+    graded = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{GRADED[p]:g}", TWEEZERS,
+                      _shell(p, n, GRADED[p]) + (f"tweezers.steps={steps}",))
+              for n in (sizes if quick else sizes[:-1]) for p in degrees]
+    return uniform + graded
 
 
 def sets_specs(quick: bool) -> list[RunSpec]:

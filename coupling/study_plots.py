@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend choice)
 
 from coupling.mechanics import PAPER_AXIAL_200PN  # noqa: E402
-from coupling.study_summary import LEVELS  # noqa: E402
+from coupling.study_summary import LEVELS, refinement_path  # noqa: E402
 
 PAPER_AXIAL_2V = 12.05  # um, Sec. 5.2
 
@@ -32,12 +32,14 @@ def tweezers_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
     ok = _ok(rows, "tweezers")
     if not ok:
         return []
-    degrees = sorted({r["degree"] for r in ok})
+    paths = {path: sorted((r for r in ok if refinement_path(r) == path), key=lambda r: r["ctrl_per_dir"])
+             for path in summary["fits"]}  # each a refinement path, coarse first
+    style = {path: dict(color=f"C{g[0]['degree'] - 2}", ls="--" if "graded" in path else "-",
+                        marker="s" if "graded" in path else "o", ms=4, label=path) for path, g in paths.items()}
     ref = summary["reference"]
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    for p in degrees:
-        g = sorted((r for r in ok if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])
-        ax.plot([math.sqrt(r["n_ctrl"]) for r in g], [r["axial_um"] for r in g], "o-", ms=4, label=f"p = {p}")
+    for path, g in paths.items():
+        ax.plot([math.sqrt(r["n_ctrl"]) for r in g], [r["axial_um"] for r in g], **style[path])
     ax.axhline(PAPER_AXIAL_200PN, color="k", ls="--", lw=1, label=f"paper, converged {PAPER_AXIAL_200PN} µm")
     if ref:
         ax.axhline(ref["value"], color="tab:gray", ls=":", lw=1.2, label=f"ours, extrapolated {ref['value']:.4f} µm")
@@ -49,10 +51,8 @@ def tweezers_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
     if not ref:
         return names
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    for p in degrees:
-        g = sorted((r for r in ok if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])  # the refinement path
-        err = [max(summary["rel_errors"][r["label"]], 1e-12) for r in g]
-        ax.loglog([r["wall_s"] for r in g], err, "o-", ms=4, label=f"p = {p}")
+    for path, g in paths.items():
+        ax.loglog([r["wall_s"] for r in g], [max(summary["rel_errors"][r["label"]], 1e-12) for r in g], **style[path])
     for level in LEVELS:
         ax.axhline(level, color="k", ls=":", lw=0.8)
         ax.annotate(f"{100 * level:g} %", (1, level), xycoords=("axes fraction", "data"), ha="right", va="bottom",

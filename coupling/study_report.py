@@ -54,27 +54,44 @@ def _levels_table(levels: dict, groups: list[str], keys: tuple[str, ...], refere
 
 def _tweezers_section(rows, s) -> list[str]:
     ok = sorted((r for r in rows if r["study"] == "tweezers" and r["status"] == "ok"),
-                key=lambda r: (r["degree"], r["ctrl_per_dir"]))
+                key=lambda r: (r["degree"], r.get("grading_ratio", 1.0), r["ctrl_per_dir"]))
     lines = ["## 1. Optical tweezers: k-refinement of the IGA shell (Fig. 4)", "",
              "![axial diameter against control points](tweezers_convergence.png) "
              "![error against wall time](tweezers_cost.png)", ""]
     if s is None:
         return lines + ["No successful run."] + _failed(rows, "tweezers") + [""]
-    lines += ["Converged value per degree (Richardson extrapolation over control points per direction):", ""]
-    lines += [_fit_line(f"p = {p}", fit) for p, fit in s["fits"].items()]
+    lines += ["Converged value per degree, on uniform knots and on knots graded toward the bead (ratio of the "
+              "longest knot span to the shortest; Richardson extrapolation over control points per direction):", ""]
+    lines += [_fit_line(path, fit) for path, fit in s["fits"].items()]
     ref = s["reference"]
     if ref is None:
         return lines + ["", "No degree gives an error estimate: no reference value."] + [""]
-    lines += ["", f"**Reference (ours): {ref['value']:.5f} µm ± {ref['error']:.1e}** from p = {s['reference_degree']}; "
+    lines += ["", f"**Reference (ours): {ref['value']:.5f} µm ± {ref['error']:.1e}** from {s['reference_path']}; "
               f"the paper's converged value is {PAPER_AXIAL_200PN} µm "
               f"({100 * (ref['value'] - PAPER_AXIAL_200PN) / PAPER_AXIAL_200PN:+.2f} %, quoted).", ""]
-    lines += _table(["p", "ctrl/dir", "shell N_dof", "axial [µm]", "rel. error", "wall [s]", "CPU [s]"],
-                    [[r["degree"], r["ctrl_per_dir"], r["shell_n_dof"], f"{r['axial_um']:.5f}",
-                      f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}", f"{r['cpu_s']:.1f}"] for r in ok])
-    groups = [f"p={p}" for p in s["fits"]]
-    lines += ["", "What an accuracy level costs (cheapest run reaching it; per degree: its IGA unknowns and time):", ""]
-    lines += _levels_table(s["levels"], groups, ("ctrl_per_dir", "shell_n_dof", "wall_s"), ref)
+    lines += _table(["p", "ctrl/dir", "grading", "shell N_dof", "axial [µm]", "rel. error", "wall [s]", "CPU [s]"],
+                    [[r["degree"], r["ctrl_per_dir"], f"{r.get('grading_ratio', 1.0):g}", r["shell_n_dof"],
+                      f"{r['axial_um']:.5f}", f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}",
+                      f"{r['cpu_s']:.1f}"] for r in ok])
+    lines += ["", "What an accuracy level costs (cheapest run reaching it; per refinement path: its IGA unknowns and "
+              "time):", ""]
+    lines += _levels_table(s["levels"], list(s["fits"]), ("ctrl_per_dir", "shell_n_dof", "wall_s"), ref)
+    lines += ["", "What grading saves (cheapest uniform run against cheapest graded run per level):", ""]
+    lines += _saves_table(s["grading_saves"], s["levels"])
     return lines + [""] + _failed(rows, "tweezers") + [""]
+
+
+def _saves_table(saves: dict, levels: dict) -> list[str]:
+    def run(c):
+        return "not reached" if c is None else f"`{c['label']}`: {c['shell_n_dof']} unknowns, {c['wall_s']:.1f} s"
+
+    rows = []
+    for level, entry in saves.items():
+        judged = "" if levels[level]["resolvable"] else " (not judged)"
+        factor = "–" if entry["saves"] is None else \
+            f"{entry['saves']['shell_n_dof']:.1f}x unknowns, {entry['saves']['wall_s']:.1f}x time"
+        rows.append([f"{100 * float(level):g} %{judged}", run(entry["uniform"]), run(entry["graded"]), factor])
+    return _table(["accuracy", "uniform knots", "graded knots", "grading saves"], rows)
 
 
 def _sets_section(rows, s) -> list[str]:

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "scenes"
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
            "OMPI_MCA_rmaps_base_oversubscribe": "1"}
-COLUMNS = ("study", "label", "status", "message", "degree", "ctrl_per_dir", "n_ctrl", "shell_n_dof", "element",
+COLUMNS = ("study", "label", "status", "message", "degree", "ctrl_per_dir", "grading_ratio", "n_ctrl", "shell_n_dof", "element",
            "membrane_size_um", "field_n_dof", "field_n_cells", "parameter_set", "target_load", "load", "axial_um",
            "transverse_um", "polar_um", "force_z_half_pN", "steps_done", "wall_s", "cpu_s", "shell_s", "field_s",
            "mesh_s", "solve_s", "traction_s", "folder")
@@ -62,6 +62,7 @@ def table_row(spec: RunSpec, scene: dict, results: dict | None, wall: float, cpu
     field_s = sum(timings.get(k, NAN) for k in ("mesh_s", "solve_s", "traction_s")) if coupled else 0.0
     row = {"study": spec.study, "label": spec.label, "status": "ok" if done and not message else "failed",
            "message": message, "degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"],
+           "grading_ratio": d["grading_ratio"],
            "n_ctrl": mech.get("n_ctrl", d["ctrl_per_dir"] ** 2), "shell_n_dof": mech.get("n_dof", NAN),
            "element": m.get("element", ""), "membrane_size_um": m.get("membrane_size_um", NAN),
            "field_n_dof": fld.get("n_dof", NAN), "field_n_cells": fld.get("n_cells", NAN),

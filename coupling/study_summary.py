@@ -6,7 +6,7 @@ from dataclasses import asdict
 
 from coupling.study_fit import Extrapolation, best_extrapolation, cheapest, extrapolate, relative_error
 
-LEVELS = (0.01, 0.001)
+LEVELS = (0.01, 0.005, 0.001)
 RESOLVABLE = 1 / 3  # a level is judged only if the reference's own estimated error is below a third of it
 
 
@@ -38,21 +38,47 @@ def _with_errors(rows: list[dict], reference: float) -> dict:
     return {r["label"]: relative_error(r["axial_um"], reference) for r in rows}
 
 
+def refinement_path(row: dict) -> str:
+    """The sequence a tweezers row belongs to: its degree, and its grading ratio unless the knots are uniform
+    (rows written before grading existed have no ratio)."""
+    ratio = row.get("grading_ratio", 1.0)
+    return f"p={row['degree']}" if ratio == 1 else f"p={row['degree']} graded {ratio:g}"
+
+
+def _uniform_against_graded(levels: dict) -> dict:
+    """Per level, the cheapest uniform and the cheapest graded run, and what grading saves: the uniform run's
+    unknowns and wall time over the graded run's."""
+    out = {}
+    for level, entry in levels.items():
+        best = {}
+        for kind in ("uniform", "graded"):
+            reached = [c for g, c in entry["by_group"].items() if c is not None and ("graded" in g) == (kind == "graded")]
+            best[kind] = min(reached, key=lambda c: c["wall_s"]) if reached else None
+        u, g = best["uniform"], best["graded"]
+        saves = {k: u[k] / g[k] for k in ("shell_n_dof", "wall_s")} if u and g else None
+        out[level] = {**best, "saves": saves}
+    return out
+
+
 def tweezers_summary(rows: list[dict]) -> dict | None:
-    """Fig. 4: per degree a Richardson extrapolation over ctrl_per_dir; the reference is the best-estimated one."""
+    """Fig. 4: per refinement path (degree, uniform or graded knots) a Richardson extrapolation over ctrl_per_dir;
+    the reference is the best-estimated one."""
     ok = _ok(rows, "tweezers")
     if not ok:
         return None
-    by_degree = {p: [r for r in ok if r["degree"] == p] for p in sorted({r["degree"] for r in ok})}
-    fits = {p: extrapolate([r["ctrl_per_dir"] for r in g], [r["axial_um"] for r in g]) for p, g in by_degree.items()}
+    paths = {}
+    for r in sorted(ok, key=lambda r: (r["degree"], "graded" in refinement_path(r))):
+        paths.setdefault(refinement_path(r), []).append(r)
+    fits = {k: extrapolate([r["ctrl_per_dir"] for r in g], [r["axial_um"] for r in g]) for k, g in paths.items()}
     best = best_extrapolation(fits)
     if best is None:
-        return {"fits": {str(p): asdict(e) for p, e in fits.items()}, "reference": None}
-    p_ref, ref = best
-    keys = ("degree", "ctrl_per_dir", "shell_n_dof", "wall_s", "cpu_s")
-    return {"fits": {str(p): asdict(e) for p, e in fits.items()}, "reference": asdict(ref), "reference_degree": p_ref,
-            "rel_errors": _with_errors(ok, ref.value),
-            "levels": _levels(ok, ref.value, ref.error, {f"p={p}": g for p, g in by_degree.items()}, keys)}
+        return {"fits": {k: asdict(e) for k, e in fits.items()}, "reference": None}
+    path_ref, ref = best
+    keys = ("degree", "ctrl_per_dir", "grading_ratio", "shell_n_dof", "wall_s", "cpu_s")
+    levels = _levels(ok, ref.value, ref.error, paths, keys)
+    return {"fits": {k: asdict(e) for k, e in fits.items()}, "reference": asdict(ref), "reference_path": path_ref,
+            "rel_errors": _with_errors(ok, ref.value), "levels": levels,
+            "grading_saves": _uniform_against_graded(levels)}
 
 
 def _finest(rows: list[dict]) -> dict:

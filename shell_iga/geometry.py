@@ -8,12 +8,15 @@ import numpy as np
 from scipy.integrate import quad
 from scipy.spatial import cKDTree
 
-from shell_iga.nurbs import NurbsSurface, bspline_basis, k_refine
+from shell_iga.nurbs import NurbsSurface, bspline_basis, graded_breaks, k_refine
 from shell_iga.quadrature import gauss_quadrature
 
 # Table 1: axial radius [um] and shape coefficients of the Evans-Fung profile.
 RBC_RADIUS = 3.91
 RBC_SHAPE = (0.207161, 2.002558, -1.122762)
+
+# (ratio, toward) of shell_iga.nurbs.graded_breaks: equal knot spans
+UNIFORM = (1.0, 1)
 
 _QUARTER = (np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]), np.array([1.0, np.sqrt(0.5), 1.0]))
 
@@ -36,13 +39,14 @@ def _evans_fung_meridian_speed(t, R, c0, c1, c2):
     return np.hypot(dx, R * c)
 
 
-def quarter_circle(degree, n_ctrl):
-    """Exact rational quarter circle (cos, sin) from (1, 0) to (0, 1), k-refined: knots, points (n, 2), weights (n,)."""
+def quarter_circle(degree, n_ctrl, grading=UNIFORM):
+    """Exact rational quarter circle (cos, sin) from (1, 0) to (0, 1), k-refined onto the knots graded by
+    grading = (ratio, toward) (see shell_iga.nurbs.graded_breaks): knots, points (n, 2), weights (n,)."""
     circle, weights = _QUARTER
     bezier = np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
     strip = NurbsSurface((2, 1), (bezier, np.array([0.0, 0.0, 1.0, 1.0])),
                          np.stack([np.pad(circle, ((0, 0), (0, 1)))] * 2, axis=1), np.stack([weights] * 2, axis=1))
-    strip = k_refine(strip, (degree, 1), (n_ctrl, 2))
+    strip = k_refine(strip, (degree, 1), (n_ctrl, 2), (grading, UNIFORM))
     points = np.array(strip.control_points[:, 0, :2])
     # The end tangents are exactly vertical and horizontal; clear the roundoff of the refinement so the symmetry
     # planes and the right angles at them hold bit for bit.
@@ -51,10 +55,10 @@ def quarter_circle(degree, n_ctrl):
     return strip.knots[0], points, np.array(strip.weights[:, 0])
 
 
-def _revolve(degree, knots, meridian_points, meridian_weights, ctrl_per_dir):
-    """Surface of revolution of a meridian NURBS curve (x_i, r_i, w_i) about x over the exact quarter circle:
-    P_ij = (x_i, r_i c_j, r_i s_j), w_ij = w_i w_j."""
-    circle_knots, circle, circle_weights = quarter_circle(degree, ctrl_per_dir)
+def _revolve(degree, knots, meridian_points, meridian_weights, ctrl_per_dir, grading_v):
+    """Surface of revolution of a meridian NURBS curve (x_i, r_i, w_i) about x over the exact quarter circle (knots
+    graded by grading_v): P_ij = (x_i, r_i c_j, r_i s_j), w_ij = w_i w_j."""
+    circle_knots, circle, circle_weights = quarter_circle(degree, ctrl_per_dir, grading_v)
     x, r = meridian_points[:, 0], meridian_points[:, 1]
     points = np.stack([np.broadcast_to(x[:, None], (len(x), len(circle))),
                        r[:, None] * circle[None, :, 0], r[:, None] * circle[None, :, 1]], axis=2)
@@ -62,18 +66,22 @@ def _revolve(degree, knots, meridian_points, meridian_weights, ctrl_per_dir):
     return NurbsSurface((degree, degree), (knots, circle_knots), points, weights)
 
 
-def _uniform_knots(degree, n_ctrl):
-    return np.concatenate([np.zeros(degree), np.linspace(0.0, 1.0, n_ctrl - degree + 1), np.ones(degree)])
+def open_knots(degree, n_ctrl, grading=UNIFORM):
+    """Open knot vector of n_ctrl basis functions of the given degree, its spans graded by (ratio, toward)."""
+    return np.concatenate([np.zeros(degree), graded_breaks(n_ctrl - degree, *grading), np.ones(degree)])
 
 
-def _fit_meridian(degree, n_ctrl, R, coefficients, n_fit):
-    """Constrained least-squares control polygon of the meridian at parameters u = 2 t / pi.
+def _fit_meridian(degree, n_ctrl, R, coefficients, n_fit, grading):
+    """Constrained least-squares control polygon of the meridian at parameters u = 2 t / pi, on the open knots
+    graded by grading = (ratio, toward).
 
     Fixed: P_0 the pole, P_1 at the pole's x (tangent plane at the pole perpendicular to x), P_{n-1} = (0, R) and
     P_{n-2} at r = R (surface perpendicular to the plane x = 0).
     """
-    knots = _uniform_knots(degree, n_ctrl)
-    u = np.linspace(0.0, 1.0, n_fit)
+    knots = open_knots(degree, n_ctrl, grading)
+    # the same number of samples in every knot span, however short it is
+    breaks = np.unique(knots)
+    u = np.interp(np.linspace(0.0, len(breaks) - 1, n_fit), np.arange(len(breaks)), breaks)
     span, N = bspline_basis(knots, degree, u, 0)
     A = np.zeros((n_fit, n_ctrl))
     np.put_along_axis(A, span[:, None] - degree + np.arange(degree + 1), N[:, 0], axis=1)
@@ -109,9 +117,13 @@ def _polyline_distance(points, polyline):
     return best
 
 
-def rbc_octant(degree, ctrl_per_dir, R=RBC_RADIUS, coefficients=RBC_SHAPE, n_check=10001):
+def rbc_octant(degree, ctrl_per_dir, R=RBC_RADIUS, coefficients=RBC_SHAPE, n_check=10001,
+               grading=(UNIFORM, UNIFORM)):
     """Octant of the Evans-Fung cell (R and coefficients c0, c1, c2 of eq. 52) as a polar NURBS patch of the given
     degree with ctrl_per_dir control points per direction, and the fit error of its meridian [um].
+
+    grading: (ratio, toward) per direction u, v (shell_iga.nurbs.graded_breaks). The azimuth is the exact quarter
+    circle knot-inserted onto its graded knots; the meridian, which no NURBS represents exactly, is fitted on them.
 
     The fit error is the Hausdorff distance between the fitted meridian (n_check points) and the exact curve (a four
     times denser polyline), each point measured to the other curve's polyline: exact to the polylines' sag, ~1e-7 um.
@@ -123,20 +135,23 @@ def rbc_octant(degree, ctrl_per_dir, R=RBC_RADIUS, coefficients=RBC_SHAPE, n_che
     if R <= 0:
         raise ValueError(f"R must be positive, got {R}")
     # about 50 samples per knot span keep the discrete least squares close to the continuous one
-    knots, meridian = _fit_meridian(int(degree), int(ctrl_per_dir), R, coefficients, max(4000, 50 * ctrl_per_dir))
+    knots, meridian = _fit_meridian(int(degree), int(ctrl_per_dir), R, coefficients, max(4000, 50 * ctrl_per_dir),
+                                    grading[0])
     fitted = _curve_points(knots, int(degree), meridian, np.linspace(0.0, 1.0, n_check))
     exact = np.stack(evans_fung_meridian(np.linspace(0.0, 0.5 * np.pi, 4 * n_check), R, *coefficients), axis=1)
     fit_error = max(_polyline_distance(fitted, exact).max(), _polyline_distance(exact, fitted).max())
-    return _revolve(int(degree), knots, meridian, np.ones(len(meridian)), int(ctrl_per_dir)), float(fit_error)
+    return (_revolve(int(degree), knots, meridian, np.ones(len(meridian)), int(ctrl_per_dir), grading[1]),
+            float(fit_error))
 
 
-def sphere_octant(radius, degree, ctrl_per_dir):
-    """Exact octant of a sphere: rational quarter-circle meridian swept over the quarter circle, k-refined."""
+def sphere_octant(radius, degree, ctrl_per_dir, grading=(UNIFORM, UNIFORM)):
+    """Exact octant of a sphere: rational quarter-circle meridian swept over the quarter circle, k-refined onto the
+    knots graded by (ratio, toward) per direction u, v."""
     if radius <= 0:
         raise ValueError(f"radius must be positive, got {radius}")
     # In (x, r) the meridian from the pole (R, 0) to the rim (0, R) has the control polygon of the azimuth circle.
-    knots, circle, weights = quarter_circle(degree, ctrl_per_dir)
-    return _revolve(degree, knots, radius * circle, weights, ctrl_per_dir)
+    knots, circle, weights = quarter_circle(degree, ctrl_per_dir, grading[0])
+    return _revolve(degree, knots, radius * circle, weights, ctrl_per_dir, grading[1])
 
 
 def exact_rbc_area_volume(R=RBC_RADIUS, c0=RBC_SHAPE[0], c1=RBC_SHAPE[1], c2=RBC_SHAPE[2]):

@@ -285,9 +285,34 @@ def elevate_degree(surface, direction, times):
     return _from_homogeneous(surface, direction, Qw, new_knots, q)
 
 
-def k_refine(surface, degree, ctrl_per_dir):
-    """k-refinement: elevate each direction to `degree`, then insert uniformly spaced single knots until each
-    direction has exactly `ctrl_per_dir` control points (int or per-direction pair for both arguments)."""
+def graded_breaks(n_spans, ratio=1.0, toward=1):
+    """Break points 0 = t_0 < ... < t_m = 1 of m = n_spans knot spans whose lengths form a geometric sequence, the
+    span at the end `toward` (0 or 1) `ratio` times shorter than the span at the other end (ratio 1: uniform).
+
+    A boundary layer of width delta needs spans of about delta/p there and nothing finer elsewhere: a geometric
+    sequence puts a fixed fraction of the spans in each decade of distance from that end.
+    """
+    if int(n_spans) != n_spans or n_spans < 1:
+        raise ValueError(f"n_spans must be an integer >= 1, got {n_spans}")
+    if not ratio >= 1.0:
+        raise ValueError(f"ratio must be >= 1, got {ratio}")
+    if toward not in (0, 1):
+        raise ValueError(f"toward must be 0 or 1, got {toward}")
+    lengths = float(ratio) ** (-np.arange(n_spans) / max(n_spans - 1, 1))  # shortest at t = 1
+    lengths = lengths if toward == 1 else lengths[::-1]
+    breaks = np.concatenate([[0.0], np.cumsum(lengths)]) / lengths.sum()
+    breaks[-1] = 1.0
+    return breaks
+
+
+def k_refine(surface, degree, ctrl_per_dir, grading=((1.0, 1), (1.0, 1))):
+    """k-refinement: elevate each direction to `degree`, then insert single knots until each direction has exactly
+    `ctrl_per_dir` control points (int or per-direction pair for both arguments).
+
+    The inserted knots are the interior breaks of graded_breaks(n_new + 1, ratio, toward), one (ratio, toward) pair
+    per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span in a direction they
+    become its knot vector there; knot insertion keeps the surface, so grading never changes the geometry.
+    """
     degrees = np.broadcast_to(np.asarray(degree, dtype=int), (2,))
     targets = np.broadcast_to(np.asarray(ctrl_per_dir, dtype=int), (2,))
     for d in range(2):
@@ -301,5 +326,5 @@ def k_refine(surface, degree, ctrl_per_dir):
             raise ValueError(f"ctrl_per_dir {ctrl_per_dir} is below the {surface.shape[d]} control points "
                              f"already present in direction {d}")
         if n_new > 0:
-            surface = insert_knots(surface, d, np.arange(1, n_new + 1) / (n_new + 1))
+            surface = insert_knots(surface, d, graded_breaks(n_new + 1, *grading[d])[1:-1])
     return surface

@@ -3,7 +3,8 @@ elevation or k-refinement."""
 import numpy as np
 import pytest
 
-from shell_iga.nurbs import NurbsSurface, bspline_basis, closest_parameters, elevate_degree, insert_knots, k_refine
+from shell_iga.nurbs import (NurbsSurface, bspline_basis, closest_parameters, elevate_degree, graded_breaks, insert_knots,
+                             k_refine)
 
 RNG = np.random.default_rng(0)
 
@@ -125,9 +126,12 @@ def test_surface_derivatives_match_finite_differences():
 
 
 def assert_same_surface(a, b, n=500):
+    """Points and derivatives agree to round-off; a k-th derivative's round-off grows like 1 / h_min^k, with h_min
+    the shortest knot span of either patch."""
     u, v = RNG.random((2, n))
-    for da, db in zip(a.derivatives(u, v), b.derivatives(u, v)):
-        assert np.allclose(da, db, rtol=0, atol=1e-11 * max(1.0, np.abs(da).max()))
+    h_min = min(np.diff(np.unique(k)).min() for s in (a, b) for k in s.knots)
+    for order, da, db in zip((0, 1, 1, 2, 2, 2), a.derivatives(u, v), b.derivatives(u, v)):
+        assert np.allclose(da, db, rtol=0, atol=1e-11 * max(1.0, np.abs(da).max()) / min(1.0, 4 * h_min) ** order)
 
 
 @pytest.mark.parametrize("direction", [0, 1])
@@ -177,6 +181,49 @@ def test_rational_quarter_circle_stays_on_circle(degree, ctrl):
     assert np.allclose(np.hypot(x[:, 0], x[:, 1]), 1.0, rtol=0, atol=1e-14)
     assert np.allclose(x[:, 2], 0.6, atol=1e-14)
     assert np.allclose(x[[0, -1], :2], [[1, 0], [0, 1]], atol=1e-15)
+
+
+@pytest.mark.parametrize("n_spans, ratio", [(1, 5.0), (2, 3.0), (9, 1.0), (12, 16.0), (30, 64.0)])
+@pytest.mark.parametrize("toward", [0, 1])
+def test_graded_breaks_are_a_geometric_progression(n_spans, ratio, toward):
+    breaks = graded_breaks(n_spans, ratio, toward)
+    spans = np.diff(breaks) if toward == 1 else np.diff(breaks)[::-1]  # spans[0] at the far end
+    assert breaks[0] == 0.0 and breaks[-1] == 1.0 and np.all(spans > 0)
+    assert spans.sum() == pytest.approx(1.0, rel=1e-15)
+    if n_spans > 1:
+        assert spans[0] / spans[-1] == pytest.approx(ratio, rel=1e-12)
+        assert np.allclose(spans[1:] / spans[:-1], ratio ** (-1 / (n_spans - 1)), rtol=1e-12)
+    if ratio == 1.0:  # uniform, bit for bit the knots k_refine always inserted
+        assert np.array_equal(breaks, np.arange(n_spans + 1) / n_spans)
+
+
+@pytest.mark.parametrize("degree", [2, 3, 5])
+def test_basis_on_graded_knots_is_a_partition_of_unity(degree):
+    knots = np.concatenate([np.zeros(degree), graded_breaks(11, 40.0, 1), np.ones(degree)])
+    n_basis = len(knots) - degree - 1
+    x = np.concatenate([RNG.random(300), np.unique(knots), 1.0 - np.geomspace(1e-6, 1e-2, 50)])
+    span, ders = bspline_basis(knots, degree, x, 2)
+    N = dense(span, ders[:, 0], degree, n_basis)
+    assert np.all(N >= -1e-15)
+    assert np.allclose(N.sum(axis=1), 1.0, rtol=0, atol=1e-14)
+    assert np.allclose(ders[:, 1:].sum(axis=2), 0.0, atol=1e-8 * np.abs(ders[:, 2]).max())
+    reference = np.stack([cox_de_boor(knots, degree, i, x) for i in range(n_basis)], axis=1)
+    assert np.allclose(N, reference, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("degree, ctrl, grading", [(2, 9, ((8.0, 1), (1.0, 1))), (3, 14, ((16.0, 1), (32.0, 1))),
+                                                   (5, 20, ((4.0, 0), (64.0, 1)))])
+def test_graded_k_refinement_leaves_surface_unchanged(degree, ctrl, grading):
+    surface = quarter_cylinder()
+    refined = k_refine(surface, degree, ctrl, grading)
+    assert refined.shape == (ctrl, ctrl)
+    assert_same_surface(surface, refined)
+    for d in range(2):
+        assert np.allclose(np.unique(refined.knots[d]), graded_breaks(ctrl - degree, *grading[d]), rtol=0, atol=1e-15)
+    # degree elevation and k-refinement go on working on the graded net
+    elevated = elevate_degree(refined, 0, 1)
+    assert_same_surface(surface, elevated)
+    assert_same_surface(surface, k_refine(refined, degree + 1, ctrl + 30))
 
 
 def test_polynomial_bspline_has_linear_precision():

@@ -13,6 +13,7 @@ import pytest
 from coupling.study import StudyTable, run_study
 from coupling.study_fit import cheapest, extrapolate
 from coupling.study_runs import RunSpec, run_coupled, run_mechanics
+from coupling.study_summary import refinement_path
 from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -97,32 +98,38 @@ def quick_tweezers(tmp_path_factory):
 def test_quick_tweezers_study_writes_a_finite_table(quick_tweezers):
     with (quick_tweezers / "study.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 6 and {r["status"] for r in rows} == {"ok"}
-    assert {(int(r["degree"]), int(r["ctrl_per_dir"])) for r in rows} == {(p, n) for p in (2, 3) for n in (7, 10, 14)}
+    # uniform and graded knots, each at every degree and size
+    assert len(rows) == 12 and {r["status"] for r in rows} == {"ok"}
+    assert {(int(r["degree"]), int(r["ctrl_per_dir"]), float(r["grading_ratio"]) > 1) for r in rows} == \
+        {(p, n, graded) for p in (2, 3) for n in (7, 10, 14) for graded in (False, True)}
     for r in rows:
         assert all(math.isfinite(float(r[k])) and float(r[k]) > 0 for k in ("axial_um", "wall_s", "cpu_s"))
         assert float(r["load"]) == float(r["target_load"]) == 200.0
         # 3 unknowns per control point, fewer after the symmetry planes' constraints
         assert int(r["shell_n_dof"]) < 3 * int(r["n_ctrl"]) == 3 * int(r["ctrl_per_dir"]) ** 2
     data = json.loads((quick_tweezers / "study.json").read_text())
-    assert data["quick"] is True and len(data["runs"]) == 6
+    assert data["quick"] is True and len(data["runs"]) == 12
 
 
 def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
     summary = json.loads((quick_tweezers / "study.json").read_text())["summary"]["tweezers"]
     ref = summary["reference"]
     runs = json.loads((quick_tweezers / "study.json").read_text())["runs"]
-    p = summary["reference_degree"]
-    axial = [r["axial_um"] for r in sorted((r for r in runs if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])]
+    path = summary["reference_path"]
+    axial = [r["axial_um"] for r in sorted((r for r in runs if refinement_path(r) == path),
+                                           key=lambda r: r["ctrl_per_dir"])]
     # the limit lies beyond the finest run, on the side the sequence moves to, within a few last changes
     last = axial[-1] - axial[-2]
     assert np.sign(ref["value"] - axial[-1]) == np.sign(last)
     assert abs(ref["value"] - axial[-1]) <= 3 * abs(last)
     assert ref["error"] == pytest.approx(abs(ref["value"] - axial[-1]))
     assert abs(ref["value"] - PAPER_AXIAL_200PN) < 0.1 * PAPER_AXIAL_200PN  # the same experiment as the paper's
-    for level in summary["levels"].values():
-        best = level["cheapest"]
-        assert best is None or best["rel_error"] <= 0.01
+    for level, entry in summary["levels"].items():
+        best = entry["cheapest"]
+        assert best is None or best["rel_error"] <= float(level)
+        saves = summary["grading_saves"][level]
+        if saves["saves"] is not None:  # the two cheapest runs and the ratios of their costs
+            assert saves["saves"]["wall_s"] == pytest.approx(saves["uniform"]["wall_s"] / saves["graded"]["wall_s"])
 
 
 def test_quick_tweezers_study_writes_plots_and_a_report_linking_them(quick_tweezers):
