@@ -1,4 +1,4 @@
-"""Timing of the shell assembly at p = 3, 24 x 24 control points (the tweezers scene's net): q_int alone,
+"""Timing of the shell assembly at p = 3, 24 x 24 control points (the paper's uniform tweezers net): q_int alone,
 q_int with K_int, and the sparse LU of the symmetry-reduced tangent that Newton factorises at every iteration.
 
 Run from the repository root: `.venv/bin/python benchmarks/shell_assembly.py [--repeat N]`. Reports the median

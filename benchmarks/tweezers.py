@@ -1,4 +1,4 @@
-"""The optical tweezers run of Sec. 5.1 (scenes/optical_tweezers.toml: p = 3, 24 x 24, 16 steps to 200 pN) in one
+"""The optical tweezers run of Sec. 5.1 (scenes/optical_tweezers.toml: p = 3, 10 x 10 graded knots, 16 steps to 200 pN) in one
 process: wall time against the 15 s goal, shell assembly time per Newton iteration, Newton iterations per step,
 peak memory and the axial diameter at 200 pN.
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from coupling.mechanics import PAPER_AXIAL_200PN
 from coupling.study_plots import PAPER_AXIAL_2V, electro_plots, sets_plot, tweezers_plots
-from coupling.study_summary import LEVELS
+from coupling.study_summary import LEVELS, ratio_text
 
 # Table 4 of the paper (quoted, not measured): shell N_ctrl^(1/2), shell N_dof, field N_ctrl^(1/3), field N_dof, CPU s
 PAPER_TABLE4 = {"NURBS, p = 3 (paper)": (24, 1740, 28, 22040, 4959.0),
@@ -22,8 +22,9 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
            ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
 
 
-def _fit_line(name: str, fit: dict) -> str:
+def _fit_line(name: str, fit: dict, optimal: int | None = None) -> str:
     rate = f", rate r = {fit['rate']:.2f}" if fit["rate"] is not None else ""
+    rate += f" (optimal {optimal})" if rate and optimal is not None else ""
     return (f"- {name}: {_f(fit['value'], '{:.5f}')} µm ± {_f(fit['error'], '{:.1e}')} ({fit['method']}, "
             f"n = {', '.join(f'{n:g}' for n in fit['n_used'])}{rate})")
 
@@ -62,7 +63,8 @@ def _tweezers_section(rows, s) -> list[str]:
         return lines + ["No successful run."] + _failed(rows, "tweezers") + [""]
     lines += ["Converged value per degree, on uniform knots and on knots graded toward the bead (ratio of the "
               "longest knot span to the shortest; Richardson extrapolation over control points per direction):", ""]
-    lines += [_fit_line(path, fit) for path, fit in s["fits"].items()]
+    # a displacement converges at best like h^(p+1), h ~ 1 / (control points per direction)
+    lines += [_fit_line(path, fit, s["degrees"][path] + 1) for path, fit in s["fits"].items()]
     ref = s["reference"]
     if ref is None:
         return lines + ["", "No degree gives an error estimate: no reference value."] + [""]
@@ -70,7 +72,7 @@ def _tweezers_section(rows, s) -> list[str]:
               f"the paper's converged value is {PAPER_AXIAL_200PN} µm "
               f"({100 * (ref['value'] - PAPER_AXIAL_200PN) / PAPER_AXIAL_200PN:+.2f} %, quoted).", ""]
     lines += _table(["p", "ctrl/dir", "grading", "shell N_dof", "axial [µm]", "rel. error", "wall [s]", "CPU [s]"],
-                    [[r["degree"], r["ctrl_per_dir"], f"{r.get('grading_ratio', 1.0):g}", r["shell_n_dof"],
+                    [[r["degree"], r["ctrl_per_dir"], ratio_text(r.get("grading_ratio", 1.0)), r["shell_n_dof"],
                       f"{r['axial_um']:.5f}", f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}",
                       f"{r['cpu_s']:.1f}"] for r in ok])
     lines += ["", "What an accuracy level costs (cheapest run reaching it; per refinement path: its IGA unknowns and "

@@ -38,11 +38,16 @@ def _with_errors(rows: list[dict], reference: float) -> dict:
     return {r["label"]: relative_error(r["axial_um"], reference) for r in rows}
 
 
+def ratio_text(ratio: float | list) -> str:
+    """A grading ratio as a label: 16, or 32x64 for a [u, v] pair."""
+    return "x".join(f"{r:g}" for r in ratio) if isinstance(ratio, list) else f"{ratio:g}"
+
+
 def refinement_path(row: dict) -> str:
     """The sequence a tweezers row belongs to: its degree, and its grading ratio unless the knots are uniform
     (rows written before grading existed have no ratio)."""
     ratio = row.get("grading_ratio", 1.0)
-    return f"p={row['degree']}" if ratio == 1 else f"p={row['degree']} graded {ratio:g}"
+    return f"p={row['degree']}" if ratio == 1 else f"p={row['degree']} graded {ratio_text(ratio)}"
 
 
 def _uniform_against_graded(levels: dict) -> dict:
@@ -76,7 +81,8 @@ def tweezers_summary(rows: list[dict]) -> dict | None:
     path_ref, ref = best
     keys = ("degree", "ctrl_per_dir", "grading_ratio", "shell_n_dof", "wall_s", "cpu_s")
     levels = _levels(ok, ref.value, ref.error, paths, keys)
-    return {"fits": {k: asdict(e) for k, e in fits.items()}, "reference": asdict(ref), "reference_path": path_ref,
+    return {"fits": {k: asdict(e) for k, e in fits.items()}, "degrees": {k: g[0]["degree"] for k, g in paths.items()},
+            "reference": asdict(ref), "reference_path": path_ref,
             "rel_errors": _with_errors(ok, ref.value), "levels": levels,
             "grading_saves": _uniform_against_graded(levels)}
 

@@ -3,8 +3,9 @@ symmetry-plane edges, orientation, and the quadrature rule that integrates them.
 import numpy as np
 import pytest
 
-from shell_iga.geometry import (RBC_RADIUS, enclosed_volume, evans_fung_meridian, evans_fung_profile,
+from shell_iga.geometry import (RBC_RADIUS, UNIFORM, enclosed_volume, evans_fung_meridian, evans_fung_profile,
                                 exact_rbc_area_volume, rbc_octant, sphere_octant, surface_area)
+from shell_iga.nurbs import graded_breaks
 from shell_iga.quadrature import gauss_quadrature, sub_quadrature
 
 RNG = np.random.default_rng(1)
@@ -54,6 +55,41 @@ def test_sphere_octant_area_and_volume_exact(degree, ctrl):
     assert np.allclose(np.linalg.norm(surface.evaluate(u, v), axis=1), radius, atol=1e-13)
 
 
+@pytest.mark.parametrize("degree, ctrl, grading", [(2, 9, ((8.0, 1), (32.0, 1))), (3, 14, ((16.0, 0), UNIFORM)),
+                                                   (5, 12, ((4.0, 1), (64.0, 1)))])
+def test_graded_sphere_octant_is_exact(degree, ctrl, grading):
+    radius = 1.7
+    surface = sphere_octant(radius, degree, ctrl, grading)
+    for d in range(2):
+        assert np.allclose(np.unique(surface.knots[d]), graded_breaks(ctrl - degree, *grading[d]), rtol=0, atol=1e-15)
+    assert surface_area(surface, 12) == pytest.approx(4 * np.pi * radius ** 2 / 8, rel=1e-10)
+    assert enclosed_volume(surface, 12) == pytest.approx(np.pi * radius ** 3 / 6, rel=1e-10)
+    u, v = RNG.random((2, 500))
+    assert np.allclose(np.linalg.norm(surface.evaluate(u, v), axis=1), radius, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("ratio, toward", [(32.0, 1), (8.0, 0)])
+def test_grading_the_azimuth_leaves_the_rbc_surface_unchanged(ratio, toward):
+    # the meridian fit depends on the u knots only; the v knots come from knot insertion into the exact circle
+    uniform, fit_error = rbc_octant(3, 14)
+    graded, graded_error = rbc_octant(3, 14, grading=(UNIFORM, (ratio, toward)))
+    assert graded_error == fit_error
+    u, v = RNG.random((2, 500))
+    # round-off of a k-th derivative grows like 1 / h_min^k, h_min ~ 1e-2 the shortest v span
+    for order, a, b in zip((0, 1, 1, 2, 2, 2), uniform.derivatives(u, v), graded.derivatives(u, v)):
+        assert np.allclose(a, b, rtol=0, atol=1e-12 * np.abs(a).max() * 100 ** order)
+
+
+@pytest.mark.parametrize("degree", [2, 3, 4])
+def test_fit_error_on_graded_knots_converges_near_the_optimal_rate(degree):
+    # on knots graded toward the rim (a fixed smooth map of uniform knots) the best-approximation rate p + 1 is
+    # approached from below: measured 3.9, 3.8, 4.4 for p = 2, 3, 4 between 16 and 32 control points
+    ctrl = np.array([16, 32])
+    errors = np.array([rbc_octant(degree, n, grading=((16.0, 1), (16.0, 1)))[1] for n in ctrl])
+    rate = np.log(errors[0] / errors[1]) / np.log((ctrl[1] - degree) / (ctrl[0] - degree))
+    assert rate > degree + 0.25
+
+
 def test_fit_error_meets_goal_at_p3_24x24():
     _, fit_error = rbc_octant(3, 24)
     assert 0 < fit_error < 1e-3
@@ -88,11 +124,12 @@ def test_sphere_fitted_as_rbc_profile():
     assert 8 * enclosed_volume(surface) == pytest.approx(4 / 3 * np.pi * 8, rel=1e-5)
 
 
-@pytest.fixture(scope="module", params=["rbc", "sphere"])
+@pytest.fixture(scope="module", params=["rbc", "sphere", "rbc graded", "sphere graded"])
 def octant(request):
-    if request.param == "rbc":
-        return rbc_octant(3, 10)[0]
-    return sphere_octant(RBC_RADIUS, 3, 10)
+    grading = ((16.0, 1), (16.0, 1)) if "graded" in request.param else (UNIFORM, UNIFORM)
+    if request.param.startswith("rbc"):
+        return rbc_octant(3, 10, grading=grading)[0]
+    return sphere_octant(RBC_RADIUS, 3, 10, grading)
 
 
 def test_edges_lie_on_symmetry_planes(octant):

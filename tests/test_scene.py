@@ -14,14 +14,15 @@ TWEEZERS = ROOT / "scenes" / "optical_tweezers.toml"
 def test_tweezers_scene_resolves_with_defaults():
     s = load_scene(TWEEZERS)
     assert s["scene"]["effects"] == ["membrane", "area", "bending", "volume", "tweezers"]
-    assert s["discretization"] == {"degree": 3, "ctrl_per_dir": 24}
+    assert s["discretization"] == {"degree": 3, "ctrl_per_dir": 10, "grading_ratio": [32, 64], "grade_toward": "z_tip"}
     assert s["tweezers"]["force_pN"] == 200.0 and s["tweezers"]["steps"] == 16
     assert "electric" not in s and "field_mesh" not in s
 
 
 def test_overrides_apply_after_validation():
-    s = load_scene(TWEEZERS, ["discretization.degree=4", "discretization.ctrl_per_dir=32"])
-    assert s["discretization"] == {"degree": 4, "ctrl_per_dir": 32}
+    s = load_scene(TWEEZERS, ["discretization.degree=4", "discretization.ctrl_per_dir=32",
+                              "discretization.grading_ratio=1"])
+    assert s["discretization"] == {"degree": 4, "ctrl_per_dir": 32, "grading_ratio": 1, "grade_toward": "z_tip"}
 
 
 def test_resolved_scene_is_valid_input():
@@ -38,10 +39,29 @@ def test_resolved_scene_is_valid_input():
     ("electric.voltage_V=2", "electric.voltage_V"),
     ("material.parameter_set='set9'", "material.parameter_set"),
     ("discretization.degree=2.5", "discretization.degree"),
+    ("discretization.grading_ratio=0.5", "discretization.grading_ratio"),
+    ("discretization.grading_ratio=[2, 3, 4]", "discretization.grading_ratio"),
+    ("discretization.grading_ratio='steep'", "discretization.grading_ratio"),
+    ("discretization.grade_toward='north'", "discretization.grade_toward"),
 ])
 def test_bad_input_names_the_key(override, key):
     with pytest.raises(SceneError, match=key.replace(".", r"\.")):
         load_scene(TWEEZERS, [override])
+
+
+@pytest.mark.parametrize("ratio, toward, grading", [
+    ("8", "z_tip", ((8.0, 1), (8.0, 1))), ("[4, 32]", "z_tip", ((4.0, 1), (32.0, 1))),
+    ("8", "rim", ((8.0, 1), (1.0, 1))), ("[8, 1]", "pole", ((8.0, 0), (1.0, 1))), ("1", "z_tip", ((1.0, 1),) * 2)])
+def test_grading_keys_give_the_knot_grading(ratio, toward, grading):
+    from coupling.mechanics import knot_grading
+
+    s = load_scene(TWEEZERS, [f"discretization.grading_ratio={ratio}", f"discretization.grade_toward='{toward}'"])
+    assert knot_grading(s["discretization"]) == grading
+
+
+def test_a_v_ratio_where_only_u_is_graded_is_an_error():
+    with pytest.raises(SceneError, match=r"discretization\.grading_ratio = \[4, 8\]: grade_toward = 'rim'"):
+        load_scene(TWEEZERS, ["discretization.grading_ratio=[4, 8]", "discretization.grade_toward='rim'"])
 
 
 def test_mistyped_effect_is_an_error():
@@ -55,6 +75,7 @@ def test_mistyped_effect_is_an_error():
     ("material.L0_nm=170", "material.L0_nm"),
     ("discretization.degree=1", "discretization.degree"),
     ("discretization.ctrl_per_dir=3", "discretization.ctrl_per_dir"),
+    ("discretization.grading_ratio=0", "discretization.grading_ratio"),
 ])
 def test_cli_bad_input_one_line_exit_2(override, key, tmp_path):
     out = subprocess.run([sys.executable, "-m", "coupling.run", str(TWEEZERS), "--set", override,

@@ -90,7 +90,7 @@ def test_a_coupled_run_over_its_time_limit_is_a_failed_row(tmp_path):
 def quick_tweezers(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "tweezers", "--out", str(out)],
-                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
+                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr
     return out
 
