@@ -57,7 +57,8 @@ def _uniform_against_graded(levels: dict) -> dict:
     for level, entry in levels.items():
         best = {}
         for kind in ("uniform", "graded"):
-            reached = [c for g, c in entry["by_group"].items() if c is not None and ("graded" in g) == (kind == "graded")]
+            reached = [c for g, c in entry["by_group"].items()
+                       if c is not None and ("graded" in g) == (kind == "graded")]
             best[kind] = min(reached, key=lambda c: c["wall_s"]) if reached else None
         u, g = best["uniform"], best["graded"]
         saves = {k: u[k] / g[k] for k in ("shell_n_dof", "wall_s")} if u and g else None

@@ -3,8 +3,8 @@ elevation or k-refinement."""
 import numpy as np
 import pytest
 
-from shell_iga.nurbs import (NurbsSurface, bspline_basis, closest_parameters, elevate_degree, graded_breaks, insert_knots,
-                             k_refine)
+from shell_iga.nurbs import (NurbsSurface, bspline_basis, closest_parameters, elevate_degree, graded_breaks,
+                             insert_knots, k_refine)
 
 RNG = np.random.default_rng(0)
 
