@@ -1,6 +1,6 @@
 """The optical tweezers run of Sec. 5.1 (scenes/optical_tweezers.toml: p = 3, 10 x 10 graded knots, 16 steps to
-200 pN) in one process: wall time against the 15 s goal, shell assembly time per Newton iteration, Newton iterations per step,
-peak memory and the axial diameter at 200 pN.
+200 pN) in one process: wall time against the 15 s goal, shell assembly time per Newton iteration, Newton
+iterations per step, peak memory and the axial diameter at 200 pN.
 
 `.venv/bin/python -m benchmarks.tweezers [--quick] [--repeat N]` runs coupling.mechanics.run_tweezers in-process
 N times (3 in full mode) and writes benchmarks/out/tweezers.json with the medians. The assembly is timed by wrapping
