@@ -25,8 +25,8 @@ MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
            "OMPI_MCA_rmaps_base_oversubscribe": "1"}
 COLUMNS = ("study", "label", "status", "message", "degree", "ctrl_per_dir", "grading_ratio", "n_ctrl", "shell_n_dof",
            "element", "membrane_size_um", "field_n_dof", "field_n_cells", "parameter_set", "target_load", "load",
-           "axial_um", "transverse_um", "polar_um", "force_z_half_pN", "steps_done", "wall_s", "cpu_s", "shell_s", "field_s",
-           "mesh_s", "solve_s", "traction_s", "folder")
+           "axial_um", "transverse_um", "polar_um", "force_z_half_pN", "steps_done", "wall_s", "cpu_s", "shell_s",
+           "field_s", "mesh_s", "solve_s", "traction_s", "folder")
 NAN = float("nan")
 
 
