@@ -6,7 +6,7 @@ from pathlib import Path
 
 from coupling.mechanics import PAPER_AXIAL_200PN
 from coupling.study_plots import PAPER_AXIAL_2V, electro_plots, sets_plot, tweezers_plots
-from coupling.study_summary import LEVELS, ratio_text
+from coupling.study_summary import LEVELS, ratio_text, refinement_path
 
 # Table 4 of the paper (quoted, not measured): shell N_ctrl^(1/2), shell N_dof, field N_ctrl^(1/3), field N_dof, CPU s
 PAPER_TABLE4 = {"NURBS, p = 3 (paper)": (24, 1740, 28, 22040, 4959.0),
@@ -55,7 +55,7 @@ def _levels_table(levels: dict, groups: list[str], keys: tuple[str, ...], refere
 
 def _tweezers_section(rows, s) -> list[str]:
     ok = sorted((r for r in rows if r["study"] == "tweezers" and r["status"] == "ok"),
-                key=lambda r: (r["degree"], r.get("grading_ratio", 1.0), r["ctrl_per_dir"]))
+                key=lambda r: (r["degree"], refinement_path(r), r["ctrl_per_dir"]))
     lines = ["## 1. Optical tweezers: k-refinement of the IGA shell (Fig. 4)", "",
              "![axial diameter against control points](tweezers_convergence.png) "
              "![error against wall time](tweezers_cost.png)", ""]

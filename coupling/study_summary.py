@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 from coupling.study_fit import Extrapolation, best_extrapolation, cheapest, extrapolate, relative_error
 
@@ -80,6 +80,12 @@ def tweezers_summary(rows: list[dict]) -> dict | None:
     if best is None:
         return {"fits": {k: asdict(e) for k, e in fits.items()}, "reference": None}
     path_ref, ref = best
+    # A sequence can stall by chance (two nets giving nearly one value); the next-best path is an independent
+    # estimate of the same limit, so the gap to it bounds the reference's error from below.
+    second = best_extrapolation({k: e for k, e in fits.items() if k != path_ref})
+    if second is not None and abs(second[1].value - ref.value) > ref.error:
+        ref = replace(ref, error=abs(second[1].value - ref.value),
+                      method=f"{ref.method}; error: the gap to {second[0]}")
     keys = ("degree", "ctrl_per_dir", "grading_ratio", "shell_n_dof", "wall_s", "cpu_s")
     levels = _levels(ok, ref.value, ref.error, paths, keys)
     return {"fits": {k: asdict(e) for k, e in fits.items()}, "degrees": {k: g[0]["degree"] for k, g in paths.items()},

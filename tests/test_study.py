@@ -122,7 +122,11 @@ def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
     last = axial[-1] - axial[-2]
     assert np.sign(ref["value"] - axial[-1]) == np.sign(last)
     assert abs(ref["value"] - axial[-1]) <= 3 * abs(last)
-    assert ref["error"] == pytest.approx(abs(ref["value"] - axial[-1]))
+    # at least its own correction, and at least the gap to the next-best refinement path
+    assert ref["error"] >= abs(ref["value"] - axial[-1]) * (1 - 1e-12)
+    others = [f for k, f in summary["fits"].items() if k != path and f["error"] is not None]
+    assert ref["error"] >= min(abs(f["value"] - ref["value"]) for f in others) * (1 - 1e-12) or \
+        ref["error"] <= min(f["error"] for f in others)
     assert abs(ref["value"] - PAPER_AXIAL_200PN) < 0.1 * PAPER_AXIAL_200PN  # the same experiment as the paper's
     for level, entry in summary["levels"].items():
         best = entry["cheapest"]
