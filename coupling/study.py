@@ -26,9 +26,10 @@ TWEEZERS = "optical_tweezers.toml"
 ELECTRO = "electrodeformation.toml"
 
 
-# Grading ratio of the graded tweezers rows per degree, knots toward the bead (the scene's grade_toward = z_tip):
-# the best of 8, 16, 32 at 10 x 10 and 14 x 14 (docs/study/report.md).
-GRADED = {2: 32.0, 3: 16.0, 4: 16.0, 5: 16.0}
+# Grading ratio of the graded tweezers rows per degree, knots toward the bead (the scene's grade_toward = z_tip),
+# the best of 8, 16, 32 at 10 x 10 and 14 x 14, and the finest net of each graded path: on finer ones Newton kept
+# cutting the load step above 150 pN for over ten minutes (p = 5 at 20 x 20, p = 2 at 40 x 40; docs/study/report.md).
+GRADED = {2: (32.0, 28), 3: (16.0, 28), 4: (16.0, 28), 5: (16.0, 14)}
 # Single graded settings beside the refinement paths (degree, ctrl/dir, [u, v] ratio): the cheapest found within 0.5 %
 # (scenes/optical_tweezers.toml) and within 0.1 % of the converged value, by a sweep of ratios 8 to 64.
 TUNED = ((3, 10, [32, 64]), (3, 14, 32.0))
@@ -40,13 +41,13 @@ def _shell(p: int, n: int, ratio: float | list = 1.0) -> tuple[str, ...]:
 
 def tweezers_specs(quick: bool) -> list[RunSpec]:
     """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first, on uniform knots
-    (as the paper) and then on knots graded toward the bead (the same degrees and sizes)."""
+    (as the paper) and then on knots graded toward the bead (the same degrees, up to each path's finest net)."""
     degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
     uniform = [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
                for n in sizes for p in degrees]
-    graded = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{GRADED[p]:g}", TWEEZERS,
-                      _shell(p, n, GRADED[p]) + (f"tweezers.steps={steps}",))
-              for n in sizes for p in degrees]
+    graded = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{GRADED[p][0]:g}", TWEEZERS,
+                      _shell(p, n, GRADED[p][0]) + (f"tweezers.steps={steps}",))
+              for n in sizes for p in degrees if n <= GRADED[p][1]]
     tuned = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{ratio_text(ratio)}", TWEEZERS,
                      _shell(p, n, ratio) + (f"tweezers.steps={steps}",)) for p, n, ratio in TUNED]
     return uniform + graded + ([] if quick else tuned)
