@@ -27,8 +27,9 @@ ELECTRO = "electrodeformation.toml"
 
 
 # Grading ratio of the graded tweezers rows per degree, knots toward the bead (the scene's grade_toward = z_tip),
-# the best of 8, 16, 32 at 10 x 10 and 14 x 14, and the finest net of each graded path: on finer ones Newton kept
-# cutting the load step above 150 pN for over ten minutes (p = 5 at 20 x 20, p = 2 at 40 x 40; docs/study/report.md).
+# the best of 8, 16, 32 at 10 x 10 and 14 x 14, and the finest net of each graded path: Newton kept cutting the load
+# step above 150 pN for over ten minutes at p = 5, 20 x 20 and p = 2, 40 x 40 (docs/study/report.md); p = 3 and 4
+# at 40 x 40 have not been run.
 GRADED = {2: (32.0, 28), 3: (16.0, 28), 4: (16.0, 28), 5: (16.0, 14)}
 # Single graded settings beside the refinement paths (degree, ctrl/dir, [u, v] ratio): the cheapest found within 0.5 %
 # (scenes/optical_tweezers.toml) and within 0.1 % of the converged value, by a sweep of ratios 8 to 64.
