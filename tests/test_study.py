@@ -151,7 +151,7 @@ def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
                           cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
     assert done.returncode == 0, done.stderr
     data = json.loads((quick_tweezers / "study.json").read_text())
-    assert [r["study"] for r in data["runs"]].count("tweezers") == 6  # the other study's rows are kept
+    assert [r["study"] for r in data["runs"]].count("tweezers") == 12  # the other study's rows are kept
     (row,) = [r for r in data["runs"] if r["study"] == "electro"]
     assert row["status"] == "ok", row["message"]
     assert row["field_n_dof"] > 0 and row["shell_n_dof"] > 0 and row["axial_um"] > 0
