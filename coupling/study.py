@@ -18,22 +18,54 @@ from pathlib import Path
 # Same reason as coupling.run: the shell gains nothing from BLAS threads. Before numpy loads OpenBLAS.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from coupling.study_runs import COLUMNS, RunSpec, run_coupled, run_mechanics  # noqa: E402
+from coupling.mechanics import membrane_patch  # noqa: E402
+from coupling.scene import SceneError, load_scene  # noqa: E402
+from coupling.study_runs import COLUMNS, SCENES, RunSpec, run_coupled, run_mechanics  # noqa: E402
+from coupling.study_summary import ratio_text  # noqa: E402
 
 STUDIES = ("tweezers", "sets", "electro")
 TWEEZERS = "optical_tweezers.toml"
 ELECTRO = "electrodeformation.toml"
 
 
-def _shell(p: int, n: int) -> tuple[str, ...]:
-    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}")
+# Grading ratio of the graded tweezers rows per degree, knots toward the bead (the scene's grade_toward = z_tip),
+# the best of 8, 16, 32 at 10 x 10 and 14 x 14, and the finest net of each graded path: Newton kept cutting the load
+# step above 150 pN for over ten minutes at p = 5, 20 x 20 and p = 2, 40 x 40 (docs/study/report.md); p = 3 and 4
+# at 40 x 40 have not been run.
+GRADED = {2: (32.0, 28), 3: (16.0, 28), 4: (16.0, 28), 5: (16.0, 14)}
+QUICK_RATIO = 4.0  # the quick study's coarse nets carry no stronger grading (p = 2, 7 x 7 not even this one)
+# Single graded settings beside the refinement paths (degree, ctrl/dir, [u, v] ratio): the cheapest found within 0.5 %
+# (scenes/optical_tweezers.toml) and within 0.1 % of the converged value, by a sweep of ratios 8 to 64.
+TUNED = ((3, 10, [32, 64]), (3, 14, 32.0))
+
+
+def _shell(p: int, n: int, ratio: float | list = 1.0) -> tuple[str, ...]:
+    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}", f"discretization.grading_ratio={ratio}")
+
+
+def _fits(p: int, n: int, ratio: float) -> bool:
+    """Whether the tweezers scene's patch on that graded net passes membrane_patch's fit check (~0.1 s)."""
+    try:
+        membrane_patch(load_scene(SCENES / TWEEZERS, list(_shell(p, n, ratio))))
+    except SceneError:
+        return False
+    return True
 
 
 def tweezers_specs(quick: bool) -> list[RunSpec]:
-    """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first."""
+    """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first, on uniform knots
+    (as the paper) and then on knots graded toward the bead (the same degrees, up to each path's finest net)."""
     degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
-    return [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
-            for n in sizes for p in degrees]
+    uniform = [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
+               for n in sizes for p in degrees]
+    # a graded path starts at the first net that carries its grading (coupling.mechanics.FIT_TOLERANCE)
+    grading = {p: (QUICK_RATIO, max(sizes)) for p in degrees} if quick else GRADED
+    graded = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{grading[p][0]:g}", TWEEZERS,
+                      _shell(p, n, grading[p][0]) + (f"tweezers.steps={steps}",))
+              for n in sizes for p in degrees if n <= grading[p][1] and _fits(p, n, grading[p][0])]
+    tuned = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{ratio_text(ratio)}", TWEEZERS,
+                     _shell(p, n, ratio) + (f"tweezers.steps={steps}",)) for p, n, ratio in TUNED]
+    return uniform + graded + ([] if quick else tuned)
 
 
 def sets_specs(quick: bool) -> list[RunSpec]:

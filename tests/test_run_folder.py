@@ -13,8 +13,10 @@ from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
+# uniform knots: the scene's grading is tuned for its p = 3, 10 x 10 net, and on p = 2, 8 x 8 it would leave the
+# meridian fitted to 0.31 um, which membrane_patch refuses
 SMALL = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
-         "--set", "tweezers.steps=3", "--set", "tweezers.force_pN=60"]
+         "--set", "discretization.grading_ratio=1", "--set", "tweezers.steps=3", "--set", "tweezers.force_pN=60"]
 ENV = child_env(OPENBLAS_NUM_THREADS="1")
 
 

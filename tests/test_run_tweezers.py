@@ -7,8 +7,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
+# uniform knots: the scene's grading is tuned for its p = 3, 10 x 10 net, and on p = 2, 8 x 8 it would leave the
+# meridian fitted to 0.31 um, which membrane_patch refuses
 SMALL = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
-         "--set", "tweezers.steps=3", "--set", "tweezers.force_pN=60"]
+         "--set", "discretization.grading_ratio=1", "--set", "tweezers.steps=3", "--set", "tweezers.force_pN=60"]
 FIELD_MODULES = ("gmsh", "dolfinx", "ufl", "basix", "petsc4py", "mpi4py", "meshes", "field_fem")
 
 

@@ -13,6 +13,7 @@ import pytest
 from coupling.study import StudyTable, run_study
 from coupling.study_fit import cheapest, extrapolate
 from coupling.study_runs import RunSpec, run_coupled, run_mechanics
+from coupling.study_summary import refinement_path
 from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,8 +69,8 @@ def test_cheapest_is_the_fastest_run_within_the_level():
 
 def test_a_run_that_cannot_reach_its_load_is_a_failed_row(tmp_path):
     spec = RunSpec("tweezers", "no_newton", "optical_tweezers.toml",
-                   ("discretization.degree=2", "discretization.ctrl_per_dir=6", "tweezers.steps=1",
-                    "solver.max_iterations=1", "solver.max_cuts=0"))
+                   ("discretization.degree=2", "discretization.ctrl_per_dir=6", "discretization.grading_ratio=1",
+                    "tweezers.steps=1", "solver.max_iterations=1", "solver.max_cuts=0"))
     row = run_mechanics(spec, tmp_path / "run")
     assert row["status"] == "failed" and "RunFailed" in row["message"]
     assert math.isnan(row["axial_um"]) and row["wall_s"] > 0 and row["steps_done"] == 0
@@ -89,7 +90,7 @@ def test_a_coupled_run_over_its_time_limit_is_a_failed_row(tmp_path):
 def quick_tweezers(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "tweezers", "--out", str(out)],
-                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
+                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -97,32 +98,42 @@ def quick_tweezers(tmp_path_factory):
 def test_quick_tweezers_study_writes_a_finite_table(quick_tweezers):
     with (quick_tweezers / "study.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 6 and {r["status"] for r in rows} == {"ok"}
-    assert {(int(r["degree"]), int(r["ctrl_per_dir"])) for r in rows} == {(p, n) for p in (2, 3) for n in (7, 10, 14)}
+    # uniform and graded knots, each at every degree and size but p = 2, 7 x 7 graded (its fit is refused)
+    assert len(rows) == 11 and {r["status"] for r in rows} == {"ok"}
+    assert {(int(r["degree"]), int(r["ctrl_per_dir"]), float(r["grading_ratio"]) > 1) for r in rows} == \
+        {(p, n, graded) for p in (2, 3) for n in (7, 10, 14) for graded in (False, True)} - {(2, 7, True)}
     for r in rows:
         assert all(math.isfinite(float(r[k])) and float(r[k]) > 0 for k in ("axial_um", "wall_s", "cpu_s"))
         assert float(r["load"]) == float(r["target_load"]) == 200.0
         # 3 unknowns per control point, fewer after the symmetry planes' constraints
         assert int(r["shell_n_dof"]) < 3 * int(r["n_ctrl"]) == 3 * int(r["ctrl_per_dir"]) ** 2
     data = json.loads((quick_tweezers / "study.json").read_text())
-    assert data["quick"] is True and len(data["runs"]) == 6
+    assert data["quick"] is True and len(data["runs"]) == 11
 
 
 def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
     summary = json.loads((quick_tweezers / "study.json").read_text())["summary"]["tweezers"]
     ref = summary["reference"]
     runs = json.loads((quick_tweezers / "study.json").read_text())["runs"]
-    p = summary["reference_degree"]
-    axial = [r["axial_um"] for r in sorted((r for r in runs if r["degree"] == p), key=lambda r: r["ctrl_per_dir"])]
+    path = summary["reference_path"]
+    axial = [r["axial_um"] for r in sorted((r for r in runs if refinement_path(r) == path),
+                                           key=lambda r: r["ctrl_per_dir"])]
     # the limit lies beyond the finest run, on the side the sequence moves to, within a few last changes
     last = axial[-1] - axial[-2]
     assert np.sign(ref["value"] - axial[-1]) == np.sign(last)
     assert abs(ref["value"] - axial[-1]) <= 3 * abs(last)
-    assert ref["error"] == pytest.approx(abs(ref["value"] - axial[-1]))
+    # at least its own correction, and at least the gap to the next-best refinement path
+    assert ref["error"] >= abs(ref["value"] - axial[-1]) * (1 - 1e-12)
+    others = [f for k, f in summary["fits"].items() if k != path and f["error"] is not None]
+    assert ref["error"] >= min(abs(f["value"] - ref["value"]) for f in others) * (1 - 1e-12) or \
+        ref["error"] <= min(f["error"] for f in others)
     assert abs(ref["value"] - PAPER_AXIAL_200PN) < 0.1 * PAPER_AXIAL_200PN  # the same experiment as the paper's
-    for level in summary["levels"].values():
-        best = level["cheapest"]
-        assert best is None or best["rel_error"] <= 0.01
+    for level, entry in summary["levels"].items():
+        best = entry["cheapest"]
+        assert best is None or best["rel_error"] <= float(level)
+        saves = summary["grading_saves"][level]
+        if saves["saves"] is not None:  # the two cheapest runs and the ratios of their costs
+            assert saves["saves"]["wall_s"] == pytest.approx(saves["uniform"]["wall_s"] / saves["graded"]["wall_s"])
 
 
 def test_quick_tweezers_study_writes_plots_and_a_report_linking_them(quick_tweezers):
@@ -140,7 +151,7 @@ def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
                           cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
     assert done.returncode == 0, done.stderr
     data = json.loads((quick_tweezers / "study.json").read_text())
-    assert [r["study"] for r in data["runs"]].count("tweezers") == 6  # the other study's rows are kept
+    assert [r["study"] for r in data["runs"]].count("tweezers") == 11  # the other study's rows are kept
     (row,) = [r for r in data["runs"] if r["study"] == "electro"]
     assert row["status"] == "ok", row["message"]
     assert row["field_n_dof"] > 0 and row["shell_n_dof"] > 0 and row["axial_um"] > 0
