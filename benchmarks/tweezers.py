@@ -27,7 +27,9 @@ from shell_iga.assembly import ShellEnergy  # noqa: E402
 
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
 GOAL_WALL_S = 15.0
-QUICK = ["discretization.degree=2", "discretization.ctrl_per_dir=8", "tweezers.steps=3", "tweezers.force_pN=60"]
+# uniform knots: the scene's grading is tuned for its own p = 3, 10 x 10 net and does not fit p = 2, 8 x 8
+QUICK = ["discretization.degree=2", "discretization.ctrl_per_dir=8", "discretization.grading_ratio=1",
+         "tweezers.steps=3", "tweezers.force_pN=60"]
 
 
 class AssemblyClock:

@@ -148,6 +148,7 @@ def test_an_unreachable_step_raises_naming_the_last_converged_load(locking_path)
 
 def test_cli_stopped_run_exits_1_with_one_line_and_keeps_converged_steps(tmp_path):
     small = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
+             "--set", "discretization.grading_ratio=1",
              "--set", "tweezers.force_pN=3000", "--set", "tweezers.steps=15", "--quiet"]
     run = [sys.executable, "-m", "coupling.run"]
     first = subprocess.run(run + [str(TWEEZERS), *small, "--out", str(tmp_path), "--stop-after", "2"],
