@@ -11,6 +11,7 @@ import argparse
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 
 # The shell's sparse LU and small dense blocks gain nothing from BLAS threads, and two MPI ranks on two cores would
@@ -94,6 +95,14 @@ def main(argv=None) -> int:
             _on_root(comm, run)
     except (SceneError, RunFailed) as err:
         return _fail(rank, err, INPUT_ERROR if isinstance(err, SceneError) else RUN_FAILED)
+    except Exception:
+        if comm is None:
+            raise
+        # a bug on one rank of a collective run: the others would wait in the next collective for ever (seen: an
+        # uncaught MeshQualityError left both ranks of a 3 V run spinning for an hour), so end them all
+        traceback.print_exc()
+        sys.stderr.flush()
+        comm.Abort(RUN_FAILED)
     return 0
 
 

@@ -523,3 +523,24 @@ def test_a_krylov_failure_stops_the_run_with_a_record(tmp_path, monkeypatch, cap
     assert err == ["error: field solve at load 100000 failed: linear solver gamg did not converge (reason -3)"]
     results = json.loads((tmp_path / "results.json").read_text())
     assert "did not converge" in results["stopped"] and results["steps"] == []
+
+
+@pytest.mark.mpi
+def test_a_bug_on_one_rank_ends_every_rank(tmp_path):
+    # An exception that is neither bad input nor a stopped run, raised on rank 0 only: without MPI_Abort the other
+    # rank would wait in its next collective for ever (an uncaught mesh error once left a 3 V run spinning for an
+    # hour). The job must end, promptly, with a non-zero code and the traceback.
+    script = tmp_path / "bug.py"
+    script.write_text(
+        "import sys\n"
+        "from mpi4py import MPI\n"
+        "import coupling.electric, coupling.run\n"
+        "def broken(*args, **kwargs):\n"
+        "    if MPI.COMM_WORLD.rank == 0:\n"
+        "        raise ZeroDivisionError('a bug')\n"
+        "    MPI.COMM_WORLD.barrier()\n"
+        "coupling.electric.run_electric = broken\n"
+        f"sys.exit(coupling.run.main(['{ROOT / 'scenes' / 'rbc_field.toml'}', '--out', '{tmp_path / 'out'}']))\n")
+    done = subprocess.run(["mpirun", "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                          cwd=ROOT, env=ENV, timeout=120)
+    assert done.returncode != 0 and "ZeroDivisionError: a bug" in done.stderr
