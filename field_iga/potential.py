@@ -1,0 +1,120 @@
+"""Eq. (39) on the octant patches: the phasor potential with the membrane admittance jump, solved directly.
+
+Boundary conditions, as in field_fem.potential: z = 0 (v = 0 faces of both patches) Phi = V/2, the antisymmetry of a
+grounded bottom electrode; the top electrode z = Lz (fluid w = 1, u > u1, v > v1) Robin eq. (38) with Y_e and V;
+every other face insulating (37), the natural condition. `dirichlet` = {"sym_z" | "top" | "outer_x" | "outer_y":
+g(points (n, 3)) -> values (n,)} replaces these conditions on the named faces (the sphere scene's exact data).
+Dirichlet data enter by L2 projection onto each face's trace space, the unknowns already fixed kept.
+"""
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from field_iga.assembly import face_mass, load_vector, membrane_blocks, sparse_matrix, stiffness_blocks
+from field_iga.space import Discretisation, basis_at
+
+FACES = ("sym_z", "top", "outer_x", "outer_y")
+
+
+@dataclass(frozen=True)
+class Media:
+    """Coefficients in the solver's units (um, V, pN): sigma* in S/um, admittances in S/um^2, eps in pN/V^2."""
+
+    sigma_in: complex
+    sigma_out: complex
+    membrane_admittance: complex
+    eps_in: float
+    eps_out: float
+    electrode_admittance: complex = 0.0
+    voltage: float = 0.0
+
+
+@dataclass
+class IgaPotential:
+    discretisation: Discretisation
+    media: Media
+    coefficients: np.ndarray  # (n_dof,) complex, control values of Phi
+    timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    def values(self, side, u, v, w, gradient=False):
+        """Phi (and its parametric gradient (n, 3)) on side "in" or "out" at patch parameters."""
+        ps = self.discretisation.sides[side]
+        dofs, N, dN = basis_at(ps, np.ravel(u), np.ravel(v), np.ravel(w))
+        c = self.coefficients[dofs]
+        phi = np.einsum("na,na->n", N, c)
+        return (phi, np.einsum("nak,na->nk", dN, c)) if gradient else phi
+
+
+def _outer_ranges(frame, face):
+    """The part of the fluid's w = 1 face that is one box face."""
+    u1, v1 = frame.corner_uv
+    return {"outer_x": {0: (0.0, u1)}, "outer_y": {0: (u1, 1.0), 1: (0.0, v1)},
+            "top": {0: (u1, 1.0), 1: (v1, 1.0)}}[face]
+
+
+def _project(discretisation, parts, fixed, n):
+    """L2 projection of the data onto the unknowns the face parts touch, those already in `fixed` kept."""
+    blocks, loads = [], []
+    for ps, face, ranges, g in parts:
+        b, f = face_mass(ps, face, ranges, 1.0, data=g)
+        blocks += b
+        loads += f
+    M = sparse_matrix(blocks, n)
+    rhs = load_vector(loads, n)
+    # the face's own functions: every local function of a face cell is listed, those vanishing on it have no mass
+    diagonal = M.diagonal().real
+    touched = np.flatnonzero(diagonal > 1e-12 * diagonal.max())
+    is_known = np.isin(touched, np.fromiter(fixed.keys(), int, len(fixed)))
+    known, free = touched[is_known], touched[~is_known]
+    x_known = np.array([fixed[t] for t in known.tolist()], dtype=complex)
+    if len(free):
+        rhs_free = rhs[free] - (M[free][:, known] @ x_known if len(known) else 0.0)
+        values = splu(M[free][:, free].tocsc().astype(complex)).solve(rhs_free.astype(complex))
+        fixed.update(zip(free.tolist(), values))
+
+
+def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None) -> IgaPotential:
+    """Assemble eq. (39) and solve it (scipy SuperLU on the complex symmetric matrix)."""
+    dirichlet = dict(dirichlet or {})
+    for key in dirichlet:
+        if key not in FACES or not callable(dirichlet[key]):
+            raise ValueError(f"dirichlet: key {key!r} must be one of {FACES} with a callable")
+    dirichlet.setdefault("sym_z", lambda x, v=0.5 * media.voltage: np.full(len(x), v, dtype=complex))
+    t0 = time.perf_counter()
+    d, n, stats = discretisation, discretisation.n_dof, {}
+    # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged
+    s = abs(media.sigma_in)
+    blocks = stiffness_blocks(d.interior, media.sigma_in / s, stats=stats)
+    blocks += stiffness_blocks(d.fluid, media.sigma_out / s, stats=stats)
+    blocks += membrane_blocks(d, media.membrane_admittance / s)
+    rhs = np.zeros(n, dtype=complex)
+    if "top" not in dirichlet:
+        ye = media.electrode_admittance / s
+        b, f = face_mass(d.fluid, {2: 1.0}, _outer_ranges(d.patches.frame, "top"), ye,
+                         data=lambda x: np.full(len(x), media.voltage))
+        blocks += b
+        rhs += load_vector(f, n)
+    A = sparse_matrix(blocks, n)
+    fixed = {}
+    _project(d, [(d.interior, {1: 0.0}, {}, dirichlet["sym_z"]), (d.fluid, {1: 0.0}, {}, dirichlet["sym_z"])],
+             fixed, n)
+    outer = [(d.fluid, {2: 1.0}, _outer_ranges(d.patches.frame, f), dirichlet[f]) for f in FACES[1:] if f in dirichlet]
+    if outer:
+        _project(d, outer, fixed, n)
+    t1 = time.perf_counter()
+    known = np.fromiter(fixed.keys(), int, len(fixed))
+    x = np.zeros(n, dtype=complex)
+    x[known] = np.fromiter(fixed.values(), complex, len(fixed))
+    free = np.setdiff1d(np.arange(n), known)
+    A = A.tocsr()
+    b = rhs[free] - A[free][:, known] @ x[known]
+    lu = splu(sp.csc_matrix(A[free][:, free], dtype=complex))
+    x[free] = lu.solve(b)
+    t2 = time.perf_counter()
+    stats.update({"n_dof": int(n), "n_free": int(len(free)), "nnz": int(A.nnz),
+                  "residual": float(np.linalg.norm(A[free] @ x - rhs[free]) / max(np.linalg.norm(b), 1e-300))})
+    return IgaPotential(d, media, x, {"assembly_s": t1 - t0, "solve_s": t2 - t1}, stats)
