@@ -1,0 +1,144 @@
+"""field_iga: the pure-IGA field on volumetric NURBS patches that share the membrane patch (paper Sec. 3).
+
+Mathematical truths: partition of unity of each patch's basis, conformity of the patch faces with the membrane, the
+symmetry planes and the box, det J > 0 at every quadrature point, and measured convergence rates against the exact
+single-shell sphere (field_fem.sphere) with the sphere scene's box Dirichlet data.
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from field_fem import units
+from field_fem.sphere import table3_sphere
+from field_iga.assembly import stiffness_blocks
+from field_iga.norms import jump_l2_error, l2_error
+from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
+from field_iga.potential import Media, solve_potential
+from field_iga.space import Resolution, basis_at, discretise
+from field_iga.traction import membrane_traction
+from shell_iga.geometry import rbc_octant, sphere_octant
+from shell_iga.quadrature import gauss_quadrature
+
+ROOT = Path(__file__).resolve().parent.parent
+SPHERE_BOX = (12.0, 12.0, 12.0)
+RBC_BOX = (25.0, 25.0, 10.0)
+
+
+def _sphere_patches(ctrl=3):
+    membrane = sphere_octant(3.91, 2, ctrl)
+    return octant_patches(membrane, fluid_frame(membrane, SPHERE_BOX))
+
+
+def _sphere_solution(p, factor, ctrl=3):
+    exact = table3_sphere()
+    d = discretise(_sphere_patches(ctrl), Resolution(p, 2 * factor, 2 * factor, 2 * factor, 2 * factor, 1.0))
+    media = Media(exact.sigma_in, exact.sigma_out, exact.membrane_admittance, exact.eps_in, exact.eps_out)
+    return exact, solve_potential(d, media, {k: exact.phi_out for k in ("top", "outer_x", "outer_y")})
+
+
+def _sphere_errors(p, factor):
+    exact, sol = _sphere_solution(p, factor)
+    e_in, e_out, e_jump = l2_error(sol, "in", exact.phi_in), l2_error(sol, "out", exact.phi_out), \
+        jump_l2_error(sol, exact.jump)
+    return sol.discretisation.n_dof, np.array([e_in[0] / e_in[1], e_out[0] / e_out[1], e_jump[0] / e_jump[1]])
+
+
+def test_field_iga_imports_neither_gmsh_nor_dolfinx():
+    code = ("import sys, field_iga.patches, field_iga.space, field_iga.quadrature, field_iga.assembly, "
+            "field_iga.potential, field_iga.traction, field_iga.norms, field_iga.output; "
+            "print([m for m in ('gmsh', 'dolfinx', 'ufl', 'petsc4py', 'mpi4py', 'meshes') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("side", ["in", "out"])
+@pytest.mark.parametrize("p", [2, 3])
+def test_basis_is_a_partition_of_unity_and_parametric_gradients_sum_to_zero(side, p):
+    d = discretise(_sphere_patches(), Resolution(p, 3, 2, 2, 2))
+    rng = np.random.default_rng(0)
+    u, v, w = rng.random((3, 200))
+    _, N, dN = basis_at(d.sides[side], u, v, w)
+    assert np.allclose(N.sum(axis=1), 1.0, atol=1e-13)
+    assert np.allclose(dN.sum(axis=1), 0.0, atol=1e-10)
+
+
+@pytest.mark.parametrize("membrane", [sphere_octant(3.91, 2, 12), rbc_octant(3, 24)[0]], ids=["sphere", "rbc"])
+def test_patch_faces_conform_to_membrane_planes_and_box(membrane):
+    box = SPHERE_BOX if membrane.degree == (2, 2) else RBC_BOX
+    P = octant_patches(membrane, fluid_frame(membrane, box))
+    t = np.linspace(0.0, 1.0, 23)
+    u, v = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
+    S = membrane.evaluate(u, v)
+    # the membrane is a face of each patch, at the same (u, v): interior w = 1, fluid w = 0
+    assert np.abs(P.interior.map(u, v, np.ones_like(u))[0] - S).max() < 1e-12
+    assert np.abs(P.fluid.map(u, v, np.zeros_like(u))[0] - S).max() < 1e-12
+    # the fluid's w = 1 face is the far box faces: every point on one of x = Lx, y = Ly, z = Lz, inside the box
+    B = P.fluid.map(u, v, np.ones_like(u))[0]
+    on_face = np.isclose(B, box, rtol=0, atol=1e-12).any(axis=1)
+    assert on_face.all() and (B >= -1e-12).all() and (B <= np.array(box) + 1e-12).all()
+    # symmetry faces: v = 0 on z = 0, v = 1 on y = 0, u = 1 on x = 0, u = 0 on the x axis; interior w = 0 the centre
+    for patch in (P.interior, P.fluid):
+        w = np.broadcast_to(t[:, None], (23, 23)).ravel()
+        assert np.abs(patch.map(u, np.zeros_like(u), w)[0][:, 2]).max() < 1e-12
+        assert np.abs(patch.map(u, np.ones_like(u), w)[0][:, 1]).max() < 1e-12
+        assert np.abs(patch.map(np.ones_like(u), v, w)[0][:, 0]).max() < 1e-12
+        assert np.abs(patch.map(np.zeros_like(u), v, w)[0][:, 1:]).max() < 1e-12
+    assert np.abs(P.interior.map(u, v, np.zeros_like(u))[0]).max() == 0.0
+
+
+@pytest.mark.parametrize("membrane", [sphere_octant(3.91, 2, 12), rbc_octant(3, 24)[0]], ids=["sphere", "rbc"])
+def test_det_J_positive_at_every_quadrature_point(membrane):
+    box = SPHERE_BOX if membrane.degree == (2, 2) else RBC_BOX
+    d = discretise(octant_patches(membrane, fluid_frame(membrane, box)), Resolution(2, 4, 2, 2, 2))
+    stats = {}
+    for ps in (d.interior, d.fluid):
+        stiffness_blocks(ps, 1.0, stats=stats)
+    assert stats["det_J_min_interior"] > 0 and stats["det_J_min_fluid"] > 0
+
+
+def test_degenerate_parametrisation_is_refused():
+    membrane = sphere_octant(3.91, 2, 3)
+    with pytest.raises(DegenerateParametrisation, match="intermediate radius"):
+        fluid_frame(membrane, SPHERE_BOX, intermediate_radius=3.0)
+    # a membrane pushed beyond the intermediate surface folds the fluid patch: det J < 0 is refused
+    frame = fluid_frame(membrane, SPHERE_BOX)
+    swollen = membrane.with_control_points(membrane.control_points * 2.2)
+    d = discretise(octant_patches(swollen, frame), Resolution(2, 2, 2, 2, 2))
+    with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
+        stiffness_blocks(d.fluid, 1.0)
+
+
+# Measured (2-core machine): relative L2 errors (interior, fluid, jump) at 2 f elements per direction and family;
+# p = 2: f = 2 -> 4 rates 3.3, 3.2, 3.2; p = 3: f = 2 -> 4 rates 4.5, 3.1, 3.5 and f = 4 -> 6 (slow test)
+# 4.2, 3.9, 3.8; p = 4: f = 2 -> 4 rates 5.6, 3.3, 4.2 (still pre-asymptotic in the fluid's far layer).
+@pytest.mark.parametrize("p, factors, minimum", [(2, (2, 4), (3.0, 3.0, 3.0)), (3, (2, 4), (4.0, 2.9, 3.3))])
+def test_sphere_convergence_rates(p, factors, minimum):
+    (n0, e0), (n1, e1) = (_sphere_errors(p, f) for f in factors)
+    rates = np.log(e0 / e1) / np.log(factors[1] / factors[0])
+    assert np.all(rates > minimum), (p, rates, e0, e1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("p, factors, minimum", [(3, (4, 6), (3.8, 3.7, 3.6)), (4, (2, 4), (5.0, 3.0, 4.0))])
+def test_sphere_convergence_rates_fine(p, factors, minimum):
+    test_sphere_convergence_rates(p, factors, minimum)
+
+
+def _traction_error(p, factor):
+    exact, sol = _sphere_solution(p, factor, ctrl=12)
+    membrane = sol.discretisation.patches.membrane
+    q = gauss_quadrature(membrane)
+    s = membrane_traction(sol, q.uv)
+    a = q.weight * np.linalg.norm(np.cross(*membrane.derivatives(q.uv[:, 0], q.uv[:, 1])[1:3]), axis=1)
+    f = exact.traction(s["points"])
+    assert np.abs(np.linalg.norm(s["points"], axis=1) - 3.91).max() < 1e-12
+    return np.sqrt(a @ np.sum((s["traction"] - f) ** 2, axis=1) / (a @ np.sum(f ** 2, axis=1)))
+
+
+def test_sphere_traction_at_shell_points_converges():
+    e = [_traction_error(2, f) for f in (1, 2)]
+    assert e[1] < 0.0075 and e[0] / e[1] > 3.5, e
