@@ -16,12 +16,12 @@ import numpy as np
 from mpi4py import MPI
 
 from coupling.errors import RunFailed
+from coupling.field_methods import make_field_solver, write_potential
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
                                 newton_options, save_state, saved_array)
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import effects
-from field_fem.output import write_potential
 from field_fem.potential import ElectricalParameters, import_mesh, solve_potential
 from field_fem.sphere import SingleShellSphere
 from field_fem import units
@@ -193,7 +193,17 @@ def _field_info(scene: dict, field: MembraneField) -> dict:
             "n_dof": field.stats["n_dof"], "n_cells": field.stats["n_cells"],
             "krylov_iterations": field.stats["krylov_iterations"], "min_quality": field.stats["min_quality"],
             "mesh_s": timings["mesh_s"], "solve_s": timings["solve_s"], "traction_s": timings["traction_s"],
-            "ranks": MPI.COMM_WORLD.size}
+            "ranks": MPI.COMM_WORLD.size, **_method_info(scene, field)}
+
+
+def _method_info(scene: dict, field: MembraneField) -> dict:
+    """electric.method and, for IGA, the patch resolution in place of the FEM mesh keys."""
+    if field.stats.get("method") != "iga":
+        return {"method": "fem"}
+    r = scene["field_iga"]
+    return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"], "solver": "splu",
+            "resolution": dict(r), **{k: field.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid")},
+            **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 
 
 def _loads(scene: dict) -> np.ndarray:
@@ -213,7 +223,7 @@ def run_field(scene: dict, out: Path, verbose: bool = True):
     comm = MPI.COMM_WORLD
     surface, fit_error = membrane_patch(scene)
     quad = gauss_quadrature(surface)
-    solver = FieldSolver(scene, quad, comm)
+    solver = make_field_solver(scene, quad, comm)
     output = RunOutput(out, scene) if comm.rank == 0 else None
     unit = "V" if scene["electric"]["applied"] == "electrodes" else "V/m"
     for step, load in enumerate(_loads(scene), start=1):
@@ -271,7 +281,7 @@ class CoupledRun:
         self.scene, self.comm, self.root = scene, comm, comm.rank == 0
         self.surface, self.fit_error = membrane_patch(scene)
         self.model = ShellModel(self.surface, parameter_set(scene["material"]), energy_terms(scene))
-        self.field = FieldSolver(scene, self.model.quad, comm)
+        self.field = make_field_solver(scene, self.model.quad, comm)
         self.options, self.max_cuts = newton_options(scene)
         c = scene["coupling"]
         self.tol, self.max_iterations, self.relaxation = c["tolerance"], c["max_iterations"], c["relaxation"]

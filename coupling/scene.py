@@ -102,6 +102,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "membrane_G_S_per_m2": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
         "electrode_C_F_per_m2": Key(_NUM, 0.144, _ELECTRIC, _non_negative),
         "electrode_G_S_per_m2": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
+        # the electrical method: dolfinx FEM on a gmsh mesh, or IGA on NURBS patches sharing the membrane patch
+        "method": Key(str, "fem", _ELECTRIC, _one_of("fem", "iga")),
     },
     "field_mesh": {
         "box_um": Key(list, [25.0, 25.0, 10.0], _ELECTRIC, _box),
@@ -116,6 +118,16 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "motion": Key(str, "remesh", _ELECTRIC, _one_of("remesh", "move")),
         "remesh_quality": Key(_NUM, 0.5, _ELECTRIC, lambda v: None if 0 < v < 1 else "must lie in (0, 1)"),
         "remesh_stretch": Key(_NUM, 1.3, _ELECTRIC, lambda v: None if v > 1 else "must be > 1"),
+    },
+    # Resolution of the IGA field (electric.method = "iga"): degree and elements per direction of each patch family
+    "field_iga": {
+        "degree": Key(int, 3, _ELECTRIC, _at_least(2)),
+        "elements_uv": Key(int, 8, _ELECTRIC, _at_least(1)),  # u and v, both patches
+        "elements_interior": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: cell centre -> membrane
+        "elements_near": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: membrane -> intermediate surface
+        "elements_far": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: intermediate surface -> box
+        "far_ratio": Key(_NUM, 3.0, _ELECTRIC, _positive),  # last / first element length toward the box
+        "intermediate_radius_um": Key(_NUM, None, _ELECTRIC, _positive),  # unset: halfway membrane -> nearest face
     },
     "coupling": {
         "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),
