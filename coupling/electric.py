@@ -202,7 +202,7 @@ def _method_info(scene: dict, field: MembraneField) -> dict:
         return {"method": "fem"}
     r = scene["field_iga"]
     return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"], "solver": "splu",
-            "resolution": dict(r), **{k: field.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid")},
+            "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
             **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 
 

@@ -116,8 +116,8 @@ class IgaFieldSolver:
         stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements, "krylov_iterations": 0,
                  "min_quality": float(min(solution.stats["det_J_ratio_interior"],
                                           solution.stats["det_J_ratio_fluid"])),
-                 "det_J_min_interior": solution.stats["det_J_min_interior"],
-                 "det_J_min_fluid": solution.stats["det_J_min_fluid"]}
+                 **{k: solution.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid",
+                                                   "scaled_jacobian_min_interior", "scaled_jacobian_min_fluid")}}
         timings = {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2,
                    "assembly_s": solution.timings["assembly_s"], "linear_solve_s": solution.timings["solve_s"]}
         return (s[:, 0], normals, a * self.quad.weight, sample["jump"], sample["traction"], timings, stats), solution

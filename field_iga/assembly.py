@@ -49,10 +49,12 @@ def stiffness_blocks(ps, coefficient, n_gauss=None, stats=None):
     With J the map's Jacobian, grad N = J^{-T} grad_xi N, so K_e = sum_g grad_xi N_a G grad_xi N_b with
     G = coefficient w_g det J J^{-1} J^{-T}. det J <= 0 at a point is a degenerate map: refused.
     """
-    blocks, det_min, det_max = [], np.inf, 0.0
+    blocks, det_min, det_max, shape_min = [], np.inf, 0.0, np.inf
     for b in cell_batches(ps, n_gauss):
         det, Jinv = inverse_3x3(b.J)
         det_min, det_max = min(det_min, det.min()), max(det_max, det.max())
+        # scaled Jacobian det J / (|X_u| |X_v| |X_w|): 1 for orthogonal directions, -> 0 for flat cells
+        shape_min = min(shape_min, float((det / np.prod(np.linalg.norm(b.J, axis=-2), axis=-1)).min()))
         if det.min() <= 0.0:
             i = np.unravel_index(np.argmin(det), det.shape)
             raise DegenerateParametrisation(
@@ -68,6 +70,7 @@ def stiffness_blocks(ps, coefficient, n_gauss=None, stats=None):
     if stats is not None:
         stats[f"det_J_min_{ps.patch.name}"] = float(det_min)
         stats[f"det_J_ratio_{ps.patch.name}"] = float(det_min / det_max)
+        stats[f"scaled_jacobian_min_{ps.patch.name}"] = shape_min
     return blocks
 
 

@@ -142,3 +142,48 @@ def _traction_error(p, factor):
 def test_sphere_traction_at_shell_points_converges():
     e = [_traction_error(2, f) for f in (1, 2)]
     assert e[1] < 0.0075 and e[0] / e[1] > 3.5, e
+
+
+# ---- electric.method = "iga" through coupling (the field-only scenes) ----
+
+def _run_scene(tmp_path, scene, ranks=1, extra=()):
+    from conftest import child_env
+
+    command = [sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / scene), "--set", "electric.method=iga",
+               *extra, "--out", str(tmp_path)]
+    if ranks > 1:
+        command = ["mpirun", "-n", str(ranks)] + command
+    out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, env=child_env(), timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    import json
+
+    return json.loads((tmp_path / "results.json").read_text())
+
+
+SMALL_SPHERE = ("--set", "field_iga.degree=3", "--set", "field_iga.elements_uv=4", "--set",
+                "field_iga.elements_interior=4", "--set", "field_iga.elements_near=4", "--set",
+                "field_iga.elements_far=4", "--set", "field_iga.far_ratio=1.0")
+
+
+@pytest.mark.mpi
+def test_sphere_scene_with_iga_method_writes_the_fem_outputs_under_two_ranks(tmp_path):
+    results = _run_scene(tmp_path, "sphere_field.toml", ranks=2, extra=SMALL_SPHERE)
+    field, step = results["field"], results["steps"][0]
+    assert field["method"] == "iga" and field["n_dof"] == 1325 and field["ranks"] == 2
+    assert {"assembly_s", "linear_solve_s", "mesh_s", "solve_s", "traction_s"} <= set(field)
+    # measured 0.050 % (P2 FEM at h = 0.6 um: 0.69 %)
+    assert step["traction_rel_l2"] < 1e-3 and step["jump_rel_l2"] < 2e-4
+    header = (tmp_path / "membrane_001.csv").read_text().splitlines()[0]
+    assert header == "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
+    table = np.loadtxt(tmp_path / "membrane_001.csv", delimiter=",", skiprows=1)
+    assert table.shape == (10 * 10 * 9, 11) and np.isfinite(table).all()
+    assert (tmp_path / "potential_001.vtu").stat().st_size > 10000
+
+
+def test_scene_rejects_an_unknown_method():
+    from coupling.scene import SceneError, load_scene
+
+    with pytest.raises(SceneError, match="electric.method"):
+        load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.method=bem"])
+    scene = load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.method=iga", "field_iga.degree=4"])
+    assert scene["electric"]["method"] == "iga" and scene["field_iga"]["degree"] == 4
