@@ -45,7 +45,7 @@ def write_potential(solution, path: Path):
 def resolution(scene: dict) -> Resolution:
     r = scene["field_iga"]
     return Resolution(r["degree"], r["elements_uv"], r["elements_interior"], r["elements_near"],
-                      r["elements_far"], float(r["far_ratio"]))
+                      r["elements_far"], float(r["far_ratio"]), float(r["near_ratio"]))
 
 
 def media(scene: dict, load: float) -> Media:

@@ -127,6 +127,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "elements_near": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: membrane -> intermediate surface
         "elements_far": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: intermediate surface -> box
         "far_ratio": Key(_NUM, 3.0, _ELECTRIC, _positive),  # last / first element length toward the box
+        "near_ratio": Key(_NUM, 1.0, _ELECTRIC, _positive),  # last / first element length, membrane -> intermediate
         "intermediate_radius_um": Key(_NUM, None, _ELECTRIC, _positive),  # unset: halfway membrane -> nearest face
     },
     "coupling": {

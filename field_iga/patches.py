@@ -4,8 +4,11 @@ Both patches keep the membrane's (u, v): u the meridian from the collapsed pole 
 z = 0 to the plane y = 0 (docs/architecture.md), and add w, so that the membrane is a patch face (not a fit):
 - interior Omega_1, X = w S(u, v): the scaled-boundary map toward the cell centre. w = 0 is the centre (one point),
   u = 0 the segment of the x axis from the centre to the pole, v = 0 on z = 0, v = 1 on y = 0, u = 1 on x = 0;
-- fluid Omega_2, linear in w through three layers: the membrane (w = 0), an intermediate surface M (w = 1/2, the
-  membrane projected radially onto the sphere of radius R_mid, fitted in the same space) and the box (w = 1).
+- fluid Omega_2, linear in w through four layers: the membrane (w = 0), its offset O by delta along the normal
+  (w = 1/4), an intermediate surface M (w = 1/2, the membrane projected radially onto the sphere of radius R_mid)
+  and the box (w = 1); O and M are least-squares fits in the membrane's own space. The offset layer makes the
+  fluid's first cells leave the membrane along its normal: a radial loft is nearly tangent to the RBC's dimple
+  flank (cos(x, n) = 0.06 at rest), and there it gave 6 % traction differences against FEM.
   The three outer faces x = Lx, y = Ly, z = Lz are the image of w = 1 with kinks on the C0 knot lines u = u1 and
   v = v1: x = Lx for u < u1, y = Ly for u > u1, v < v1, z = Lz for u > u1, v > v1, so the box corner is (u1, v1).
   u = 0 is the x axis from the pole to (Lx, 0, 0).
@@ -74,6 +77,9 @@ class FluidFrame:
     insert: tuple  # knots inserted into the membrane, per direction, to make u1, v1 C0 lines
     M: np.ndarray  # (n_u, n_v, 3)
     B: np.ndarray  # (n_u, n_v, 3)
+    offset: float  # delta, um
+    samples: tuple  # (u, v) of the least-squares fits, strictly inside the patch (normals defined)
+    fit: object  # sparse basis matrix A at the samples and the factorised A^T A of the refined space
 
 
 @dataclass(frozen=True)
@@ -129,7 +135,7 @@ def box_face_map(u, v, box, corner_uv):
     return np.stack([x, np.where(u <= u1, s * y, y), np.where(u <= u1, s * z, z)], axis=-1)
 
 
-def fluid_frame(reference, box, intermediate_radius=None, n_grid=201):
+def fluid_frame(reference, box, intermediate_radius=None, offset=None, n_grid=201):
     """Kink lines, intermediate surface and box layer from the reference membrane (kept through deformation)."""
     box = tuple(float(L) for L in box)
     t = np.linspace(0.0, 1.0, n_grid)
@@ -148,19 +154,37 @@ def fluid_frame(reference, box, intermediate_radius=None, n_grid=201):
     space = _refined(reference, insert)
     # M: least squares in the refined space of R_mid S / |S|, sampled 4 times per control point and direction
     pu, pv = space.degree
-    s = np.linspace(0.0, 1.0, 4 * max(space.shape))
+    n_s = 4 * max(space.shape)
+    s = (np.arange(n_s) + 0.5) / n_s
     su, sv = (g.ravel() for g in np.meshgrid(s, s, indexing="ij"))
     ctrl, R, _, _ = space.basis(su, sv, nders=0)
     A = sp.csr_matrix((R.ravel(), (np.repeat(np.arange(su.size), R.shape[1]), ctrl.ravel())),
                       shape=(su.size, space.n_ctrl))
+    fit = (A, splu((A.T @ A).tocsc()))  # normal equations, factorised once for every membrane of the run
     S = space.evaluate(su, sv)
     target = R_mid * S / np.maximum(np.linalg.norm(S, axis=1), 1e-300)[:, None]
-    M = splu((A.T @ A).tocsc()).solve(np.asarray(A.T @ target)).reshape(space.shape + (3,))  # normal equations
-    M = _snap_symmetry(M, [R_mid, 0.0, 0.0])
+    M = _snap_symmetry(_least_squares(fit, target, space.shape), [R_mid, 0.0, 0.0])
     gu, gv = _greville(space.knots[0], pu), _greville(space.knots[1], pv)
     B = box_face_map(gu[:, None], gv[None, :], box, corner)
     B = _snap_symmetry(B, [box[0], 0.0, 0.0])
-    return FluidFrame(box, corner, R_mid, insert, M, B)
+    delta = float(offset if offset is not None else 0.15 * (R_mid - extent))
+    return FluidFrame(box, corner, R_mid, insert, M, B, delta, (su, sv), fit)
+
+
+def _least_squares(fit, target, shape):
+    A, lu = fit
+    return lu.solve(np.asarray(A.T @ target)).reshape(shape + (3,))
+
+
+def offset_layer(frame: FluidFrame, space: NurbsSurface) -> np.ndarray:
+    """Control net of the membrane offset by delta along its outward normal, fitted in the refined space."""
+    su, sv = frame.samples
+    _, xu, xv = space.derivatives(su, sv)[:3]
+    n = np.cross(xu, xv)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    O = _least_squares(frame.fit, space.evaluate(su, sv) + frame.offset * n, space.shape)
+    # the pole's normal is the x axis (the patch is symmetric about it)
+    return _snap_symmetry(O, space.control_points[0, 0] + [frame.offset, 0.0, 0.0])
 
 
 def octant_patches(membrane, frame: FluidFrame) -> OctantPatches:
@@ -168,5 +192,6 @@ def octant_patches(membrane, frame: FluidFrame) -> OctantPatches:
     P = membrane.control_points
     interior = VolumePatch("interior", membrane, np.stack([np.zeros_like(P), P]), np.array([0.0, 1.0]))
     space = _refined(membrane, frame.insert)
-    fluid = VolumePatch("fluid", space, np.stack([space.control_points, frame.M, frame.B]), np.array([0.0, 0.5, 1.0]))
+    fluid = VolumePatch("fluid", space, np.stack([space.control_points, offset_layer(frame, space), frame.M, frame.B]),
+                        np.array([0.0, 0.25, 0.5, 1.0]))
     return OctantPatches(membrane, interior, fluid, frame)

@@ -20,24 +20,27 @@ class Resolution:
     degree: int = 3
     elements_uv: int = 8  # u and v, both patches
     elements_interior: int = 4  # w, centre -> membrane
-    elements_near: int = 4  # w, membrane -> intermediate surface
+    elements_near: int = 4  # w, offset surface -> intermediate surface
     elements_far: int = 3  # w, intermediate surface -> box
     far_ratio: float = 3.0  # last / first element length from the intermediate surface to the box
+    near_ratio: float = 1.0  # last / first element length from the offset to the intermediate surface
+    elements_offset: int = 2  # w, membrane -> offset surface
     n_gauss: int | None = None  # per direction and interval; default p + 1
 
     def __post_init__(self):
         if int(self.degree) != self.degree or self.degree < 1:
             raise ValueError(f"degree must be an integer >= 1, got {self.degree}")
-        for name in ("elements_uv", "elements_interior", "elements_near", "elements_far"):
+        for name in ("elements_uv", "elements_interior", "elements_near", "elements_far", "elements_offset"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)}")
-        if not self.far_ratio > 0:
-            raise ValueError(f"far_ratio must be > 0, got {self.far_ratio}")
+        if not (self.far_ratio > 0 and self.near_ratio > 0):
+            raise ValueError(f"far_ratio and near_ratio must be > 0, got {self.far_ratio}, {self.near_ratio}")
 
     def scaled(self, factor: int) -> "Resolution":
         """Every element count times factor (h-refinement by 1 / factor)."""
         return Resolution(self.degree, self.elements_uv * factor, self.elements_interior * factor,
-                          self.elements_near * factor, self.elements_far * factor, self.far_ratio, self.n_gauss)
+                          self.elements_near * factor, self.elements_far * factor, self.far_ratio, self.near_ratio,
+                          self.elements_offset * factor, self.n_gauss)
 
 
 @dataclass(frozen=True)
@@ -101,8 +104,9 @@ def discretise(patches: OctantPatches, resolution: Resolution) -> Discretisation
                        spline_space(p, np.linspace(0.0, 1.0, r.elements_interior + 1)))
     bu, cu = _uniform_with(r.elements_uv, u1)
     bv, cv = _uniform_with(r.elements_uv, v1)
-    bw = graded_breaks([(0.0, 0.5, r.elements_near, 1.0), (0.5, 1.0, r.elements_far, r.far_ratio)])
-    fluid_spaces = (spline_space(p, bu, cu), spline_space(p, bv, cv), spline_space(p, bw, (0.5,)))
+    bw = graded_breaks([(0.0, 0.25, r.elements_offset, 1.0), (0.25, 0.5, r.elements_near, r.near_ratio),
+                        (0.5, 1.0, r.elements_far, r.far_ratio)])
+    fluid_spaces = (spline_space(p, bu, cu), spline_space(p, bv, cv), spline_space(p, bw, (0.25, 0.5)))
     interior = _patch_space(patches.interior, interior_spaces, ("u0", "w0"), 0)
     fluid = _patch_space(patches.fluid, fluid_spaces, ("u0",), int(interior.dofs.max()) + 1)
     return Discretisation(patches, interior, fluid, int(fluid.dofs.max()) + 1, resolution)

@@ -48,7 +48,9 @@ def graded_breaks(segments) -> np.ndarray:
             raise ValueError(f"elements per segment must be an integer >= 1, got {n}")
         q = ratio ** (1.0 / max(n - 1, 1))
         lengths = q ** np.arange(n)
-        out.append(start + (end - start) * np.cumsum(lengths) / lengths.sum())
+        segment = start + (end - start) * np.cumsum(lengths) / lengths.sum()
+        segment[-1] = end  # exactly: the segment ends are C0 lines of the map
+        out.append(segment)
     breaks = np.concatenate(out)
     breaks[-1] = segments[-1][1]
     return breaks

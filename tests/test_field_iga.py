@@ -34,7 +34,7 @@ def _sphere_patches(ctrl=3):
 
 def _sphere_solution(p, factor, ctrl=3):
     exact = table3_sphere()
-    d = discretise(_sphere_patches(ctrl), Resolution(p, 2 * factor, 2 * factor, 2 * factor, 2 * factor, 1.0))
+    d = discretise(_sphere_patches(ctrl), Resolution(p, 2, 2, 2, 2, 1.0, elements_offset=1).scaled(factor))
     media = Media(exact.sigma_in, exact.sigma_out, exact.membrane_admittance, exact.eps_in, exact.eps_out)
     return exact, solve_potential(d, media, {k: exact.phi_out for k in ("top", "outer_x", "outer_y")})
 
