@@ -45,7 +45,7 @@ def write_potential(solution, path: Path):
 def resolution(scene: dict) -> Resolution:
     r = scene["field_iga"]
     return Resolution(r["degree"], r["elements_uv"], r["elements_interior"], r["elements_near"],
-                      r["elements_far"], float(r["far_ratio"]), float(r["near_ratio"]))
+                      r["elements_far"], float(r["far_ratio"]), float(r["near_ratio"]), r["elements_offset"])
 
 
 def media(scene: dict, load: float) -> Media:
@@ -72,8 +72,9 @@ class IgaFieldSolver:
         self.scene, self.quad, self.comm = scene, quad, comm
         self.resolution = resolution(scene)
         reference, _ = membrane_patch(scene)
-        radius = scene["field_iga"].get("intermediate_radius_um")
-        self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), radius)
+        r = scene["field_iga"]
+        self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), r.get("intermediate_radius_um"),
+                                 r.get("offset_um"))
         self.base = None  # the FEM solver's moving-mesh state; nothing to keep here
         self.counts = {}
 

@@ -124,11 +124,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "degree": Key(int, 3, _ELECTRIC, _at_least(2)),
         "elements_uv": Key(int, 8, _ELECTRIC, _at_least(1)),  # u and v, both patches
         "elements_interior": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: cell centre -> membrane
-        "elements_near": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: membrane -> intermediate surface
+        "elements_offset": Key(int, 2, _ELECTRIC, _at_least(1)),  # w: membrane -> its normal offset
+        "elements_near": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: offset -> intermediate surface
         "elements_far": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: intermediate surface -> box
         "far_ratio": Key(_NUM, 3.0, _ELECTRIC, _positive),  # last / first element length toward the box
         "near_ratio": Key(_NUM, 1.0, _ELECTRIC, _positive),  # last / first element length, membrane -> intermediate
         "intermediate_radius_um": Key(_NUM, None, _ELECTRIC, _positive),  # unset: halfway membrane -> nearest face
+        "offset_um": Key(_NUM, None, _ELECTRIC, _positive),  # unset: 0.15 of the membrane -> intermediate gap
     },
     "coupling": {
         "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),

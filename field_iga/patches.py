@@ -5,7 +5,7 @@ z = 0 to the plane y = 0 (docs/architecture.md), and add w, so that the membrane
 - interior Omega_1, X = w S(u, v): the scaled-boundary map toward the cell centre. w = 0 is the centre (one point),
   u = 0 the segment of the x axis from the centre to the pole, v = 0 on z = 0, v = 1 on y = 0, u = 1 on x = 0;
 - fluid Omega_2, linear in w through four layers: the membrane (w = 0), its offset O by delta along the normal
-  (w = 1/4), an intermediate surface M (w = 1/2, the membrane projected radially onto the sphere of radius R_mid)
+  (w = 1/4), an intermediate surface M (w = 1/2, O projected radially onto the sphere of radius R_mid)
   and the box (w = 1); O and M are least-squares fits in the membrane's own space. The offset layer makes the
   fluid's first cells leave the membrane along its normal: a radial loft is nearly tangent to the RBC's dimple
   flank (cos(x, n) = 0.06 at rest), and there it gave 6 % traction differences against FEM.
@@ -69,13 +69,12 @@ class VolumePatch:
 
 @dataclass(frozen=True)
 class FluidFrame:
-    """What the fluid patch keeps from the reference membrane: the kink lines, the refined (u, v) space, M and B."""
+    """What the fluid patch keeps from the reference membrane: the kink lines, the refined (u, v) space and B."""
 
     box: tuple
     corner_uv: tuple  # (u1, v1)
     intermediate_radius: float
     insert: tuple  # knots inserted into the membrane, per direction, to make u1, v1 C0 lines
-    M: np.ndarray  # (n_u, n_v, 3)
     B: np.ndarray  # (n_u, n_v, 3)
     offset: float  # delta, um
     samples: tuple  # (u, v) of the least-squares fits, strictly inside the patch (normals defined)
@@ -136,7 +135,7 @@ def box_face_map(u, v, box, corner_uv):
 
 
 def fluid_frame(reference, box, intermediate_radius=None, offset=None, n_grid=201):
-    """Kink lines, intermediate surface and box layer from the reference membrane (kept through deformation)."""
+    """Kink lines, box layer and the least-squares fit from the reference membrane (kept through deformation)."""
     box = tuple(float(L) for L in box)
     t = np.linspace(0.0, 1.0, n_grid)
     uu, vv = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
@@ -161,14 +160,11 @@ def fluid_frame(reference, box, intermediate_radius=None, offset=None, n_grid=20
     A = sp.csr_matrix((R.ravel(), (np.repeat(np.arange(su.size), R.shape[1]), ctrl.ravel())),
                       shape=(su.size, space.n_ctrl))
     fit = (A, splu((A.T @ A).tocsc()))  # normal equations, factorised once for every membrane of the run
-    S = space.evaluate(su, sv)
-    target = R_mid * S / np.maximum(np.linalg.norm(S, axis=1), 1e-300)[:, None]
-    M = _snap_symmetry(_least_squares(fit, target, space.shape), [R_mid, 0.0, 0.0])
     gu, gv = _greville(space.knots[0], pu), _greville(space.knots[1], pv)
     B = box_face_map(gu[:, None], gv[None, :], box, corner)
     B = _snap_symmetry(B, [box[0], 0.0, 0.0])
     delta = float(offset if offset is not None else 0.15 * (R_mid - extent))
-    return FluidFrame(box, corner, R_mid, insert, M, B, delta, (su, sv), fit)
+    return FluidFrame(box, corner, R_mid, insert, B, delta, (su, sv), fit)
 
 
 def _least_squares(fit, target, shape):
@@ -176,15 +172,22 @@ def _least_squares(fit, target, shape):
     return lu.solve(np.asarray(A.T @ target)).reshape(shape + (3,))
 
 
-def offset_layer(frame: FluidFrame, space: NurbsSurface) -> np.ndarray:
-    """Control net of the membrane offset by delta along its outward normal, fitted in the refined space."""
+def offset_layers(frame: FluidFrame, space: NurbsSurface):
+    """Control nets of the membrane offset O = S + delta n and of M = R_mid O / |O|, its radial projection onto the
+    sphere, both fitted in the refined space. Projecting O rather than S keeps the cells between them unfolded:
+    (M - O) . n_O = (R_mid / |O| - 1) O . n_O with O . n_O ~ S . n + delta > 0, where S . n alone is only
+    0.06 |S| on the RBC's dimple flank."""
     su, sv = frame.samples
-    _, xu, xv = space.derivatives(su, sv)[:3]
+    x, xu, xv = space.derivatives(su, sv)[:3]
     n = np.cross(xu, xv)
     n /= np.linalg.norm(n, axis=1)[:, None]
-    O = _least_squares(frame.fit, space.evaluate(su, sv) + frame.offset * n, space.shape)
     # the pole's normal is the x axis (the patch is symmetric about it)
-    return _snap_symmetry(O, space.control_points[0, 0] + [frame.offset, 0.0, 0.0])
+    O = _snap_symmetry(_least_squares(frame.fit, x + frame.offset * n, space.shape),
+                       space.control_points[0, 0] + [frame.offset, 0.0, 0.0])
+    on_O = frame.fit[0] @ O.reshape(-1, 3)
+    R = frame.intermediate_radius
+    M = _least_squares(frame.fit, R * on_O / np.linalg.norm(on_O, axis=1)[:, None], space.shape)
+    return O, _snap_symmetry(M, [R, 0.0, 0.0])
 
 
 def octant_patches(membrane, frame: FluidFrame) -> OctantPatches:
@@ -192,6 +195,6 @@ def octant_patches(membrane, frame: FluidFrame) -> OctantPatches:
     P = membrane.control_points
     interior = VolumePatch("interior", membrane, np.stack([np.zeros_like(P), P]), np.array([0.0, 1.0]))
     space = _refined(membrane, frame.insert)
-    fluid = VolumePatch("fluid", space, np.stack([space.control_points, offset_layer(frame, space), frame.M, frame.B]),
-                        np.array([0.0, 0.25, 0.5, 1.0]))
+    O, M = offset_layers(frame, space)
+    fluid = VolumePatch("fluid", space, np.stack([space.control_points, O, M, frame.B]), np.array([0.0, 0.25, 0.5, 1.0]))
     return OctantPatches(membrane, interior, fluid, frame)

@@ -162,14 +162,14 @@ def _run_scene(tmp_path, scene, ranks=1, extra=()):
 
 SMALL_SPHERE = ("--set", "field_iga.degree=3", "--set", "field_iga.elements_uv=4", "--set",
                 "field_iga.elements_interior=4", "--set", "field_iga.elements_near=4", "--set",
-                "field_iga.elements_far=4", "--set", "field_iga.far_ratio=1.0")
+                "field_iga.elements_far=4", "--set", "field_iga.far_ratio=1.0", "--set", "field_iga.elements_offset=2")
 
 
 @pytest.mark.mpi
 def test_sphere_scene_with_iga_method_writes_the_fem_outputs_under_two_ranks(tmp_path):
     results = _run_scene(tmp_path, "sphere_field.toml", ranks=2, extra=SMALL_SPHERE)
     field, step = results["field"], results["steps"][0]
-    assert field["method"] == "iga" and field["n_dof"] == 1325 and field["ranks"] == 2
+    assert field["method"] == "iga" and field["n_dof"] == 1653 and field["ranks"] == 2
     assert {"assembly_s", "linear_solve_s", "mesh_s", "solve_s", "traction_s"} <= set(field)
     # measured 0.050 % (P2 FEM at h = 0.6 um: 0.69 %)
     assert step["traction_rel_l2"] < 1e-3 and step["jump_rel_l2"] < 2e-4
