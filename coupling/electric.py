@@ -16,7 +16,7 @@ import numpy as np
 from mpi4py import MPI
 
 from coupling.errors import RunFailed
-from coupling.field_methods import make_field_solver, write_potential
+from coupling.field_methods import iga_grid_traction, make_field_solver, write_potential
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
                                 newton_options, save_state, saved_array)
@@ -461,6 +461,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
 
 def _grid_traction(writer, field: MembraneField, surface, comm) -> np.ndarray | None:
     """The traction at the ParaView grid of the current surface (a collective call: every rank takes part)."""
+    if field.stats.get("method") == "iga":
+        return iga_grid_traction(writer, field, comm)
     points = normals = None
     if comm.rank == 0:
         x, xu, xv = surface.derivatives(writer.u, writer.v)[:3]

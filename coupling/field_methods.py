@@ -122,3 +122,12 @@ class IgaFieldSolver:
         timings = {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2,
                    "assembly_s": solution.timings["assembly_s"], "linear_solve_s": solution.timings["solve_s"]}
         return (s[:, 0], normals, a * self.quad.weight, sample["jump"], sample["traction"], timings, stats), solution
+
+
+def iga_grid_traction(writer, field, comm, pole_gap=1e-9):
+    """The IGA traction at the ParaView grid (u, v) of the SurfaceWriter, on rank 0 (None elsewhere): evaluated at
+    the parameters directly; the collapsed pole row, which has no normal, is taken a hair off the pole."""
+    if comm.rank != 0:
+        return None
+    uv = np.stack([np.maximum(writer.u, pole_gap), writer.v], axis=1)
+    return membrane_traction(field.solution, uv)["traction"]

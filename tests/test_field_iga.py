@@ -187,3 +187,52 @@ def test_scene_rejects_an_unknown_method():
         load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.method=bem"])
     scene = load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.method=iga", "field_iga.degree=4"])
     assert scene["electric"]["method"] == "iga" and scene["field_iga"]["degree"] == 4
+
+
+# ---- the RBC at rest between the electrodes (Robin electrode, insulating walls, Phi = V/2 on z = 0) ----
+FEM_FORCE_AT_REST = 113.04  # pN, the FEM field's converged half-cell force at 2 V (P2, h -> 0)
+
+
+def _rbc_force(resolution):
+    f = 5e5
+    membrane, _ = rbc_octant(3, 24)
+    patches = octant_patches(membrane, fluid_frame(membrane, RBC_BOX))
+    media = Media(units.complex_conductivity(0.5, 60, f), units.complex_conductivity(0.05, 80, f),
+                  units.admittance(0, 0.01, f), units.permittivity(60), units.permittivity(80),
+                  units.admittance(0, 0.144, f), 2.0)
+    sol = solve_potential(discretise(patches, resolution), media)
+    q = gauss_quadrature(membrane)
+    s = membrane_traction(sol, q.uv)
+    a = q.weight * np.linalg.norm(np.cross(*membrane.derivatives(q.uv[:, 0], q.uv[:, 1])[1:3]), axis=1)
+    return 4.0 * float(a @ s["traction"][:, 2]), sol
+
+
+def test_rbc_at_rest_half_cell_force_matches_the_converged_fem_value():
+    # measured 113.01 pN with 3106 unknowns (p = 3); fluid cells' smallest scaled Jacobian 0.23, interior 0.06
+    force, sol = _rbc_force(Resolution(3, 8, 3, 3, 3, elements_offset=2))
+    assert abs(force - FEM_FORCE_AT_REST) < 2e-3 * FEM_FORCE_AT_REST, force
+    assert sol.stats["det_J_min_interior"] > 0 and sol.stats["det_J_min_fluid"] > 0
+    assert sol.stats["scaled_jacobian_min_fluid"] > 0.2
+
+
+def test_coupled_scene_runs_with_the_iga_field(tmp_path):
+    # the staggered scheme needs nothing but solve(surface, load) -> MembraneField: measured 2 steps to 1.2 V in
+    # 3 and 4 fixed-point iterations, axial 8.401 -> 9.565 um, F_z(half) 46.9 pN (shell p = 2, 8 x 8)
+    from conftest import child_env
+    import json
+
+    command = [sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / "electrodeformation.toml"),
+               "--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
+               "--set", "electric.steps=2", "--set", "electric.voltage_V=1.2", "--set", "electric.method=iga",
+               "--set", "field_iga.degree=2", "--set", "field_iga.elements_uv=6", "--set",
+               "field_iga.elements_interior=2", "--set", "field_iga.elements_near=2", "--set",
+               "field_iga.elements_far=2", "--set", "field_iga.elements_offset=1", "--quiet", "--out", str(tmp_path)]
+    out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, env=child_env(OPENBLAS_NUM_THREADS="1"),
+                         timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    results = json.loads((tmp_path / "results.json").read_text())
+    steps = results["steps"]
+    assert results["field"]["method"] == "iga" and len(steps) == 2
+    assert 2 * 3.91 < steps[0]["axial_um"] < steps[1]["axial_um"]
+    assert 0 < steps[0]["force_z_half_pN"] < steps[1]["force_z_half_pN"]
+    assert (tmp_path / "potential_002.vtu").exists() and (tmp_path / "membrane_002.csv").exists()
