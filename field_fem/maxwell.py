@@ -27,3 +27,14 @@ def maxwell_stress(E, eps):
 def membrane_traction_density(stress_out, stress_in, normals):
     """f_gamma = [[<tau> n]] = <tau>_out n - <tau>_in n (eq. 45), (n, 3) in Pa."""
     return np.einsum("qij,qj->qi", stress_out - stress_in, normals)
+
+
+def interface_samples(sides, normals, admittance, sigma_in, sigma_out, eps_in, eps_out):
+    """Jump, both sides' fields (eq. 49) and f_gamma (eq. 45) from each side's (Phi, grad Phi) on the membrane:
+    sides = {"in": (phi, grad), "out": (phi, grad)}; grad may be the full or only the surface gradient."""
+    jump = sides["out"][0] - sides["in"][0]
+    e_in = side_field(sides["in"][1], normals, jump, admittance, sigma_in)
+    e_out = side_field(sides["out"][1], normals, jump, admittance, sigma_out)
+    traction = membrane_traction_density(maxwell_stress(e_out, eps_out), maxwell_stress(e_in, eps_in), normals)
+    return {"jump": jump, "phi_in": sides["in"][0], "phi_out": sides["out"][0], "e_in": e_in, "e_out": e_out,
+            "traction": traction}

@@ -24,11 +24,5 @@ def membrane_traction(solution, points, normals):
         cells = _dolfinx.owned_cells_near(field_mesh.cell_tags, field_mesh.facet_tags, TAGS[region],
                                           TAGS["membrane"])
         sides[side] = side_values(u, cells, points, comm)
-    jump = sides["out"][0] - sides["in"][0]
-    y = solution.membrane_admittance
-    e_in = maxwell.side_field(sides["in"][1], normals, jump, y, solution.sigma_in)
-    e_out = maxwell.side_field(sides["out"][1], normals, jump, y, solution.sigma_out)
-    traction = maxwell.membrane_traction_density(maxwell.maxwell_stress(e_out, solution.eps_out),
-                                                 maxwell.maxwell_stress(e_in, solution.eps_in), normals)
-    return {"jump": jump, "phi_in": sides["in"][0], "phi_out": sides["out"][0], "e_in": e_in, "e_out": e_out,
-            "traction": traction}
+    return maxwell.interface_samples(sides, normals, solution.membrane_admittance, solution.sigma_in,
+                                     solution.sigma_out, solution.eps_in, solution.eps_out)

@@ -29,11 +29,6 @@ def membrane_traction(solution, uv):
     for side, w in (("in", 1.0), ("out", 0.0)):
         phi, dphi = solution.values(side, u, v, np.full(len(u), w), gradient=True)
         sides[side] = (phi, np.einsum("na,nai->ni", dphi[:, :2], contravariant))  # eq. 50: R_I,alpha g^alpha Phi_I
-    jump = sides["out"][0] - sides["in"][0]
-    y = media.membrane_admittance
-    e_in = maxwell.side_field(sides["in"][1], n, jump, y, media.sigma_in)
-    e_out = maxwell.side_field(sides["out"][1], n, jump, y, media.sigma_out)
-    traction = maxwell.membrane_traction_density(maxwell.maxwell_stress(e_out, media.eps_out),
-                                                 maxwell.maxwell_stress(e_in, media.eps_in), n)
-    return {"points": x, "normals": n, "jump": jump, "phi_in": sides["in"][0], "phi_out": sides["out"][0],
-            "e_in": e_in, "e_out": e_out, "traction": traction}
+    samples = maxwell.interface_samples(sides, n, media.membrane_admittance, media.sigma_in, media.sigma_out,
+                                        media.eps_in, media.eps_out)
+    return {"points": x, "normals": n, **samples}
