@@ -1,0 +1,69 @@
+"""coupling.crosscheck: two membrane files of one surface compared point by point; bad files are one-line errors."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coupling.crosscheck import COLUMNS, compare, read_membrane, sample_areas
+from shell_iga.geometry import sphere_octant
+from shell_iga.quadrature import gauss_quadrature
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _write(path, surface, traction=lambda x: np.stack([0 * x[:, 0], x[:, 1], x[:, 2] ** 2], 1), n_gauss=None):
+    q = gauss_quadrature(surface, n_gauss)
+    x, xu, xv = surface.derivatives(q.uv[:, 0], q.uv[:, 1])[:3]
+    n = np.cross(xu, xv)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    table = np.column_stack([x, n, x[:, 2], -x[:, 1], traction(x)])
+    np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.12g")
+    return path
+
+
+def test_areas_add_up_to_the_octant_and_the_force_to_its_integral(tmp_path):
+    surface = sphere_octant(2.0, 2, 12)
+    m = read_membrane(_write(tmp_path / "a.csv", surface))
+    w = sample_areas(m["points"], m["normals"])
+    assert abs(w.sum() - np.pi * 2.0 ** 2 / 2) < 2e-3 * np.pi * 2.0 ** 2 / 2  # an eighth of 4 pi r^2
+    # a smooth field sampled on two different point sets of one surface: the interpolation error is small
+    b = read_membrane(_write(tmp_path / "b.csv", surface, n_gauss=5))
+    result = compare(m, b, 0.02)
+    assert result["traction_rel_l2"] < 1e-3 and result["jump_rel_l2"] < 1e-3
+    assert abs(result["force_z_half_pN"][0] - result["force_z_half_pN"][1]) < 1e-3 * abs(result["force_z_half_pN"][0])
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "coupling.crosscheck", *map(str, args)], capture_output=True,
+                          text=True, cwd=ROOT)
+
+
+def test_cli_writes_json_and_png(tmp_path):
+    a = _write(tmp_path / "a.csv", sphere_octant(2.0, 2, 10))
+    out = _cli(a, a, "--out", tmp_path / "cc")
+    assert out.returncode == 0, out.stderr
+    result = json.loads((tmp_path / "cc" / "crosscheck.json").read_text())
+    assert result["traction_rel_l2"] < 1e-12 and (tmp_path / "cc" / "crosscheck.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda t: t.replace("fz_Pa", "fq_Pa"), "missing columns fz_Pa"),
+    (lambda t: "\n".join(line if i != 3 else ",".join(line.split(",")[:8] + ["nan"] + line.split(",")[9:])
+                          for i, line in enumerate(t.splitlines())) + "\n", "NaN"),
+])
+def test_bad_files_are_one_line_errors(tmp_path, damage, message):
+    a = _write(tmp_path / "a.csv", sphere_octant(2.0, 2, 8))
+    bad = tmp_path / "bad.csv"
+    bad.write_text(damage(a.read_text()))
+    out = _cli(a, bad)
+    assert out.returncode == 2 and message in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_points_off_the_other_surface_are_refused(tmp_path):
+    a = _write(tmp_path / "a.csv", sphere_octant(2.0, 2, 8))
+    b = _write(tmp_path / "b.csv", sphere_octant(2.1, 2, 8))
+    out = _cli(a, b)
+    assert out.returncode == 2 and "off this surface" in out.stderr
