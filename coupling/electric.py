@@ -18,13 +18,13 @@ from mpi4py import MPI
 from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
 from coupling.stabilisation import NoSpring, SoftModeSpring
+from coupling.field_methods import make_field_solver, write_potential
 from coupling.materials import parameter_set
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
                                 measured_diameters, newton_options, save_state, saved_array, saved_arrays,
                                 state_record, write_rest)
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import effects
-from field_fem.output import write_potential
 from field_fem.potential import ElectricalParameters, import_mesh, solve_potential
 from field_fem.sphere import SingleShellSphere
 from field_fem import units
@@ -245,7 +245,17 @@ def _field_info(scene: dict, field: MembraneField) -> dict:
             "n_dof": field.stats["n_dof"], "n_cells": field.stats["n_cells"],
             "krylov_iterations": field.stats["krylov_iterations"], "min_quality": field.stats["min_quality"],
             "mesh_s": timings["mesh_s"], "solve_s": timings["solve_s"], "traction_s": timings["traction_s"],
-            "ranks": MPI.COMM_WORLD.size}
+            "ranks": MPI.COMM_WORLD.size, **_method_info(scene, field)}
+
+
+def _method_info(scene: dict, field: MembraneField) -> dict:
+    """electric.method and, for IGA, the patch resolution in place of the FEM mesh keys."""
+    if field.stats.get("method") != "iga":
+        return {"method": "fem"}
+    r = scene["field_iga"]
+    return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"], "solver": "splu",
+            "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
+            **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 
 
 def _loads(scene: dict) -> np.ndarray:
@@ -268,7 +278,7 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
     comm = MPI.COMM_WORLD
     surface, fit_error = membrane_patch(scene)
     quad = gauss_quadrature(surface)
-    solver = FieldSolver(scene, quad, comm)
+    solver = make_field_solver(scene, quad, comm)
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with) if comm.rank == 0 else None
     writer = None
     if comm.rank == 0:
@@ -339,7 +349,7 @@ class CoupledRun:
         self.scene, self.comm, self.root = scene, comm, comm.rank == 0
         self.surface, self.fit_error = membrane_patch(scene)
         self.model = ShellModel(self.surface, parameter_set(scene["material"]), energy_terms(scene))
-        self.field = FieldSolver(scene, self.model.quad, comm)
+        self.field = make_field_solver(scene, self.model.quad, comm)
         self.options, self.max_cuts = newton_options(scene)
         c = scene["coupling"]
         self.tol, self.max_iterations = c["tolerance"], c["max_iterations"]
@@ -454,12 +464,13 @@ class CoupledRun:
 
     def predict(self, v, a, target):
         """The first iterate at target: the secant through the last two converged states in V^2 (the loads scale
-        with V^2), where it keeps every link inside the WLC domain, else a itself. Measured on the default scene:
-        36 fixed-point iterations in 16 steps instead of 42, 175 Newton iterations instead of 205."""
+        with V^2), its step no longer than the last one (from rest the secant would quadruple the first step's
+        deformation, which an IGA field patch measured degenerate), where it keeps every link inside the WLC
+        domain, else a itself."""
         if self.previous is None or self.previous[0] == v:
             return a
         v_prev, a_prev = self.previous
-        trial = a + (target ** 2 - v ** 2) / (v ** 2 - v_prev ** 2) * (a - a_prev)
+        trial = a + min((target ** 2 - v ** 2) / (v ** 2 - v_prev ** 2), 1.0) * (a - a_prev)
         return trial if self.model.feasible(trial) else a
 
     def advance(self, v_from: float, target: float, a: np.ndarray):
