@@ -32,7 +32,7 @@ fi
 SITE=$(.venv/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
 echo "import os; os.environ.setdefault('PETSC_DIR', '$PETSC_COMPLEX')" > "$SITE/00_petsc_complex.pth"
 
-if ! (cd / && "$OLDPWD/.venv/bin/python" -c "import shell_iga") >/dev/null 2>&1; then
+if ! (cd / && "$OLDPWD/.venv/bin/python" -c "import shell_iga, field_iga") >/dev/null 2>&1; then
     echo "[setup] installing the project in editable mode"
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 fi

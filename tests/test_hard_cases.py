@@ -542,5 +542,5 @@ def test_a_bug_on_one_rank_ends_every_rank(tmp_path):
         "coupling.electric.run_electric = broken\n"
         f"sys.exit(coupling.run.main(['{ROOT / 'scenes' / 'rbc_field.toml'}', '--out', '{tmp_path / 'out'}']))\n")
     done = subprocess.run(["mpirun", "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
-                          cwd=ROOT, env=ENV, timeout=120)
-    assert done.returncode != 0 and "ZeroDivisionError: a bug" in done.stderr
+                          cwd=ROOT, env={**ENV, "PYTHONPATH": str(ROOT)}, timeout=120)
+    assert done.returncode != 0 and "ZeroDivisionError: a bug" in done.stderr, done.stderr[-2000:]
