@@ -37,7 +37,7 @@ from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
 from shell_iga.newton import solve_equilibrium, solve_pseudo_transient, solve_with_homotopy
-from shell_iga.nurbs import closest_parameters
+from shell_iga.nurbs import closest_parameters, points_and_normals
 from shell_iga.quadrature import gauss_quadrature
 
 PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z_half_pN": 140.8}
@@ -192,12 +192,7 @@ class FieldSolver:
         """membrane_traction at the surface points of parameters uv (n, 2) (a collective call; rank 0's data)."""
         points = normals = anchors = None
         if self.comm.rank == 0:
-            x, xu, xv = surface.derivatives(uv[:, 0], uv[:, 1])[:3]
-            n = np.cross(xu, xv)
-            norm = np.linalg.norm(n, axis=1)
-            # the collapsed pole has no normal of its own: the axis is the surface normal there
-            points = x
-            normals = np.where(norm[:, None] > 1e-12, n / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+            points, normals = points_and_normals(surface, uv[:, 0], uv[:, 1])
             anchors = self._anchors(uv)
         return membrane_traction(solution, points, normals, anchors)
 

@@ -167,6 +167,15 @@ class NurbsSurface:
         return x, d[0], d[1], dd[0], dd[1], dd[2]
 
 
+def points_and_normals(surface, u, v):
+    """Surface points (n, 3) and outward unit normals (n, 3) at parameters u, v; at the collapsed pole, which has
+    no normal of its own (x_v = 0), the +x axis, the surface normal there."""
+    x, xu, xv = surface.derivatives(u, v)[:3]
+    normal = np.cross(xu, xv)
+    norm = np.linalg.norm(normal, axis=1)
+    return x, np.where(norm[:, None] > 1e-12, normal / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+
+
 def closest_parameters(surface, points, n_seed=101, steps=30, tolerance=1e-12):
     """(u, v) in [0, 1]^2 of the surface point nearest to each of points (n, 3): shape (n, 2).
 

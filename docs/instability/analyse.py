@@ -43,6 +43,7 @@ from field_fem import _dolfinx, maxwell
 from field_fem.potential import TAGS
 from field_fem.side_evaluation import N_CANDIDATES, local_side_values
 from shell_iga.kinematics import current_state, normal_and_area
+from shell_iga.nurbs import points_and_normals
 from shell_iga.newton import NewtonOptions, TangentSolver, solve_equilibrium
 
 VOLTAGES = (1.625, 1.6875, 1.75, 1.8125, 1.875)
@@ -276,10 +277,7 @@ def normal_mode_grid(model, a, mode, n=41):
     surface = model.current_surface(a)
     t = np.linspace(0, 1, n)
     u, v = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
-    x, xu, xv = surface.derivatives(u, v)[:3]
-    normal = np.cross(xu, xv)
-    norm = np.linalg.norm(normal, axis=1)
-    normal = np.where(norm[:, None] > 1e-12, normal / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+    x, normal = points_and_normals(surface, u, v)
     ctrl, R = surface.basis(u, v, nders=0)[:2]
     d = np.einsum("na,nak->nk", R, model.displacement(mode).reshape(-1, 3)[ctrl])
     return u.reshape(n, n), v.reshape(n, n), x.reshape(n, n, 3), np.sum(d * normal, axis=1).reshape(n, n), \

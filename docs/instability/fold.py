@@ -23,6 +23,7 @@ import numpy as np
 from coupling.materials import parameter_set
 from coupling.mechanics import energy_terms, membrane_patch
 from shell_iga.model import ShellModel
+from shell_iga.nurbs import points_and_normals
 
 
 def pole_dof(model):
@@ -139,10 +140,7 @@ def main(argv=None):
 def _normal_component(model, a, vector, u, v):
     """Points of the surface at a and the normal component of the displacement field T vector there."""
     surface = model.current_surface(a)
-    x, xu, xv = surface.derivatives(u, v)[:3]
-    normal = np.cross(xu, xv)
-    norm = np.linalg.norm(normal, axis=1)
-    normal = np.where(norm[:, None] > 1e-12, normal / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+    x, normal = points_and_normals(surface, u, v)
     ctrl, R = surface.basis(u, v, nders=0)[:2]
     d = np.einsum("na,nak->nk", R, model.displacement(vector).reshape(-1, 3)[ctrl])
     return x, np.sum(d * normal, axis=1)
