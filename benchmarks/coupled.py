@@ -5,11 +5,11 @@ It runs the scene once per case (`--cases`, default: the scene as it is, then Ai
 IQN-ILS, then gmsh at every fixed-point iteration instead of the moving mesh) and compares each case with the first:
 time ratios, fixed-point totals and the relative difference of the final diameters and force.
 
-`.venv/bin/python -m benchmarks.coupled [--quick] [--cases scene aitken none remesh homotopy]` runs coupling.run as
-a subprocess and reads its results.json ("timings" are rank 0's seconds summed over the run; each step's record
-holds its own); it writes benchmarks/out/coupled.json and keeps each run's folder beside it (coupled_<case>_run/).
-A run that stops is reported with its converged steps and its output, and the script exits 1. One run per case:
-at minutes per run, repeats do not fit.
+`.venv/bin/python -m benchmarks.coupled [--quick] [--cases scene aitken none remesh homotopy unstabilised]` runs
+coupling.run as a subprocess and reads its results.json ("timings" are rank 0's seconds summed over the run; each
+step's record holds its own); it writes benchmarks/out/coupled.json and keeps each run's folder beside it
+(coupled_<case>_run/). A run that stops is reported with its converged steps and its output, and the script exits
+1. One run per case: at minutes per run, repeats do not fit.
 """
 from __future__ import annotations
 
@@ -33,7 +33,11 @@ PARTS = ("mesh_s", "solve_s", "traction_s", "shell_s")
 # Each case: the overrides of the default scene that make it.
 CASES = {"scene": [], "iqn-ils": ["coupling.acceleration=iqn-ils"], "aitken": ["coupling.acceleration=aitken"],
          "none": ["coupling.acceleration=none"], "remesh": ["field_mesh.motion=remesh"],
-         "homotopy": ["solver.fallback=homotopy"]}
+         "homotopy": ["solver.fallback=homotopy"],
+         # the scheme before the soft-mode spring (Aitken, homotopy, 80 Newton iterations), on today's anchored
+         # tractions and step-start remeshing: at 1.75 V it wanders and cuts (docs/instability.md); no time limit
+         "unstabilised": ["coupling.stabilisation=false", "coupling.acceleration=aitken", "solver.fallback=homotopy",
+                          "solver.max_iterations=80"]}
 DEFAULT_CASES = ("scene", "aitken", "remesh")
 FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 
