@@ -117,7 +117,7 @@ class FieldSolver:
         self.motion, self.remesh_quality, self.remesh_stretch = m["motion"], m["remesh_quality"], m["remesh_stretch"]
         self.mover, self.uv = None, None  # MeshMover of the last gmsh mesh, parameters of its membrane nodes
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
-        self.anchors = {}  # per parameter set (the quadrature, output grids): anchors in the last gmsh mesh
+        self.anchors = {}  # per parameter set (its bytes: the quadrature, output grids): anchors in the last mesh
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
         self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
 
@@ -182,7 +182,7 @@ class FieldSolver:
 
     def _anchors(self, uv):
         """Per side (corners, barycentric) of the parameter points uv in the current gmsh mesh (rank 0), cached."""
-        key = (len(uv), float(np.sum(uv[:, 0])), float(np.sum(uv[:, 1])))
+        key = np.ascontiguousarray(uv, dtype=float).tobytes()
         if key not in self.anchors:
             a = anchor(self.mover.mesh, self.mover.membrane, self.uv, uv)
             self.anchors[key] = tuple(zip(a.corners, a.barycentric))
