@@ -29,12 +29,11 @@ class MembraneAnchors:
 
     corners (2, n, 4): the mesh's point indices of the four corners of the cell holding the point on that side;
     barycentric (2, n, 4): the point's barycentric coordinates over those corners (one of them 0: the point is on
-    the membrane face); outside (n,): how far the point lies outside its facet in facet coordinates (0 inside).
+    the membrane face).
     """
 
     corners: np.ndarray
     barycentric: np.ndarray
-    outside: np.ndarray
 
 
 def chart(uv):
@@ -52,7 +51,7 @@ def anchor(mesh: MeshData, nodes: np.ndarray, node_uv: np.ndarray, uv: np.ndarra
     zeta_facets = zeta_nodes[facets]  # (m, 3 | 6, 2)
     if np.isnan(zeta_facets).any():
         raise ValueError("node_uv must give the parameters of every membrane facet node")
-    xi, best, outside = _locate(zeta_facets, chart(uv), mesh.order)
+    xi, best = _locate(zeta_facets, chart(uv), mesh.order)
     lam = np.column_stack([1.0 - xi.sum(axis=1), xi])  # over the facet's corners
     cells = facet_cells(mesh, facets[:, :3])  # (m, 2)
     corners = mesh.cells[cells[best], :4]  # (n, 2, 4)
@@ -60,12 +59,12 @@ def anchor(mesh: MeshData, nodes: np.ndarray, node_uv: np.ndarray, uv: np.ndarra
     same = corners[:, :, :, None] == facets[best, None, None, :3]  # (n, 2, 4, 3)
     barycentric = np.einsum("nskj,nj->nsk", same, lam)
     return MembraneAnchors(np.ascontiguousarray(corners.transpose(1, 0, 2)),
-                           np.ascontiguousarray(barycentric.transpose(1, 0, 2)), outside)
+                           np.ascontiguousarray(barycentric.transpose(1, 0, 2)))
 
 
 def _locate(zeta_facets, zeta, order):
-    """Facet coordinates xi (n, 2) of each point in the least-outside of its nearest facets, that facet's index
-    (n,) and how far outside it the point is (n,), with the facet's own (quadratic at order 2) map of zeta."""
+    """Facet coordinates xi (n, 2) of each point in the least-outside of its nearest facets and that facet's index
+    (n,), with the facet's own (quadratic at order 2) map of zeta."""
     centroids = zeta_facets[:, :3].mean(axis=1)
     k = min(N_CANDIDATES, len(centroids))
     _, candidates = cKDTree(centroids).query(zeta, k=k)
@@ -85,8 +84,7 @@ def _locate(zeta_facets, zeta, order):
     score = np.minimum(xi.min(axis=1), 1.0 - xi.sum(axis=1)).reshape(len(zeta), k)
     pick = np.argmax(score, axis=1)
     rows = np.arange(len(zeta))
-    return (xi.reshape(len(zeta), k, 2)[rows, pick], candidates[rows, pick],
-            np.maximum(-score[rows, pick], 0.0))
+    return xi.reshape(len(zeta), k, 2)[rows, pick], candidates[rows, pick]
 
 
 def facet_cells(mesh: MeshData, triangles: np.ndarray) -> np.ndarray:
