@@ -14,9 +14,11 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from field_iga.assembly import face_mass, load_vector, membrane_blocks, sparse_matrix, stiffness_blocks
+from field_iga.operator import DEFAULT_RULE, FieldOperator, QuadratureRule, operator_for, outer_ranges
 from field_iga.space import Discretisation, basis_at
 
 FACES = ("sym_z", "top", "outer_x", "outer_y")
+SOLVERS = ("mumps", "splu")
 
 
 @dataclass(frozen=True)
@@ -49,18 +51,11 @@ class IgaPotential:
         return (phi, np.einsum("nak,na->nk", dN, c)) if gradient else phi
 
 
-def _outer_ranges(frame, face):
-    """The part of the fluid's w = 1 face that is one box face."""
-    u1, v1 = frame.corner_uv
-    return {"outer_x": {0: (0.0, u1)}, "outer_y": {0: (u1, 1.0), 1: (0.0, v1)},
-            "top": {0: (u1, 1.0), 1: (v1, 1.0)}}[face]
-
-
 def _project(parts, fixed, n):
-    """L2 projection of the data onto the unknowns the face parts touch, those already in `fixed` kept."""
+    """L2 projection of the data onto the unknowns the face parts touch, those already in `fixed` kept; parts are
+    (mass blocks, loads) lists of (dofs (c, n_loc), values)."""
     blocks, loads = [], []
-    for ps, face, ranges, g in parts:
-        b, f = face_mass(ps, face, ranges, 1.0, data=g)
+    for b, f in parts:
         blocks += b
         loads += f
     M = sparse_matrix(blocks, n)
@@ -78,16 +73,105 @@ def _project(parts, fixed, n):
         fixed.update(zip(free.tolist(), values))
 
 
-def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None) -> IgaPotential:
-    """Assemble eq. (39) and solve it (scipy SuperLU on the complex symmetric matrix)."""
+def _check_dirichlet(dirichlet, media):
     dirichlet = dict(dirichlet or {})
     for key in dirichlet:
         if key not in FACES or not callable(dirichlet[key]):
             raise ValueError(f"dirichlet: key {key!r} must be one of {FACES} with a callable")
     dirichlet.setdefault("sym_z", lambda x, v=0.5 * media.voltage: np.full(len(x), v, dtype=complex))
+    return dirichlet
+
+
+def _assemble(d, media, dirichlet, op, stats):
+    """A (CSR, complex), rhs and the Dirichlet values {unknown: value} of eq. (39) from the run's FieldOperator."""
+    n = d.n_dof
+    # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged
+    s = abs(media.sigma_in)
+    data = (media.sigma_in / s) * op.stiffness("interior", d.interior.patch, stats)
+    data = data + (media.sigma_out / s) * op.stiffness("fluid", d.fluid.patch, stats)
+    data += (media.membrane_admittance / s) * op.membrane_term(d)
+    rhs = np.zeros(n, dtype=complex)
+    if "top" not in dirichlet:
+        ye = media.electrode_admittance / s
+        mass, load = op.electrode(d)
+        data += ye * mass
+        rhs += ye * media.voltage * load
+    fixed = {}
+    patch = {"interior": d.interior.patch, "fluid": d.fluid.patch}
+
+    def part(side, face):
+        f = op.faces[(side, face)]
+        return [(f.dofs, f.dofs, f.mass(patch[side]))], [(f.dofs, f.load(patch[side], dirichlet[face]))]
+
+    _project([part("interior", "sym_z"), part("fluid", "sym_z")], fixed, n)
+    outer = [part("fluid", f) for f in FACES[1:] if f in dirichlet]
+    if outer:
+        _project(outer, fixed, n)
+    return op.pattern.matrix(data), rhs, fixed
+
+
+def _linear_solve(A, b, solver):
+    """x of the complex symmetric (not Hermitian) system A x = b. mumps: PETSc's MUMPS LDL^T on one process
+    (petsc4py imported here, so that field_iga's modules import no PETSc); splu: scipy's SuperLU."""
+    if solver == "splu":
+        return splu(sp.csc_matrix(A, dtype=complex)).solve(b)
+    from petsc4py import PETSc
+
+    M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType), A.indices.astype(PETSc.IntType),
+                                                 A.data), comm=PETSc.COMM_SELF)
+    M.setOption(PETSc.Mat.Option.SYMMETRIC, True)  # complex symmetric: MUMPS sym = 2, LDL^T
+    ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+    ksp.setOperators(M)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("cholesky")
+    pc.setFactorSolverType("mumps")
+    rhs, x = M.createVecs()
+    rhs.array[:] = b
+    ksp.solve(rhs, x)
+    out = x.array.copy()
+    for obj in (ksp, M, rhs, x):
+        obj.destroy()
+    return out
+
+
+def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None, rule: QuadratureRule = DEFAULT_RULE,
+                    solver: str = "mumps", operator: FieldOperator | None = None) -> IgaPotential:
+    """Assemble eq. (39) with the run's FieldOperator (field_iga.operator: built once per discretisation structure
+    and kept) and solve it directly (solver mumps or splu)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver: {solver!r} must be one of {SOLVERS}")
+    dirichlet = _check_dirichlet(dirichlet, media)
     t0 = time.perf_counter()
     d, n, stats = discretisation, discretisation.n_dof, {}
-    # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged
+    op = operator or operator_for(d, rule)
+    t_op = time.perf_counter()
+    A, rhs, fixed = _assemble(d, media, dirichlet, op, stats)
+    t1 = time.perf_counter()
+    x = _solve_fixed(A, rhs, fixed, n, solver, stats)
+    t2 = time.perf_counter()
+    return IgaPotential(d, media, x, {"assembly_s": t1 - t0, "operator_s": t_op - t0, "solve_s": t2 - t1}, stats)
+
+
+def _solve_fixed(A, rhs, fixed, n, solver, stats):
+    known = np.fromiter(fixed.keys(), int, len(fixed))
+    x = np.zeros(n, dtype=complex)
+    x[known] = np.fromiter(fixed.values(), complex, len(fixed))
+    free = np.setdiff1d(np.arange(n), known)
+    A_free = A[free]  # CSR: rows sliced once
+    b = rhs[free] - A_free[:, known] @ x[known]
+    x[free] = _linear_solve(A_free[:, free].tocsr(), b, solver)
+    stats.update({"n_dof": int(n), "n_free": int(len(free)), "nnz": int(A.nnz),
+                  "residual": float(np.linalg.norm(A_free @ x - rhs[free]) / max(np.linalg.norm(b), 1e-300))})
+    return x
+
+
+def solve_potential_reference(discretisation: Discretisation, media: Media, dirichlet=None) -> IgaPotential:
+    """The former assembly, kept as the independent check of the fast one (tests, benchmarks.field_iga): cells split
+    at the map's knots too, per-point trivariate outer products (field_iga.assembly), SuperLU."""
+    dirichlet = _check_dirichlet(dirichlet, media)
+    t0 = time.perf_counter()
+    d, n, stats = discretisation, discretisation.n_dof, {}
     s = abs(media.sigma_in)
     blocks = stiffness_blocks(d.interior, media.sigma_in / s, stats=stats)
     blocks += stiffness_blocks(d.fluid, media.sigma_out / s, stats=stats)
@@ -95,27 +179,21 @@ def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None
     rhs = np.zeros(n, dtype=complex)
     if "top" not in dirichlet:
         ye = media.electrode_admittance / s
-        b, f = face_mass(d.fluid, {2: 1.0}, _outer_ranges(d.patches.frame, "top"), ye,
+        b, f = face_mass(d.fluid, {2: 1.0}, outer_ranges(d.patches.frame, "top"), ye,
                          data=lambda x: np.full(len(x), media.voltage))
         blocks += b
         rhs += load_vector(f, n)
     A = sparse_matrix(blocks, n)
     fixed = {}
-    _project([(d.interior, {1: 0.0}, {}, dirichlet["sym_z"]), (d.fluid, {1: 0.0}, {}, dirichlet["sym_z"])],
+
+    g = dirichlet["sym_z"]
+    _project([face_mass(d.interior, {1: 0.0}, {}, 1.0, data=g), face_mass(d.fluid, {1: 0.0}, {}, 1.0, data=g)],
              fixed, n)
-    outer = [(d.fluid, {2: 1.0}, _outer_ranges(d.patches.frame, f), dirichlet[f]) for f in FACES[1:] if f in dirichlet]
+    outer = [face_mass(d.fluid, {2: 1.0}, outer_ranges(d.patches.frame, f), 1.0, data=dirichlet[f])
+             for f in FACES[1:] if f in dirichlet]
     if outer:
         _project(outer, fixed, n)
     t1 = time.perf_counter()
-    known = np.fromiter(fixed.keys(), int, len(fixed))
-    x = np.zeros(n, dtype=complex)
-    x[known] = np.fromiter(fixed.values(), complex, len(fixed))
-    free = np.setdiff1d(np.arange(n), known)
-    A_free = A[free]  # sparse_matrix is CSR: rows sliced once
-    b = rhs[free] - A_free[:, known] @ x[known]
-    lu = splu(sp.csc_matrix(A_free[:, free], dtype=complex))
-    x[free] = lu.solve(b)
+    x = _solve_fixed(A, rhs, fixed, n, "splu", stats)
     t2 = time.perf_counter()
-    stats.update({"n_dof": int(n), "n_free": int(len(free)), "nnz": int(A.nnz),
-                  "residual": float(np.linalg.norm(A_free @ x - rhs[free]) / max(np.linalg.norm(b), 1e-300))})
     return IgaPotential(d, media, x, {"assembly_s": t1 - t0, "solve_s": t2 - t1}, stats)
