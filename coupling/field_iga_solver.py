@@ -1,5 +1,5 @@
 """The IGA field method behind coupling.field_methods' interface: volumetric NURBS patches that share the membrane
-patch (field_iga), the spline potential with the admittance jump, a direct solve on rank 0, and the tractions at
+patch (field_iga), the spline potential with the admittance jump, a direct solve (MUMPS) on rank 0, and the tractions at
 the shell's (u, v) directly (no point location).
 """
 from __future__ import annotations
@@ -109,7 +109,7 @@ class IgaFieldSolver:
         """results.json `field`: the patch resolution in place of the FEM mesh keys, det J, the solve's split."""
         r = self.scene["field_iga"]
         return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"],
-                "solver": "splu", "krylov_iterations": 0, "min_quality": field.stats["min_quality"],
+                "solver": "mumps", "krylov_iterations": 0, "min_quality": field.stats["min_quality"],
                 "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
                 **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 

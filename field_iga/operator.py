@@ -72,8 +72,11 @@ class _MapBasis:
 
     def surfaces(self, patch):
         """S, S_u, S_v of every layer at the (u, v) points: (k, 3, n, 3)."""
-        P = patch.layers.reshape(len(patch.layers), -1, 3)[:, self.ctrl]  # (k, n, a, 3)
-        return np.einsum("nad,knai->kdni", self.RdR, P)
+        k = len(patch.layers)
+        P = patch.layers.reshape(k, -1, 3)[:, self.ctrl]  # (k, n, a, 3)
+        n, a = self.ctrl.shape
+        S = self.RdR.transpose(0, 2, 1) @ P.transpose(1, 2, 0, 3).reshape(n, a, 3 * k)  # (n, 3, k 3)
+        return S.reshape(n, 3, k, 3).transpose(2, 1, 0, 3)
 
     def pointwise(self, patch):
         """X (n, 3) and J (n, 3, 3) when the (u, v) and w points pair up one to one (faces)."""
@@ -113,13 +116,23 @@ class VolumeOperator:
         a = a.transpose((0, 2, 4, 1, 3, 5) + tuple(range(6, 6 + len(tail))))
         return a.reshape((eu * ev * ew, g, g, g) + tail)
 
+    def _jacobian(self, patch):
+        """The layer surfaces (k, 3, n_uv, 3) and J (n_u, n_v, n_w, 3, 3) on the point grid."""
+        S = self.map_basis.surfaces(patch)
+        L, dL = self.map_basis.L, self.map_basis.dL
+        # J's columns S_u L, S_v L, S L' on the grid: (column, n_uv, i, k) @ (column, k, n_w)
+        SL = S[:, [1, 2, 0]].transpose(1, 2, 3, 0) @ np.stack([L, L, dL])[:, None]  # (column, n_uv, i, n_w)
+        return S, SL.transpose(1, 3, 2, 0).reshape(tuple(x.size for x in self.grid) + (3, 3))
+
+    def volume(self, patch) -> float:
+        """int 1 dOmega by this rule: the quadrature of det J."""
+        return float((self.weight * self._to_cells(np.linalg.det(self._jacobian(patch)[1]))).sum())
+
     def geometric_factor(self, patch, stats=None):
         """G (c, 3, 3, gu, gv, gw) on this patch's layers; det J <= 0 anywhere is refused (a degenerate map)."""
-        S = self.map_basis.surfaces(patch)  # (k, 3, n_uv, 3)
-        L, dL = self.map_basis.L, self.map_basis.dL
-        n_u, n_v, n_w = (x.size for x in self.grid)
-        J = np.stack([np.einsum("kni,kw->nwi", S[:, 1], L), np.einsum("kni,kw->nwi", S[:, 2], L),
-                      np.einsum("kni,kw->nwi", S[:, 0], dL)], axis=-1).reshape(n_u, n_v, n_w, 3, 3)
+        S, J = self._jacobian(patch)
+        L = self.map_basis.L
+        n_u, n_v, n_w = J.shape[:3]
         det, Jinv = inverse_3x3(J)
         if det.min() <= 0.0:
             i = np.unravel_index(np.argmin(det), det.shape)
@@ -148,10 +161,12 @@ def sum_factorised(G, Bu, Bv, Bw):
     """K[c, (a1 a2 a3), (b1 b2 b3)] = sum_ij sum_q D_i N_a(q) G_ij(q) D_j N_b(q), N_a = B_a1(u) B_a2(v) B_a3(w):
     contracted over w, then v, then u. G (c, 3, 3, gu, gv, gw) symmetric in ij, B (c, 2, p + 1, g) (value,
     derivative). Per element and (i, j) that is gu gv p^2 gw + gu p^4 gv + p^6 gu products instead of the
-    p^6 gu gv gw of the per-point outer products."""
+    p^6 gu gv gw of the per-point outer products. The terms stay in the contraction's layout (a3 b3 a2 b2 a1 b1)
+    and are transposed once at the end (each 7-index transpose of the block array cost as much as a contraction)."""
     n_c, _, _, gu, gv, gw = G.shape
     pa, pb, pc = Bu.shape[2], Bv.shape[2], Bw.shape[2]
-    K = np.zeros((n_c, pa, pb, pc, pa, pb, pc))
+    shape = (n_c, pc, pc, pb, pb, pa, pa)
+    diagonal, upper = np.zeros(shape), np.zeros(shape)
 
     def pair(B, i, j, d):  # (c, g, p^2): D_i B_a D_j B_b at each point of direction d
         o = (int(i == d), int(j == d))
@@ -163,10 +178,11 @@ def sum_factorised(G, Bu, Bv, Bw):
             T = T.reshape(n_c, gu, gv, pc * pc).transpose(0, 1, 3, 2).reshape(n_c, gu * pc * pc, gv)
             T = T @ pair(Bv, i, j, 1)  # (c, gu pc^2, pb^2)
             T = T.reshape(n_c, gu, pc * pc * pb * pb).transpose(0, 2, 1) @ pair(Bu, i, j, 0)  # (c, pc^2 pb^2, pa^2)
-            T = T.reshape(n_c, pc, pc, pb, pb, pa, pa).transpose(0, 5, 3, 1, 6, 4, 2)  # (c, a1 a2 a3, b1 b2 b3)
-            K += T if i == j else T + T.transpose(0, 4, 5, 6, 1, 2, 3)  # G_ji = G_ij: the (j, i) term transposed
+            (diagonal if i == j else upper)[...] += T.reshape(shape)
+    # G_ji = G_ij: the (j, i) terms are the (i, j) ones with test and trial swapped
+    K = diagonal + upper + upper.transpose(0, 2, 1, 4, 3, 6, 5)
     n_loc = pa * pb * pc
-    return K.reshape(n_c, n_loc, n_loc)
+    return K.transpose(0, 5, 3, 1, 6, 4, 2).reshape(n_c, n_loc, n_loc)
 
 
 class FaceOperator:

@@ -1,0 +1,127 @@
+"""field_iga.operator: the per-element, sum-factorised assembly with its per-run cache, and the MUMPS solve.
+
+Truths: sum factorisation is the per-point triple sum reordered; with the former cells it gives the former matrix;
+constants are in the stiffness's kernel (partition of unity) and make no membrane jump; the interior patch's
+volume is the exact sphere octant's; a cached operator on a moved membrane gives a fresh operator's matrix;
+MUMPS's LDL^T and SuperLU solve the complex symmetric system alike.
+"""
+import numpy as np
+import pytest
+
+from field_fem.sphere import table3_sphere
+from field_iga import operator as op_module
+from field_iga.operator import FieldOperator, QuadratureRule, operator_for, sum_factorised
+from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
+from field_iga.potential import Media, solve_potential, solve_potential_reference
+from field_iga.space import Resolution, discretise
+from shell_iga.geometry import rbc_octant, sphere_octant
+
+SPHERE_BOX = (12.0, 12.0, 12.0)
+RBC_BOX = (25.0, 25.0, 10.0)
+R = 3.91
+
+
+def _sphere(ctrl=6, resolution=Resolution(3, 3, 2, 2, 2, 1.0, elements_offset=1)):
+    membrane = sphere_octant(R, 2, ctrl)
+    frame = fluid_frame(membrane, SPHERE_BOX)
+    return membrane, frame, discretise(octant_patches(membrane, frame), resolution)
+
+
+def _media(voltage=0.0):
+    exact = table3_sphere()
+    return exact, Media(exact.sigma_in, exact.sigma_out, exact.membrane_admittance, exact.eps_in, exact.eps_out,
+                        0.3 + 0.2j, voltage)
+
+
+def _stiffness_matrix(op, d):
+    data = op.stiffness("interior", d.interior.patch) + op.stiffness("fluid", d.fluid.patch)
+    return op.pattern.matrix(data)
+
+
+def test_sum_factorisation_is_the_per_point_triple_sum():
+    rng = np.random.default_rng(1)
+    c, g, p1 = 3, 4, 3
+    A = rng.random((c, 3, 3, g, g, g))
+    G = A + A.transpose(0, 2, 1, 3, 4, 5)
+    B = [rng.random((c, 2, p1, g)) for _ in range(3)]
+    # grad_xi N_a at each point, built as the outer products the factorisation avoids
+    V = [b[:, 0] for b in B]
+    D = [b[:, 1] for b in B]
+    dN = np.stack([np.einsum("caq,cbr,cds->cabdqrs", D[0], V[1], V[2]),
+                   np.einsum("caq,cbr,cds->cabdqrs", V[0], D[1], V[2]),
+                   np.einsum("caq,cbr,cds->cabdqrs", V[0], V[1], D[2])], axis=1).reshape(c, 3, p1 ** 3, g ** 3)
+    K = np.einsum("cian,cijn,cjbn->cab", dN, G.reshape(c, 3, 3, -1), dN)
+    assert np.abs(sum_factorised(G, *B) - K).max() < 1e-12 * np.abs(K).max()
+
+
+def test_split_rule_reproduces_the_former_assembly_to_round_off():
+    # the former cells (split at the shell's knots) and points (p + 1) through the new code: the former matrix
+    _, frame, d = _sphere()
+    exact, media = _media()
+    dirichlet = {k: exact.phi_out for k in ("top", "outer_x", "outer_y")}
+    new = solve_potential(d, media, dirichlet, rule=QuadratureRule(points=4, split=True), solver="splu")
+    old = solve_potential_reference(d, media, dirichlet)
+    assert np.linalg.norm(new.coefficients - old.coefficients) < 1e-12 * np.linalg.norm(old.coefficients)
+
+
+@pytest.mark.parametrize("membrane, box", [(sphere_octant(R, 2, 6), SPHERE_BOX), (rbc_octant(3, 12)[0], RBC_BOX)],
+                         ids=["sphere", "rbc"])
+def test_constants_are_in_the_kernel_and_make_no_jump(membrane, box):
+    d = discretise(octant_patches(membrane, fluid_frame(membrane, box)), Resolution(3, 3, 2, 2, 2))
+    op = FieldOperator(d)
+    ones = np.ones(d.n_dof)
+    K = _stiffness_matrix(op, d)
+    assert np.abs(K @ ones).max() < 1e-11 * np.abs(K.data).max()
+    M = op.pattern.matrix(op.membrane_term(d))
+    assert np.abs(M @ ones).max() < 1e-12 * np.abs(M.data).max()
+    # ... while the membrane term of a jump of one is the membrane's area: 1/8 of the sphere's 4 pi R^2
+    if membrane.degree == (2, 2):
+        jump = np.where(np.arange(d.n_dof) > d.interior.dofs.max(), 1.0, 0.0)
+        assert jump @ (M @ jump) == pytest.approx(0.5 * np.pi * R ** 2, rel=1e-6)
+
+
+# Where the shell's knots (p = 2: C1, at 1/4, 1/2, 3/4) nest in the field's, the element rule is exact to round-off;
+# with 3 field elements they do not, and measured: the fluid's volume 2.1e-5 short at p + 2 points (the split rule
+# 1e-11), while the sphere scene's traction errors moved by 0.0005-0.001 % (docs/field_iga_cost.md).
+@pytest.mark.parametrize("rule, elements", [(QuadratureRule(), 4), (QuadratureRule(split=True), 3)],
+                         ids=["element_nested", "split"])
+def test_patch_volumes_are_the_sphere_octant_and_the_box_less_it(rule, elements):
+    _, _, d = _sphere(resolution=Resolution(3, elements, 2, 2, 2, 1.0, elements_offset=1))
+    op = FieldOperator(d, rule)
+    octant = np.pi * R ** 3 / 6
+    assert op.volumes["interior"].volume(d.interior.patch) == pytest.approx(octant, rel=1e-10)
+    assert op.volumes["fluid"].volume(d.fluid.patch) == pytest.approx(np.prod(SPHERE_BOX) - octant, rel=1e-10)
+
+
+def test_cached_operator_on_a_moved_membrane_equals_a_fresh_one():
+    membrane, frame, d = _sphere()
+    op_module._CACHE.clear()
+    exact, media = _media(voltage=1.0)
+    solve_potential(d, media)  # builds and keeps the operator of this structure
+    rng = np.random.default_rng(3)
+    moved = membrane.with_control_points(membrane.control_points * (1.0 + 0.03 * rng.random(membrane.shape)[..., None]))
+    d_moved = discretise(octant_patches(moved, frame), d.resolution)
+    assert operator_for(d_moved) is operator_for(d)  # one structure, one operator
+    cached = solve_potential(d_moved, media)
+    fresh = solve_potential(d_moved, media, operator=FieldOperator(d_moved))
+    assert np.array_equal(cached.coefficients, fresh.coefficients)
+    assert not np.allclose(cached.coefficients, solve_potential(d, media).coefficients, rtol=1e-3)
+
+
+def test_mumps_and_superlu_solve_the_complex_symmetric_system_alike():
+    _, _, d = _sphere()
+    _, media = _media(voltage=2.0)
+    a = solve_potential(d, media, solver="mumps")
+    b = solve_potential(d, media, solver="splu")
+    assert a.stats["residual"] < 1e-12 and b.stats["residual"] < 1e-12
+    assert np.linalg.norm(a.coefficients - b.coefficients) < 1e-11 * np.linalg.norm(b.coefficients)
+    with pytest.raises(ValueError, match="solver"):
+        solve_potential(d, media, solver="cg")
+
+
+def test_degenerate_map_is_refused_by_the_element_assembly():
+    membrane, frame, _ = _sphere(ctrl=3)
+    swollen = membrane.with_control_points(membrane.control_points * 2.2)
+    d = discretise(octant_patches(swollen, frame), Resolution(2, 2, 2, 2, 2))
+    with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
+        solve_potential(d, _media()[1])
