@@ -30,10 +30,17 @@ from field_iga.splines import gauss_rule
 CHUNK_CELLS = 1024  # element matrices (c, 64, 64) at p = 3 built at once: 34 MB per chunk
 
 
+SPLIT_ALL = 1 << 30  # split_below: every knot of the map, as the former rule
+
+
 @dataclass(frozen=True)
 class QuadratureRule:
-    points: int | None = None  # Gauss points per direction and element; None: p + 2
-    split: bool = False  # True: cells also split at the map's knots and layers (the former rule, ~10x the cells)
+    """Gauss points per direction and sub-cell (None: p + 2), and where an element is split into sub-cells: at the
+    map's knots across which the map is only C^k, k < split_below (the layers are C0). An element's sub-cells
+    are its quadrature points' tensor grid, padded with weightless points, so the assembly stays per element."""
+
+    points: int | None = None
+    split_below: int = 2
 
     def n_points(self, degree: int) -> int:
         return int(self.points or degree + 2)
@@ -42,10 +49,22 @@ class QuadratureRule:
 DEFAULT_RULE = QuadratureRule()
 
 
-def _direction(space, breaks, n_g):
-    """Points, weights (n_int, g), span (n_int,) and tables (n_int, 2, p + 1, g) (value, derivative) of one
-    direction: every point of an interval sees the same p + 1 functions."""
+def _direction(space, breaks, n_g, group=False):
+    """Points, weights (n, g), span (n,) and tables (n, 2, p + 1, g) (value, derivative) of one direction, per
+    interval of breaks, or with group per knot span of the space (its intervals' points together, padded with
+    weight 0 to the longest): every point of an interval sees the same p + 1 functions."""
     x, w = gauss_rule(breaks, n_g)
+    if group:
+        span = space.basis(x[:, 0], 0)[0]
+        spans, first, count = np.unique(span, return_index=True, return_counts=True)
+        g = int(count.max()) * n_g
+        row = np.searchsorted(spans, span)
+        slot = np.arange(len(span)) - first[row]  # the interval's place in its span
+        gx = np.repeat(x[first], count.max(), axis=1)  # padding: the span's first points, weight 0
+        gw = np.zeros((len(spans), g))
+        cols = slot[:, None] * n_g + np.arange(n_g)
+        gx[row[:, None], cols], gw[row[:, None], cols] = x, w
+        x, w = gx, gw
     span, ders = space.basis(x.ravel(), 1)
     tables = ders.reshape(x.shape + ders.shape[1:]).transpose(0, 2, 3, 1)
     return x, w, span.reshape(x.shape)[:, 0], np.ascontiguousarray(tables)
@@ -94,27 +113,26 @@ class VolumeOperator:
     def __init__(self, ps, rule: QuadratureRule):
         self.ps = ps
         n_g = rule.n_points(max(ps.degree))
-        breaks = ps.quadrature_breaks if rule.split else tuple(s.breaks for s in ps.spaces)
-        self.directions = [_direction(s, b, n_g) for s, b in zip(ps.spaces, breaks)]
+        self.directions = [_direction(s, b, n_g, group=True) for s, b in zip(ps.spaces, _breaks(ps, rule))]
         (xu, wu, su, _), (xv, wv, sv, _), (xw, ww, sw, _) = self.directions
         self.shape = (len(su), len(sv), len(sw))
         self.cells = tuple(a.ravel() for a in np.meshgrid(*map(np.arange, self.shape), indexing="ij"))
         self.dofs = _tensor_dofs(ps, (su, sv, sw), self.cells)
-        self.n_g = n_g
+        self.g = (xu.shape[1], xv.shape[1], xw.shape[1])
         # the points form a tensor grid per patch: the (u, v) basis once per (u, v) point, the hats once per w
         uu, vv = np.meshgrid(xu.ravel(), xv.ravel(), indexing="ij")
         self.map_basis = _MapBasis(ps.patch, uu.ravel(), vv.ravel(), xw.ravel())
         self.weight = (wu[:, None, None, :, None, None] * wv[None, :, None, None, :, None]
-                       * ww[None, None, :, None, None, :]).reshape(-1, n_g, n_g, n_g)  # (c, gu, gv, gw)
+                       * ww[None, None, :, None, None, :]).reshape((-1,) + self.g)  # (c, gu, gv, gw)
         self.grid = (xu, xv, xw)
 
     def _to_cells(self, a):
         """(n_u g, n_v g, n_w g, ...) point grid -> (c, gu, gv, gw, ...)."""
-        (eu, ev, ew), g = self.shape, self.n_g
+        (eu, ev, ew), (gu, gv, gw) = self.shape, self.g
         tail = a.shape[3:]
-        a = a.reshape((eu, g, ev, g, ew, g) + tail)
+        a = a.reshape((eu, gu, ev, gv, ew, gw) + tail)
         a = a.transpose((0, 2, 4, 1, 3, 5) + tuple(range(6, 6 + len(tail))))
-        return a.reshape((eu * ev * ew, g, g, g) + tail)
+        return a.reshape((eu * ev * ew, gu, gv, gw) + tail)
 
     def _jacobian(self, patch):
         """The layer surfaces (k, 3, n_uv, 3) and J (n_u, n_v, n_w, 3, 3) on the point grid."""
@@ -259,7 +277,17 @@ class Pattern:
 
 
 def _breaks(ps, rule):
-    return ps.quadrature_breaks if rule.split else tuple(s.breaks for s in ps.spaces)
+    """Per direction: the solution's breakpoints and the map's knots of continuity below rule.split_below."""
+    surface = ps.patch.surface
+    out = []
+    for d, space in enumerate(ps.spaces):
+        if d < 2:
+            knots, counts = np.unique(surface.knots[d], return_counts=True)
+            rough = knots[surface.degree[d] - counts < rule.split_below]
+        else:
+            rough = ps.patch.w_layers if rule.split_below > 0 else np.zeros(0)
+        out.append(np.union1d(space.breaks, rough))
+    return tuple(out)
 
 
 def outer_ranges(frame, face):

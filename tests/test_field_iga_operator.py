@@ -10,7 +10,7 @@ import pytest
 
 from field_fem.sphere import table3_sphere
 from field_iga import operator as op_module
-from field_iga.operator import FieldOperator, QuadratureRule, operator_for, sum_factorised
+from field_iga.operator import SPLIT_ALL, FieldOperator, QuadratureRule, operator_for, sum_factorised
 from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
 from field_iga.potential import Media, solve_potential, solve_potential_reference
 from field_iga.space import Resolution, discretise
@@ -59,7 +59,7 @@ def test_split_rule_reproduces_the_former_assembly_to_round_off():
     _, frame, d = _sphere()
     exact, media = _media()
     dirichlet = {k: exact.phi_out for k in ("top", "outer_x", "outer_y")}
-    new = solve_potential(d, media, dirichlet, rule=QuadratureRule(points=4, split=True), solver="splu")
+    new = solve_potential(d, media, dirichlet, rule=QuadratureRule(points=4, split_below=SPLIT_ALL), solver="splu")
     old = solve_potential_reference(d, media, dirichlet)
     assert np.linalg.norm(new.coefficients - old.coefficients) < 1e-12 * np.linalg.norm(old.coefficients)
 
@@ -83,7 +83,7 @@ def test_constants_are_in_the_kernel_and_make_no_jump(membrane, box):
 # Where the shell's knots (p = 2: C1, at 1/4, 1/2, 3/4) nest in the field's, the element rule is exact to round-off;
 # with 3 field elements they do not, and measured: the fluid's volume 2.1e-5 short at p + 2 points (the split rule
 # 1e-11), while the sphere scene's traction errors moved by 0.0005-0.001 % (docs/field_iga_cost.md).
-@pytest.mark.parametrize("rule, elements", [(QuadratureRule(), 4), (QuadratureRule(split=True), 3)],
+@pytest.mark.parametrize("rule, elements", [(QuadratureRule(), 4), (QuadratureRule(split_below=SPLIT_ALL), 3)],
                          ids=["element_nested", "split"])
 def test_patch_volumes_are_the_sphere_octant_and_the_box_less_it(rule, elements):
     _, _, d = _sphere(resolution=Resolution(3, elements, 2, 2, 2, 1.0, elements_offset=1))
