@@ -4,14 +4,17 @@ for the run.
 `FieldOperator(discretisation)` holds what depends only on the spaces and the map's (u, v) NURBS basis: Gauss points
 and weights per solution element, the univariate tables, the element unknowns, the rational basis of the layer
 surfaces at the points, the hats in w, the face tables of the membrane and electrode terms, the CSR pattern of the
-whole system and the scatter index of every element block into it. `assemble(discretisation, media)` on a new
+whole system and the scatter index of every element block into it; field_iga.potential.solve_potential takes it from
+`operator_for` (built on first use per discretisation structure, then kept), so that a solve on a new
 membrane then computes only the layer surfaces, the geometric factors and the values.
 
-Quadrature: one tensor Gauss rule per solution element (knot span triple), p + 2 points per direction by default.
-The map is only C^(k) across the shell's knots inside an element (k = shell degree - 1), so the rule is not exact
-there; `QuadratureRule(split=True)` keeps the former rule (cells split at the map's knots too: 10.5x the cells at the
-coupled scene's default). Measured loss of the element rule (docs/field_iga_cost.md, scripts in benchmarks/field_iga.py):
-see DEFAULT_RULE.
+Quadrature: one tensor Gauss rule per solution element (knot span triple), p + 2 points per direction, split into
+sub-cells only at the map's knots where the map is C0 or C1 (QuadratureRule.split_below). Measured on the exact
+sphere (the study's IGA paths, docs/field_iga_cost.md): across a C2 knot (a p = 3 shell) the unsplit element loses
+nothing (every rate within 0.05 of the split rule's); across a C1 knot (a p = 2 shell) it cut the jump's rate at
+p = 3 from 3.12 to 2.05 and the traction's at p = 4 from 2.83 to 2.06, so such elements are split. The coupled
+scene's shell is p = 3: its 8 x 8 x 3 + 9 x 8 x 8 elements are not split (the former cells were 10.5x as many),
+and the resting cell's half-cell force moved by 3.4e-6 of itself.
 
 Stiffness by sum factorisation (Bressan and Takacs 2019, per element): K_e = sum_ij sum_q B_i(a) G_ij(q) B_j(b)
 contracted one direction at a time, w, then v, then u, as batched matrix products; no trivariate basis is formed.

@@ -125,3 +125,11 @@ def test_degenerate_map_is_refused_by_the_element_assembly():
     d = discretise(octant_patches(swollen, frame), Resolution(2, 2, 2, 2, 2))
     with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
         solve_potential(d, _media()[1])
+
+
+def test_element_rule_is_the_split_rule_where_the_shell_knots_nest_in_the_field_knots():
+    # shell knots 1/4, 1/2, 3/4 (C1) and 4 field elements per direction: no element straddles a knot of the map
+    _, _, d = _sphere(resolution=Resolution(3, 4, 2, 2, 2, 1.0, elements_offset=1))
+    element, split = (_stiffness_matrix(FieldOperator(d, r), d) for r in (QuadratureRule(split_below=0),
+                                                                          QuadratureRule(split_below=SPLIT_ALL)))
+    assert abs(element - split).max() < 1e-13 * abs(split).max()
