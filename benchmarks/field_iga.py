@@ -10,7 +10,8 @@ the linear solvers at this size and at about 4x the unknowns.
 - `solvers`: the free system of the new assembly solved by SuperLU (COLAMD, MMD_AT_PLUS_A), PETSc MUMPS LDL^T and
   GMRES with ILU(0) / GAMG, at the default and at --scale times the elements per direction; MUMPS also on the rank
   counts of --ranks (a worker under mpirun, the matrix built on rank 0 and its rows split).
-The half-cell force of each path is recorded: the two assemblies must agree to the quadrature's loss (1e-5).
+The half-cell force of each path is recorded: the two assemblies must agree to the quadrature's loss (1e-5). The
+membranes are the resting cell stretched along x by 0.2 % per repeat (a voltage step's change).
 """
 from __future__ import annotations
 
@@ -97,10 +98,13 @@ def time_solves(scene, repeat: int) -> dict:
 
     reference, frame, res, media = _problem(scene)
     rows = {"old": [], "new_first": [], "new_cached": []}
-    forces = {}
+    forces, iterations = {}, []
+    operator._CACHE.clear()
+    solve_potential(discretise(octant_patches(_moved(reference, -1), frame), res), media)  # the run's first solve
     for k in range(repeat):
         membrane = _moved(reference, k)
-        for name in ("old", "new_first", "new_cached"):
+        # new_cached: the run's operator and the factorisation of the previous membrane kept; new_first: built anew
+        for name in ("old", "new_cached", "new_first"):
             if name == "new_first":
                 operator._CACHE.clear()
             w0, c0 = time.perf_counter(), time.process_time()
@@ -112,7 +116,9 @@ def time_solves(scene, repeat: int) -> dict:
                                "operator_s": sol.timings.get("operator_s", 0.0), "solve_s": sol.timings["solve_s"],
                                "wall_s": w2 - w0, "cpu_s": c2 - c0, "cpu_geometry_s": c1 - c0})
             forces.setdefault(name, []).append(_force(sol, membrane))
-    out = {"n_dof": int(d.n_dof), "nnz": int(sol.stats["nnz"])}
+            if name == "new_cached":
+                iterations.append(sol.stats["krylov_iterations"])
+    out = {"n_dof": int(d.n_dof), "nnz": int(sol.stats["nnz"]), "new_cached_krylov_iterations": iterations}
     for name, r in rows.items():
         out[name] = {key: _stats([x[key] for x in r]) for key in r[0]}
         out[name]["force_z_half_pN"] = forces[name]

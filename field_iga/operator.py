@@ -321,6 +321,7 @@ class FieldOperator:
         membrane_dofs = np.concatenate([self.membrane[1].dofs, self.membrane[0].dofs], axis=1)  # [[.]] = out - in
         self.pattern = Pattern([self.volumes["interior"].dofs, self.volumes["fluid"].dofs, membrane_dofs,
                                 self.faces[("fluid", "top")].dofs], d.n_dof)
+        self.linear = {}  # field_iga.potential's kept factorisations, one per free system
 
     def stiffness(self, name, patch, stats=None):
         """Real CSR data of int grad N_a . grad N_b dOmega over one patch (its coefficient applied by the caller)."""

@@ -110,29 +110,59 @@ def _assemble(d, media, dirichlet, op, stats):
     return op.pattern.matrix(data), rhs, fixed
 
 
-def _linear_solve(A, b, solver):
-    """x of the complex symmetric (not Hermitian) system A x = b. mumps: PETSc's MUMPS LDL^T on one process
-    (petsc4py imported here, so that field_iga's modules import no PETSc); splu: scipy's SuperLU."""
+REUSE_ITERATIONS = 10  # GMRES iterations on a kept factorisation beyond which this system is factorised afresh
+# GMRES on a kept factorisation: relative residual |b - A x| / |b|. The system is ill-conditioned (measured on the
+# sphere test case: residual 1e-11 left the coefficients 2e-4 off the direct solve's, 1e-14 left 2.6e-7 off).
+RTOL = 1e-13
+
+
+def _linear_solve(A, b, solver, kept=None):
+    """x of the complex symmetric (not Hermitian) system A x = b, and the Krylov iterations.
+
+    mumps: PETSc's MUMPS LDL^T on one process (petsc4py imported here, so that field_iga's modules import no PETSc),
+    directly, or as the right preconditioner of GMRES: with `kept` (a dict of the run, one per free system) the
+    factorisation of an earlier membrane is kept, and the system of a nearby membrane takes a few GMRES iterations
+    on it instead of a factorisation. Measured on the coupled scene's default (2,840 free unknowns, load 8 on 2
+    cores), a factorisation of the resting cell kept for cells stretched by 0.2, 1, 3, 10 %: 4, 6, 7, 10
+    iterations, 0.10-0.24 s against 0.48 s (one case 1.0 s) for a factorisation, the solution within 3e-12 of
+    SuperLU's. Beyond REUSE_ITERATIONS the system is factorised and solved directly. splu: scipy's SuperLU."""
     if solver == "splu":
-        return splu(sp.csc_matrix(A, dtype=complex)).solve(b)
+        return splu(sp.csc_matrix(A, dtype=complex)).solve(b), 0
     from petsc4py import PETSc
 
-    M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType), A.indices.astype(PETSc.IntType),
-                                                 A.data), comm=PETSc.COMM_SELF)
-    M.setOption(PETSc.Mat.Option.SYMMETRIC, True)  # complex symmetric: MUMPS sym = 2, LDL^T
-    ksp = PETSc.KSP().create(PETSc.COMM_SELF)
-    ksp.setOperators(M)
-    ksp.setType("preonly")
-    pc = ksp.getPC()
-    pc.setType("cholesky")
-    pc.setFactorSolverType("mumps")
-    rhs, x = M.createVecs()
+    kept = {} if kept is None else kept
+    indptr, indices = A.indptr.astype(PETSc.IntType), A.indices.astype(PETSc.IntType)
+    if "ksp" not in kept:
+        M = PETSc.Mat().createAIJ(size=A.shape, csr=(indptr, indices, A.data), comm=PETSc.COMM_SELF)
+        M.setOption(PETSc.Mat.Option.SYMMETRIC, True)  # complex symmetric: MUMPS sym = 2, LDL^T
+        ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        ksp.setOperators(M)
+        ksp.setType("gmres")
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setTolerances(rtol=RTOL, atol=0.0, max_it=REUSE_ITERATIONS)
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        kept.update(M=M, ksp=ksp, vectors=M.createVecs(), reuse=False)
+    else:
+        kept["M"].setValuesCSR(indptr, indices, A.data)  # the free system's pattern is the run's: values only
+        kept["M"].assemble()
+    ksp, (rhs, x) = kept["ksp"], kept["vectors"]
     rhs.array[:] = b
-    ksp.solve(rhs, x)
-    out = x.array.copy()
-    for obj in (ksp, M, rhs, x):
-        obj.destroy()
-    return out
+    iterations, solved = 0, False
+    if kept["reuse"]:
+        ksp.getPC().setReusePreconditioner(True)
+        ksp.solve(rhs, x)
+        iterations = ksp.getIterationNumber()
+        solved = ksp.getConvergedReason() > 0 and iterations <= REUSE_ITERATIONS
+    if not solved:  # the first system, or the kept factorisation too far off: factorise this one, solve directly
+        ksp.getPC().setReusePreconditioner(False)
+        ksp.setType("preonly")
+        ksp.solve(rhs, x)
+        ksp.setType("gmres")
+    kept["reuse"] = True
+    return x.array.copy(), int(iterations)
 
 
 def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None, rule: QuadratureRule = DEFAULT_RULE,
@@ -148,20 +178,21 @@ def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None
     t_op = time.perf_counter()
     A, rhs, fixed = _assemble(d, media, dirichlet, op, stats)
     t1 = time.perf_counter()
-    x = _solve_fixed(A, rhs, fixed, n, solver, stats)
+    free_key = (solver, np.sort(np.fromiter(fixed.keys(), int, len(fixed))).tobytes())
+    x = _solve_fixed(A, rhs, fixed, n, solver, stats, op.linear.setdefault(free_key, {}))
     t2 = time.perf_counter()
     return IgaPotential(d, media, x, {"assembly_s": t1 - t0, "operator_s": t_op - t0, "solve_s": t2 - t1}, stats)
 
 
-def _solve_fixed(A, rhs, fixed, n, solver, stats):
+def _solve_fixed(A, rhs, fixed, n, solver, stats, kept=None):
     known = np.fromiter(fixed.keys(), int, len(fixed))
     x = np.zeros(n, dtype=complex)
     x[known] = np.fromiter(fixed.values(), complex, len(fixed))
     free = np.setdiff1d(np.arange(n), known)
     A_free = A[free]  # CSR: rows sliced once
     b = rhs[free] - A_free[:, known] @ x[known]
-    x[free] = _linear_solve(A_free[:, free].tocsr(), b, solver)
-    stats.update({"n_dof": int(n), "n_free": int(len(free)), "nnz": int(A.nnz),
+    x[free], iterations = _linear_solve(A_free[:, free].tocsr(), b, solver, kept)
+    stats.update({"n_dof": int(n), "n_free": int(len(free)), "nnz": int(A.nnz), "krylov_iterations": iterations,
                   "residual": float(np.linalg.norm(A_free @ x - rhs[free]) / max(np.linalg.norm(b), 1e-300))})
     return x
 

@@ -12,7 +12,8 @@ from field_fem.sphere import table3_sphere
 from field_iga import operator as op_module
 from field_iga.operator import SPLIT_ALL, FieldOperator, QuadratureRule, operator_for, sum_factorised
 from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
-from field_iga.potential import Media, solve_potential, solve_potential_reference
+from field_iga.potential import (REUSE_ITERATIONS, Media, _assemble, _check_dirichlet, solve_potential,
+                                 solve_potential_reference)
 from field_iga.space import Resolution, discretise
 from shell_iga.geometry import rbc_octant, sphere_octant
 
@@ -97,15 +98,21 @@ def test_cached_operator_on_a_moved_membrane_equals_a_fresh_one():
     membrane, frame, d = _sphere()
     op_module._CACHE.clear()
     exact, media = _media(voltage=1.0)
-    solve_potential(d, media)  # builds and keeps the operator of this structure
+    first = solve_potential(d, media)  # builds and keeps the operator of this structure, and its factorisation
     rng = np.random.default_rng(3)
     moved = membrane.with_control_points(membrane.control_points * (1.0 + 0.03 * rng.random(membrane.shape)[..., None]))
     d_moved = discretise(octant_patches(moved, frame), d.resolution)
     assert operator_for(d_moved) is operator_for(d)  # one structure, one operator
+    dirichlet = _check_dirichlet(None, media)
+    A_cached, b_cached, fixed_cached = _assemble(d_moved, media, dirichlet, operator_for(d_moved), {})
+    A_fresh, b_fresh, fixed_fresh = _assemble(d_moved, media, dirichlet, FieldOperator(d_moved), {})
+    assert (A_cached != A_fresh).nnz == 0 and np.array_equal(b_cached, b_fresh) and fixed_cached == fixed_fresh
+    # the solve on the moved membrane starts from the kept factorisation: GMRES on it, to RTOL
     cached = solve_potential(d_moved, media)
     fresh = solve_potential(d_moved, media, operator=FieldOperator(d_moved))
-    assert np.array_equal(cached.coefficients, fresh.coefficients)
-    assert not np.allclose(cached.coefficients, solve_potential(d, media).coefficients, rtol=1e-3)
+    assert 1 < cached.stats["krylov_iterations"] <= REUSE_ITERATIONS and fresh.stats["krylov_iterations"] == 0
+    assert np.linalg.norm(cached.coefficients - fresh.coefficients) < 1e-6 * np.linalg.norm(fresh.coefficients)
+    assert np.linalg.norm(cached.coefficients - first.coefficients) > 1e-3 * np.linalg.norm(first.coefficients)
 
 
 def test_mumps_and_superlu_solve_the_complex_symmetric_system_alike():
