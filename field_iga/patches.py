@@ -79,6 +79,7 @@ class FluidFrame:
     offset: float  # delta, um
     samples: tuple  # (u, v) of the least-squares fits, strictly inside the patch (normals defined)
     fit: object  # sparse basis matrix A at the samples and the factorised A^T A of the refined space
+    gap: float  # R_mid - (reference extent + delta): the reference offset's least distance to the sphere, um
 
 
 @dataclass(frozen=True)
@@ -164,7 +165,7 @@ def fluid_frame(reference, box, intermediate_radius=None, offset=None, n_grid=20
     B = box_face_map(gu[:, None], gv[None, :], box, corner)
     B = _snap_symmetry(B, [box[0], 0.0, 0.0])
     delta = float(offset if offset is not None else 0.15 * (R_mid - extent))
-    return FluidFrame(box, corner, R_mid, insert, B, delta, (su, sv), fit)
+    return FluidFrame(box, corner, R_mid, insert, B, delta, (su, sv), fit, R_mid - extent - delta)
 
 
 def _least_squares(fit, target, shape):
@@ -172,9 +173,25 @@ def _least_squares(fit, target, shape):
     return lu.solve(np.asarray(A.T @ target)).reshape(shape + (3,))
 
 
+def intermediate_radius(frame: FluidFrame, O):
+    """Radius of the intermediate surface M on the rays through the offset points O (n, 3): R_mid, except where
+    the offset comes within half the reference's gap of it; there M keeps half that gap beyond the offset (and
+    at most halfway to the box), so that a stretched tip pushes M outward instead of crossing it. The two are
+    joined by a C1 quadratic over +-gap / 4, so that every membrane whose offset keeps the reference's distance
+    to the sphere within a quarter gap has M the sphere exactly (the resting cell's M is unchanged)."""
+    r = np.linalg.norm(O, axis=1)
+    d = O / r[:, None]
+    with np.errstate(divide="ignore"):
+        to_box = np.min(np.where(d > 1e-12, np.array(frame.box) / np.maximum(d, 1e-12), np.inf), axis=1)
+    follow = r + np.minimum(0.5 * frame.gap, 0.5 * (to_box - r))
+    R, k = frame.intermediate_radius, 0.25 * frame.gap
+    blend = R + (follow - R + k) ** 2 / (4.0 * k)
+    return np.where(follow <= R - k, R, np.where(follow >= R + k, follow, blend))
+
+
 def offset_layers(frame: FluidFrame, space: NurbsSurface):
-    """Control nets of the membrane offset O = S + delta n and of M = R_mid O / |O|, its radial projection onto the
-    sphere, both fitted in the refined space. Projecting O rather than S keeps the cells between them unfolded:
+    """Control nets of the membrane offset O = S + delta n and of M = R O / |O|, its radial projection onto the
+    sphere R = R_mid (or beyond a stretched tip: intermediate_radius), both fitted in the refined space. Projecting O rather than S keeps the cells between them unfolded:
     (M - O) . n_O = (R_mid / |O| - 1) O . n_O with O . n_O ~ S . n + delta > 0, where S . n alone is only
     0.06 |S| on the RBC's dimple flank."""
     su, sv = frame.samples
@@ -185,9 +202,9 @@ def offset_layers(frame: FluidFrame, space: NurbsSurface):
     O = _snap_symmetry(_least_squares(frame.fit, x + frame.offset * n, space.shape),
                        space.control_points[0, 0] + [frame.offset, 0.0, 0.0])
     on_O = frame.fit[0] @ O.reshape(-1, 3)
-    R = frame.intermediate_radius
-    M = _least_squares(frame.fit, R * on_O / np.linalg.norm(on_O, axis=1)[:, None], space.shape)
-    return O, _snap_symmetry(M, [R, 0.0, 0.0])
+    radius = intermediate_radius(frame, on_O)
+    M = _least_squares(frame.fit, radius[:, None] * on_O / np.linalg.norm(on_O, axis=1)[:, None], space.shape)
+    return O, _snap_symmetry(M, [float(intermediate_radius(frame, O[0, :1])[0]), 0.0, 0.0])
 
 
 def octant_patches(membrane, frame: FluidFrame) -> OctantPatches:

@@ -104,9 +104,10 @@ def test_degenerate_parametrisation_is_refused():
     membrane = sphere_octant(3.91, 2, 3)
     with pytest.raises(DegenerateParametrisation, match="intermediate radius"):
         fluid_frame(membrane, SPHERE_BOX, intermediate_radius=3.0)
-    # a membrane pushed beyond the intermediate surface folds the fluid patch: det J < 0 is refused
+    # a membrane pushed beyond the box (radius 12.5 um, box 12 um) folds the fluid patch: det J < 0 is refused (one
+    # beyond the intermediate sphere, 2.2x, is carried since the intermediate surface follows it)
     frame = fluid_frame(membrane, SPHERE_BOX)
-    swollen = membrane.with_control_points(membrane.control_points * 2.2)
+    swollen = membrane.with_control_points(membrane.control_points * 3.2)
     d = discretise(octant_patches(swollen, frame), Resolution(2, 2, 2, 2, 2))
     with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
         stiffness_blocks(d.fluid, 1.0)

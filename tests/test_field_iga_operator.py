@@ -128,7 +128,7 @@ def test_mumps_and_superlu_solve_the_complex_symmetric_system_alike():
 
 def test_degenerate_map_is_refused_by_the_element_assembly():
     membrane, frame, _ = _sphere(ctrl=3)
-    swollen = membrane.with_control_points(membrane.control_points * 2.2)
+    swollen = membrane.with_control_points(membrane.control_points * 3.2)
     d = discretise(octant_patches(swollen, frame), Resolution(2, 2, 2, 2, 2))
     with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
         solve_potential(d, _media()[1])
@@ -140,3 +140,32 @@ def test_element_rule_is_the_split_rule_where_the_shell_knots_nest_in_the_field_
     element, split = (_stiffness_matrix(FieldOperator(d, r), d) for r in (QuadratureRule(split_below=0),
                                                                           QuadratureRule(split_below=SPLIT_ALL)))
     assert abs(element - split).max() < 1e-13 * abs(split).max()
+
+
+def test_intermediate_surface_is_the_sphere_at_rest_and_follows_a_stretched_tip(monkeypatch):
+    import field_iga.patches as patches
+    from field_iga.patches import intermediate_radius
+
+    membrane, _ = rbc_octant(3, 12)
+    frame = fluid_frame(membrane, RBC_BOX)
+    su, sv = frame.samples
+    x, xu, xv = membrane.derivatives(su, sv)[:3]
+    n = np.cross(xu, xv)
+    rest = x + frame.offset * n / np.linalg.norm(n, axis=1)[:, None]
+    assert np.all(intermediate_radius(frame, rest) == frame.intermediate_radius)  # the resting cell's M unchanged
+    # along a ray, the radius is continuous and non-decreasing in the offset's distance, half a gap beyond it
+    r = np.linspace(0.5, 9.0, 2001) * frame.intermediate_radius / 9.0 * 1.3
+    radius = intermediate_radius(frame, np.stack([np.zeros_like(r), np.zeros_like(r), r], axis=1))
+    assert np.all(np.diff(radius) >= 0) and np.abs(np.diff(radius)).max() < 2 * (r[1] - r[0])
+    assert np.all(radius >= np.minimum(r + 0.5 * frame.gap, 0.5 * (r + RBC_BOX[2])) - 1e-12)
+    # the cell stretched along z until its offset passes the sphere (tip 7.0 um, R_mid 6.96 um): carried, while
+    # the sphere as M folds the fluid patch there
+    stretched = membrane.with_control_points(membrane.control_points * np.array([1.0, 1.0, 1.8]))
+    d = discretise(octant_patches(stretched, frame), Resolution(3, 4, 2, 2, 2))
+    stats = {}
+    FieldOperator(d).volumes["fluid"].geometric_factor(d.fluid.patch, stats)
+    assert stats["scaled_jacobian_min_fluid"] > 0.1
+    monkeypatch.setattr(patches, "intermediate_radius", lambda frame, O: np.full(len(O), frame.intermediate_radius))
+    d = discretise(octant_patches(stretched, frame), Resolution(3, 4, 2, 2, 2))
+    with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
+        FieldOperator(d).volumes["fluid"].geometric_factor(d.fluid.patch)
