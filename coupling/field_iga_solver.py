@@ -92,7 +92,8 @@ class IgaFieldSolver:
             raise RuntimeError("IGA traction points differ from the shell's quadrature points")
         t3 = time.perf_counter()
         elements = int(sum(np.prod([len(sp.breaks) - 1 for sp in ps.spaces]) for ps in (d.interior, d.fluid)))
-        stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements, "krylov_iterations": 0,
+        stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements,
+                 "krylov_iterations": solution.stats["krylov_iterations"],
                  "min_quality": float(min(solution.stats["det_J_ratio_interior"],
                                           solution.stats["det_J_ratio_fluid"])),
                  **{k: solution.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid",
@@ -109,7 +110,8 @@ class IgaFieldSolver:
         """results.json `field`: the patch resolution in place of the FEM mesh keys, det J, the solve's split."""
         r = self.scene["field_iga"]
         return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"],
-                "solver": "mumps", "krylov_iterations": 0, "min_quality": field.stats["min_quality"],
+                "solver": "mumps", "krylov_iterations": field.stats["krylov_iterations"],
+                "min_quality": field.stats["min_quality"],
                 "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
                 **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 

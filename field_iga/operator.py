@@ -9,12 +9,12 @@ whole system and the scatter index of every element block into it; field_iga.pot
 membrane then computes only the layer surfaces, the geometric factors and the values.
 
 Quadrature: one tensor Gauss rule per solution element (knot span triple), p + 2 points per direction, split into
-sub-cells only at the map's knots where the map is C0 or C1 (QuadratureRule.split_below). Measured on the exact
-sphere (the study's IGA paths, docs/field_iga_cost.md): across a C2 knot (a p = 3 shell) the unsplit element loses
-nothing (every rate within 0.05 of the split rule's); across a C1 knot (a p = 2 shell) it cut the jump's rate at
-p = 3 from 3.12 to 2.05 and the traction's at p = 4 from 2.83 to 2.06, so such elements are split. The coupled
-scene's shell is p = 3: its 8 x 8 x 3 + 9 x 8 x 8 elements are not split (the former cells were 10.5x as many),
-and the resting cell's half-cell force moved by 3.4e-6 of itself.
+sub-cells only at the map's knots across which the map is C^k with k < p - 1 (QuadratureRule.split_below).
+Measured on the exact sphere along the field study's IGA paths (docs/field_iga_cost.md), unsplit elements against
+the split rule: p = 2 across C1 knots (a p = 2 shell) and p = 3 across C2 knots (a p = 3 shell) kept every rate
+within 0.1; p = 3 across C1 knots cut the jump's rate 3.12 -> 2.05, p = 4 across C2 knots 3.99 -> 3.27. The
+coupled scene (p = 3 field, p = 3 shell) is not split: its 8 x 8 x 3 + 9 x 8 x 8 elements, where the former cells
+were 10.5x as many, and the resting cell's half-cell force moved by 3.4e-6 of itself.
 
 Stiffness by sum factorisation (Bressan and Takacs 2019, per element): K_e = sum_ij sum_q B_i(a) G_ij(q) B_j(b)
 contracted one direction at a time, w, then v, then u, as batched matrix products; no trivariate basis is formed.
@@ -39,11 +39,12 @@ SPLIT_ALL = 1 << 30  # split_below: every knot of the map, as the former rule
 @dataclass(frozen=True)
 class QuadratureRule:
     """Gauss points per direction and sub-cell (None: p + 2), and where an element is split into sub-cells: at the
-    map's knots across which the map is only C^k, k < split_below (the layers are C0). An element's sub-cells
-    are its quadrature points' tensor grid, padded with weightless points, so the assembly stays per element."""
+    map's knots across which the map is only C^k, k < split_below (None: p - 1, p the field's degree; the layers
+    are C0). An element's sub-cells are its quadrature points' tensor grid, padded with weightless points, so the
+    assembly stays per element."""
 
     points: int | None = None
-    split_below: int = 2
+    split_below: int | None = None
 
     def n_points(self, degree: int) -> int:
         return int(self.points or degree + 2)
@@ -282,13 +283,14 @@ class Pattern:
 def _breaks(ps, rule):
     """Per direction: the solution's breakpoints and the map's knots of continuity below rule.split_below."""
     surface = ps.patch.surface
+    below = max(ps.degree) - 1 if rule.split_below is None else rule.split_below
     out = []
     for d, space in enumerate(ps.spaces):
         if d < 2:
             knots, counts = np.unique(surface.knots[d], return_counts=True)
-            rough = knots[surface.degree[d] - counts < rule.split_below]
+            rough = knots[surface.degree[d] - counts < below]
         else:
-            rough = ps.patch.w_layers if rule.split_below > 0 else np.zeros(0)
+            rough = ps.patch.w_layers if below > 0 else np.zeros(0)
         out.append(np.union1d(space.breaks, rough))
     return tuple(out)
 
