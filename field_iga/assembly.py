@@ -2,6 +2,9 @@
 Y [[Phi]] [[dPhi]] (the only coupling of the sides) and the electrode's Robin term Y_e Phi dPhi.
 
 Element matrices are batched products over chunks of cells; the sparse matrix is summed from COO triplets once.
+This is the former assembly (cells split at the map's knots, per-point trivariate products), kept as the independent
+check of field_iga.operator (field_iga.potential.solve_potential_reference, tests, benchmarks.field_iga); the runs
+assemble with field_iga.operator.
 """
 import numpy as np
 import scipy.sparse as sp

@@ -191,9 +191,9 @@ def intermediate_radius(frame: FluidFrame, O):
 
 def offset_layers(frame: FluidFrame, space: NurbsSurface):
     """Control nets of the membrane offset O = S + delta n and of M = R O / |O|, its radial projection onto the
-    sphere R = R_mid (or beyond a stretched tip: intermediate_radius), both fitted in the refined space. Projecting O rather than S keeps the cells between them unfolded:
-    (M - O) . n_O = (R_mid / |O| - 1) O . n_O with O . n_O ~ S . n + delta > 0, where S . n alone is only
-    0.06 |S| on the RBC's dimple flank."""
+    sphere R = R_mid (beyond a stretched tip: intermediate_radius), both fitted in the refined space. Projecting O
+    rather than S keeps the cells between them unfolded: (M - O) . n_O = (R / |O| - 1) O . n_O with
+    O . n_O ~ S . n + delta > 0, where S . n alone is only 0.06 |S| on the RBC's dimple flank."""
     su, sv = frame.samples
     x, xu, xv = space.derivatives(su, sv)[:3]
     n = np.cross(xu, xv)

@@ -47,8 +47,8 @@ def _sphere_errors(p, factor):
 
 
 def test_field_iga_imports_neither_gmsh_nor_dolfinx():
-    code = ("import sys, field_iga.patches, field_iga.space, field_iga.quadrature, field_iga.assembly, field_iga.operator, "
-            "field_iga.potential, field_iga.traction, field_iga.norms, field_iga.output; "
+    code = ("import sys, field_iga.patches, field_iga.space, field_iga.quadrature, field_iga.assembly, "
+            "field_iga.operator, field_iga.potential, field_iga.traction, field_iga.norms, field_iga.output; "
             "print([m for m in ('gmsh', 'dolfinx', 'ufl', 'petsc4py', 'mpi4py', 'meshes') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
