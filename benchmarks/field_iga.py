@@ -37,7 +37,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.field_iga", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="p = 2 and a coarse field (CI smoke test)")
     p.add_argument("--repeat", type=int, default=5, help="solves per path (median)")
-    p.add_argument("--scale", type=float, default=1.6, help="elements per direction of the large solver case, times")
+    p.add_argument("--scale", type=float, default=2.0,
+                   help="elements per direction of the large solver case, times (2: 12,428 unknowns, 4.0x)")
     p.add_argument("--ranks", type=int, nargs="+", default=[1, 2], help="rank counts of the MUMPS rows")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--worker", type=Path, nargs=2, default=None, help=argparse.SUPPRESS)  # matrix in, timings out

@@ -169,3 +169,35 @@ def test_intermediate_surface_is_the_sphere_at_rest_and_follows_a_stretched_tip(
     d = discretise(octant_patches(stretched, frame), Resolution(3, 4, 2, 2, 2))
     with pytest.raises(DegenerateParametrisation, match="fluid patch: det J"):
         FieldOperator(d).volumes["fluid"].geometric_factor(d.fluid.patch)
+
+
+# The issue-19 hard cases: a network 0.85x and 0.7x as stiff as set 1 stretches its tip past the intermediate sphere
+# (half axial diameter 6.50 / 6.92 um at 2 V; R_mid 6.96 um, offset 0.46 um), which folded the former fluid patch
+# at 2 V. Measured with the following intermediate surface (mpirun -n 2, load 10-12): both reach 2 V, axial 13.006 /
+# 13.832 um, smallest fluid scaled Jacobian 0.223 / 0.217, 166 s / 120 s.
+@pytest.mark.slow
+@pytest.mark.mpi
+@pytest.mark.parametrize("factor", [0.85, 0.7])
+def test_coupled_iga_run_of_a_softer_cell_reaches_2_V(tmp_path, factor):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from conftest import child_env
+    from coupling.fit import persistence_nm
+    from coupling.scene import load_scene
+
+    root = Path(__file__).resolve().parent.parent
+    scene = root / "scenes" / "electrodeformation.toml"
+    persistence = persistence_nm(load_scene(scene), factor)
+    command = ["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", str(scene), "--set", "electric.method=iga",
+               "--set", f"material.persistence_nm={persistence}", "--quiet", "--out", str(tmp_path)]
+    out = subprocess.run(command, capture_output=True, text=True, cwd=root, env=child_env(OPENBLAS_NUM_THREADS="1"),
+                         timeout=1800)
+    assert out.returncode == 0, out.stderr[-3000:]
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results.get("stopped") is None and results["steps"][-1]["load"] == pytest.approx(2.0)
+    assert results["field"]["scaled_jacobian_min_fluid"] > 0.1
+    # softer cells stretch further: beyond the set-1 cell's 12.34 um
+    assert results["steps"][-1]["axial_um"] > 12.9
