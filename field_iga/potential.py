@@ -137,10 +137,6 @@ def _linear_solve(A, b, solver, kept=None):
         M.setOption(PETSc.Mat.Option.SYMMETRIC, True)  # complex symmetric: MUMPS sym = 2, LDL^T
         ksp = PETSc.KSP().create(PETSc.COMM_SELF)
         ksp.setOperators(M)
-        ksp.setType("gmres")
-        ksp.setPCSide(PETSc.PC.Side.RIGHT)
-        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
-        ksp.setTolerances(rtol=RTOL, atol=0.0, max_it=REUSE_ITERATIONS)
         pc = ksp.getPC()
         pc.setType("cholesky")
         pc.setFactorSolverType("mumps")
@@ -152,6 +148,10 @@ def _linear_solve(A, b, solver, kept=None):
     rhs.array[:] = b
     iterations, solved = 0, False
     if kept["reuse"]:
+        ksp.setType("gmres")  # set per solve: a change of type resets the type's options
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setTolerances(rtol=RTOL, atol=0.0, max_it=REUSE_ITERATIONS)
         ksp.getPC().setReusePreconditioner(True)
         ksp.solve(rhs, x)
         iterations = ksp.getIterationNumber()
@@ -160,7 +160,6 @@ def _linear_solve(A, b, solver, kept=None):
         ksp.getPC().setReusePreconditioner(False)
         ksp.setType("preonly")
         ksp.solve(rhs, x)
-        ksp.setType("gmres")
     kept["reuse"] = True
     return x.array.copy(), int(iterations)
 
