@@ -115,7 +115,6 @@ class VolumeOperator:
     sigma* grad Phi . grad dPhi, its coefficient applied to the summed values)."""
 
     def __init__(self, ps, rule: QuadratureRule):
-        self.ps = ps
         n_g = rule.n_points(max(ps.degree))
         self.directions = [_direction(s, b, n_g, group=True) for s, b in zip(ps.spaces, _breaks(ps, rule))]
         (xu, wu, su, _), (xv, wv, sv, _), (xw, ww, sw, _) = self.directions
@@ -212,7 +211,6 @@ class FaceOperator:
     basis values (c, g^2, n_loc) and unknowns kept; area elements and points from each membrane's layers."""
 
     def __init__(self, ps, fixed: dict, breaks: dict, n_g: int):
-        self.ps, self.fixed = ps, dict(fixed)
         direction = next(iter(fixed))
         self.free = [d for d in range(3) if d != direction]
         rules = []
@@ -265,9 +263,9 @@ class Pattern:
     def __init__(self, blocks, n):
         keys = [(d[:, :, None].astype(np.int64) * n + d[:, None, :]).ravel() for d in blocks]
         unique, inverse = np.unique(np.concatenate(keys), return_inverse=True)
-        rows, self.indices = np.divmod(unique, n)
+        rows, columns = np.divmod(unique, n)
         self.indptr = np.searchsorted(rows, np.arange(n + 1))
-        self.indices = self.indices.astype(np.int32)
+        self.indices = columns.astype(np.int32)
         self.n, self.nnz = n, len(unique)
         bounds = np.cumsum([0] + [k.size for k in keys])
         self.scatter = [inverse[a:b].reshape(d.shape[0], -1) for a, b, d in zip(bounds[:-1], bounds[1:], blocks)]
