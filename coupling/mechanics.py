@@ -14,22 +14,36 @@ from coupling.materials import parameter_set, resolved_material
 from coupling.measured import read_measured_csv
 from coupling.outputs import DiametersPlotter, RunOutput, mirrored_cell_surface, write_pvd, write_surface_vtu
 from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, effects
-from shell_iga.geometry import UNIFORM, rbc_octant, sphere_octant
+from shell_iga.bead import RigidBeadModel, rigid_bead_model
+from shell_iga.geometry import UNIFORM, contact_grading, rbc_octant, sphere_octant
 from shell_iga.energies import membrane_tension
 from shell_iga.kinematics import current_metric, current_state, normal_and_area, reference_geometry
 from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path
 from shell_iga.model import ShellModel, tweezers_model
+from shell_iga.nurbs import held_ratio
 from shell_iga.quadrature import SurfaceQuadrature
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 OCTANTS = 8  # the modelled octant is one eighth of the cell
 
 
-def knot_grading(discretization: dict) -> tuple:
-    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) the scene asks for."""
+def knot_grading(discretization: dict, contact_diameter_um: float | None = None) -> tuple:
+    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) the scene asks for, or the
+    EdgeGradings of grade_toward = 'contact_edge' (the bead contact of diameter contact_diameter_um).
+
+    With discretization.grading_ctrl = n0 < ctrl_per_dir the ratio is the one of n0 control points: the finer net
+    keeps that net's smallest span at the graded end and lowers its ratio (held_ratio). Measured (traction contact,
+    p = 3, [32, 64] held at 10): 16, 24 and 40 control points reach 200 pN (17.0751, 17.0784, 17.0792 um against
+    17.0448 at 10), where the unheld ratio on 24 stalls at 148 pN: the tip spans are the scale the traction's
+    collapse is resolved at (docs/graded_knots.md)."""
     ratio = discretization["grading_ratio"]
+    if discretization["grade_toward"] == "contact_edge":
+        return contact_grading(contact_diameter_um, float(ratio))
     ratio_u, ratio_v = ratio if isinstance(ratio, list) and len(ratio) == 2 else (np.ravel(ratio)[0],) * 2
     toward_u, toward_v = GRADE_TOWARD[discretization["grade_toward"]]
+    held, p, n = discretization.get("grading_ctrl", 0), discretization["degree"], discretization["ctrl_per_dir"]
+    if held and held < n:
+        ratio_u, ratio_v = (held_ratio(n - p, held - p, float(r)) for r in (ratio_u, ratio_v))
     return (float(ratio_u), toward_u), (UNIFORM if toward_v is None else (float(ratio_v), toward_v))
 
 
@@ -42,7 +56,7 @@ p = 2, 8 x 8, ratio [32, 64] misses the meridian by 0.31 um and the reference ar
 def membrane_patch(scene: dict):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
     g, d = scene["geometry"], scene["discretization"]
-    grading = knot_grading(d)
+    grading = knot_grading(d, scene.get("tweezers", {}).get("contact_diameter_um"))
     if g["shape"] == "sphere":
         return sphere_octant(g["radius_um"], d["degree"], d["ctrl_per_dir"], grading), 0.0
     patch, error = rbc_octant(d["degree"], d["ctrl_per_dir"], R=g["radius_um"], grading=grading)
@@ -199,8 +213,9 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     t_start = time.perf_counter()
     surface, fit_error = membrane_patch(scene)
     tw = scene["tweezers"]
-    model = tweezers_model(surface, parameter_set(scene["material"]), energy_terms(scene),
-                           contact_diameter_um=tw["contact_diameter_um"])
+    build = rigid_bead_model if tw["contact"] == "rigid" else tweezers_model
+    model = build(surface, parameter_set(scene["material"]), energy_terms(scene),
+                  contact_diameter_um=tw["contact_diameter_um"])
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
     output.results["mechanics"] = mechanics_info(scene, model, fit_error)
     surfaces = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model)
@@ -209,7 +224,7 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
     loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:(stop_after or tw["steps"]) + 1]
     options, max_cuts = newton_options(scene)
-    clock = {"t": time.perf_counter(), "step": first}
+    clock = {"t": time.perf_counter(), "step": first, "a": a0}
     if verbose:
         print(f"[tweezers] p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]} "
               f"dofs={model.n_dof} terms={','.join(energy_terms(scene))} set={scene['material']['parameter_set']} "
@@ -217,8 +232,8 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
 
     def on_step(load, a, info):
         clock["step"] += 1
-        step = clock["step"]
-        record = {**state_record(model, step, load, a), "newton_iterations": info.iterations,
+        step, clock["a"] = clock["step"], a
+        record = {**state_record(model, step, load, a), **bead_record(model, a), "newton_iterations": info.iterations,
                   "surface_file": surfaces.write(step, load, model.current_surface(a))}
         now = time.perf_counter()
         record["wall_s"] = now - clock["t"]
@@ -234,13 +249,43 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     try:
         follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
     except LoadStepError as err:
-        output.set("stopped", str(err))  # where and why, beside the converged steps
-        raise RunFailed(f"tweezers stopped: {err}; {len(output.steps)} converged steps kept in {output.folder}") \
+        reason = str(err) if isinstance(model, RigidBeadModel) else tip_collapse(model, err)
+        output.set("stopped", reason)  # where and why, beside the converged steps
+        raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in {output.folder}") \
             from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
                      if scene["geometry"]["shape"] == "rbc" else None, measured=measured_diameters(scene))
         output.flush()
+    if isinstance(model, RigidBeadModel) and output.steps:
+        output.set("contact", contact_distribution(model, clock["a"]))
     output.finish(tw["steps"], "tweezers", verbose)
     return output
+
+
+def bead_record(model: ShellModel, a: np.ndarray) -> dict:
+    """The rigid bead's displacement and the contact's total reaction on the whole cell's bead (4 octants)."""
+    if not isinstance(model, RigidBeadModel):
+        return {}
+    return {"bead_displacement_um": model.bead_displacement(a), "contact_reaction_pN": 4 * model.reaction_resultant(a)}
+
+
+def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
+    """The reaction's distribution over the glued control points of the octant: their reference positions and the
+    forces the bead exerts on them [pN] (z: the pull; x, y: the bead holding the membrane against its necking)."""
+    reactions = model.contact_reactions(a)
+    X = model.X.reshape(-1, 3)[model.rigid]
+    return {"rigid_control_points": int(len(model.rigid)), "bead_displacement_um": model.bead_displacement(a),
+            "reaction_pN": 4 * model.reaction_resultant(a), "reference_xyz_um": X.tolist(),
+            "reaction_xyz_pN": reactions.tolist()}
+
+
+def tip_collapse(model: ShellModel, err: LoadStepError) -> str:
+    """The traction contact's failure named by its cause: the membrane's area change at the bead tip (u = v = 1) in
+    the last converged state, beside the load-step message."""
+    surface = model.current_surface(err.state)
+    (_, g_u, g_v), (_, G_u, G_v) = (s.derivatives(1.0, 1.0)[:3] for s in (surface, model.surface))
+    ratio = np.linalg.norm(np.cross(g_u, g_v)) / np.linalg.norm(np.cross(G_u, G_v))
+    return (f"the membrane at the bead tip collapses under the traction contact (tip area change {ratio - 1:+.0%} "
+            f"at {err.load:g} pN; tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); {err}")

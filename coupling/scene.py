@@ -47,8 +47,9 @@ def _one_of(*options):
     return lambda v: None if v in options else f"must be one of {', '.join(map(str, options))}"
 
 
-# where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction
-GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None)}
+# where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction;
+# contact_edge: equal spans over the bead contact's edge in u and v (shell_iga.nurbs.EdgeGrading), the tweezers' own
+GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None), "contact_edge": (None, None)}
 
 
 def _grading_ratio(v):
@@ -88,6 +89,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # z_tip: u toward the rim and v toward the plane y = 0, i.e. toward the point where the z axis (beads,
         # field) pierces the membrane; rim / pole: u only
         "grade_toward": Key(str, "z_tip", check=_one_of(*GRADE_TOWARD)),
+        # the net (control points per direction) grading_ratio is meant for: a finer net keeps that net's smallest
+        # span and lowers the ratio (0: the ratio applies to ctrl_per_dir itself); see coupling.mechanics.knot_grading
+        "grading_ctrl": Key(int, 0, check=_non_negative),
     },
     "material": {
         "parameter_set": Key(str, "set1", MECHANICS, _one_of("set1", "set2", "set3", "set4")),
@@ -107,6 +111,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "force_pN": Key(_NUM, 200.0, ("tweezers",), _non_negative),
         "steps": Key(int, 16, ("tweezers",), _at_least(1)),
         "contact_diameter_um": Key(_NUM, 1.1, ("tweezers",), _positive),
+        # traction: the paper's dead load, uniform per reference area on the contact region; rigid: the membrane
+        # glued to a rigid bead, the contact region moving as one body (shell_iga.bead)
+        "contact": Key(str, "traction", ("tweezers",), _one_of("traction", "rigid")),
     },
     "electric": {
         "applied": Key(str, "electrodes", _ELECTRIC, _one_of("electrodes", "uniform")),
@@ -277,8 +284,19 @@ def _check_relations(s: dict) -> None:
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
     ratio, toward = s["discretization"]["grading_ratio"], s["discretization"]["grade_toward"]
-    if isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
+    if toward == "contact_edge":
+        if "tweezers" not in s or s["geometry"]["shape"] != "rbc":
+            raise _complain("discretization.grade_toward", toward, "needs the tweezers effect on the rbc shape")
+        if isinstance(ratio, list):
+            raise _complain("discretization.grading_ratio", ratio, "grade_toward = 'contact_edge' takes one ratio")
+        if s["discretization"]["grading_ctrl"]:
+            raise _complain("discretization.grading_ctrl", s["discretization"]["grading_ctrl"],
+                            "grade_toward = 'contact_edge' refines its contact zone with the net (use 0)")
+    elif isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
         raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} grades u only (v ratio 1)")
+    held = s["discretization"]["grading_ctrl"]
+    if held and held < p + 1:
+        raise _complain("discretization.grading_ctrl", held, f"must be >= degree + 1 = {p + 1} (or 0)")
     if "material" in s:
         from coupling.materials import parameter_set  # raises SceneError naming the key
 

@@ -7,7 +7,7 @@ v along the azimuth phi = pi v / 2 from +y to +z; a point is (f, r cos(phi), r s
 import numpy as np
 from scipy.spatial import cKDTree
 
-from shell_iga.nurbs import NurbsSurface, bspline_basis, graded_breaks, k_refine
+from shell_iga.nurbs import EdgeGrading, NurbsSurface, bspline_basis, k_refine, knot_breaks
 from shell_iga.quadrature import gauss_quadrature
 
 # Table 1: axial radius [um] and shape coefficients of the Evans-Fung profile.
@@ -67,7 +67,7 @@ def _revolve(degree, knots, meridian_points, meridian_weights, ctrl_per_dir, gra
 
 def open_knots(degree, n_ctrl, grading=UNIFORM):
     """Open knot vector of n_ctrl basis functions of the given degree, its spans graded by (ratio, toward)."""
-    return np.concatenate([np.zeros(degree), graded_breaks(n_ctrl - degree, *grading), np.ones(degree)])
+    return np.concatenate([np.zeros(degree), knot_breaks(n_ctrl - degree, grading), np.ones(degree)])
 
 
 def _fit_meridian(degree, n_ctrl, R, coefficients, n_fit, grading):
@@ -183,3 +183,35 @@ def enclosed_volume(surface, n_gauss=None):
     """V = 1/3 int X . G3 dGamma (eq. 8) over the patch; the symmetry planes through the origin add nothing."""
     X, normal, weight = _normal_and_position(surface, n_gauss)
     return float(weight @ np.einsum("nk,nk->n", X, normal)) / 3.0
+
+
+def contact_edge_parameters(contact_diameter_um, R=RBC_RADIUS, coefficients=RBC_SHAPE):
+    """(u_e, v_e): where the edge of the bead contact x^2 + y^2 = (D / 2)^2 (shell_iga.loads.tweezers_contact) meets
+    the symmetry planes y = 0 (on the meridian v = 1, x = D / 2) and x = 0 (on the rim u = 1, y = D / 2). The
+    parameterisation does not depend on the knots: the meridian is fitted at u = 2 t / pi, the rational quarter
+    circle's parameter is kept by knot insertion."""
+    from scipy.optimize import brentq
+
+    half = 0.5 * contact_diameter_um
+    t = np.linspace(0.0, 0.5 * np.pi, 2001)
+    x = evans_fung_meridian(t, R, *coefficients)[0]
+    thickest = int(np.argmax(x))  # the rim side of the thickest point: x falls monotonically to 0 there
+    if not 0.0 < half < min(R, x[thickest]):
+        raise ValueError(f"contact_diameter_um must lie in (0, {2 * min(R, x[thickest]):.4g}) (the cell's "
+                         f"thickness), got {contact_diameter_um}")
+    t_e = brentq(lambda t: evans_fung_meridian(t, R, *coefficients)[0] - half, t[thickest], 0.5 * np.pi,
+                 xtol=1e-14)
+    w = _QUARTER[1][1]
+
+    def cosine(v):  # the first coordinate of the rational quadratic quarter circle
+        b = np.array([(1 - v) ** 2, 2 * v * (1 - v) * w, v ** 2])
+        return (b[0] + b[1]) / b.sum()
+
+    v_e = brentq(lambda v: R * cosine(v) - half, 0.0, 1.0, xtol=1e-14)
+    return 2.0 * t_e / np.pi, v_e
+
+
+def contact_grading(contact_diameter_um, ratio, margin=1.0, R=RBC_RADIUS, coefficients=RBC_SHAPE):
+    """The u and v knot gradings whose equal spans cover the bead contact's edge (shell_iga.nurbs.EdgeGrading)."""
+    u_e, v_e = contact_edge_parameters(contact_diameter_um, R, coefficients)
+    return EdgeGrading(u_e, ratio, margin), EdgeGrading(v_e, ratio, margin)

@@ -314,12 +314,68 @@ def graded_breaks(n_spans, ratio=1.0, toward=1):
     return breaks
 
 
+def held_ratio(n_spans, n_spans0, ratio0):
+    """The ratio of graded_breaks(n_spans, ratio) whose shortest span equals that of graded_breaks(n_spans0,
+    ratio0); 1 (uniform) where uniform spans are already that short."""
+    target = np.diff(graded_breaks(n_spans0, ratio0))[-1]
+    if 1.0 / n_spans <= target:
+        return 1.0
+    low, high = 1.0, float(ratio0) * n_spans / n_spans0 + 1.0  # the shortest span falls monotonically with ratio
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if np.diff(graded_breaks(n_spans, mid))[-1] > target else (low, mid)
+    return 0.5 * (low + high)
+
+
+@dataclass(frozen=True)
+class EdgeGrading:
+    """Knot spans equal on the zone [t_c, 1], t_c = edge - margin (1 - edge), and growing in geometric progression
+    from t_c toward t = 0, where the span is `ratio` times the zone's (the glued bead: its contact edge at `edge`).
+
+    The breaks are phi(i / m) of one C1 map phi for every number of spans m, so the spline spaces of m and 2m spans
+    are nested and h = 1 / m is the refinement parameter of a Richardson sequence: exponential on [0, s_c],
+    phi = t_c (1 - (e^(beta (1 - s / s_c)) - 1) / (e^beta - 1)) with beta = ln(ratio), linear on [s_c, 1], s_c from
+    phi' being continuous at s_c. A glued contact's edge is a curve across the tensor-product net that no knot line follows;
+    the zone holds the whole edge and the band where its strain jump decays.
+    """
+
+    edge: float
+    ratio: float = 1.0
+    margin: float = 1.0
+
+    def __post_init__(self):
+        if not 0.0 < self.edge < 1.0:
+            raise ValueError(f"edge must lie in (0, 1), got {self.edge}")
+        if not self.ratio >= 1.0:
+            raise ValueError(f"ratio must be >= 1, got {self.ratio}")
+        if not 0.0 <= self.margin < self.edge / (1.0 - self.edge):
+            raise ValueError(f"margin must lie in [0, edge / (1 - edge)), got {self.margin}")
+
+    def breaks(self, n_spans):
+        if int(n_spans) != n_spans or n_spans < 1:
+            raise ValueError(f"n_spans must be an integer >= 1, got {n_spans}")
+        t_c = self.edge - self.margin * (1.0 - self.edge)
+        beta = np.log(self.ratio)
+        slope = t_c * beta / np.expm1(beta) if beta > 0 else t_c  # s_c phi'(s_c) of the exponential part
+        s_c = slope / (slope + 1.0 - t_c)
+        s = np.linspace(0.0, 1.0, int(n_spans) + 1)
+        outer = t_c * (1.0 - np.expm1(beta * (1.0 - s / s_c)) / np.expm1(beta) if beta > 0 else s / s_c)
+        breaks = np.where(s <= s_c, outer, t_c + (1.0 - t_c) * (s - s_c) / (1.0 - s_c))
+        breaks[0], breaks[-1] = 0.0, 1.0
+        return breaks
+
+
+def knot_breaks(n_spans, grading):
+    """Breaks of n_spans knot spans: grading an EdgeGrading, or (ratio, toward) of graded_breaks."""
+    return grading.breaks(n_spans) if isinstance(grading, EdgeGrading) else graded_breaks(n_spans, *grading)
+
+
 def k_refine(surface, degree, ctrl_per_dir, grading=((1.0, 1), (1.0, 1))):
     """k-refinement: elevate each direction to `degree`, then insert single knots until each direction has exactly
     `ctrl_per_dir` control points (int or per-direction pair for both arguments).
 
     The inserted knots are the interior breaks of graded_breaks(n_new + 1, ratio, toward), one (ratio, toward) pair
-    per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span in a direction they
+    (or an EdgeGrading) per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span in a direction they
     become its knot vector there; knot insertion keeps the surface, so grading never changes the geometry.
     """
     degrees = np.broadcast_to(np.asarray(degree, dtype=int), (2,))
@@ -335,5 +391,5 @@ def k_refine(surface, degree, ctrl_per_dir, grading=((1.0, 1), (1.0, 1))):
             raise ValueError(f"ctrl_per_dir {ctrl_per_dir} is below the {surface.shape[d]} control points "
                              f"already present in direction {d}")
         if n_new > 0:
-            surface = insert_knots(surface, d, graded_breaks(n_new + 1, *grading[d])[1:-1])
+            surface = insert_knots(surface, d, knot_breaks(n_new + 1, grading[d])[1:-1])
     return surface
