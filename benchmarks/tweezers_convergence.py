@@ -12,6 +12,11 @@ measured rate against the degree's optimal one, and the value combined over the 
 `--fixed-ratio` keeps RATIO itself at every level instead (graded_breaks(2m, r) does not contain the breaks of
 graded_breaks(m, r): the spaces are not nested); the study's graded paths (coupling.study GRADED) refine
 ctrl_per_dir 7, 10, 14, 20, 28 that way, h shrinking by a different factor at each step.
+
+`--contact rigid` runs the glued rigid bead (tweezers.contact = 'rigid', shell_iga.bead) on the knots of
+grade_toward = 'contact_edge' (shell_iga.nurbs.EdgeGrading, ratio EDGE_RATIO): one fixed map from uniform to graded
+breaks, so m and 2m spans are nested at every degree; m0 = 8 spans for every degree. Writes
+benchmarks/out/tweezers_convergence_rigid.json.
 """
 from __future__ import annotations
 
@@ -43,12 +48,26 @@ RATIO = 16.0
 BASE_SPANS = {2: 12, 3: 8, 4: 8, 5: 8}
 
 
+# The rigid contact's grading: the pole span EDGE_RATIO times the contact zone's (measured at p = 3, 8 spans, against
+# ratio 16 with margin 0.5 and 32 with margin 0.25: 13.551, 13.775, 13.777 um; 32 misses the Evans-Fung fit check)
+EDGE_RATIO = 8.0
+
+
 def nested_ratio(m: int, m0: int, ratio0: float = RATIO) -> float:
     """The grading ratio on m = m0 2^k spans whose breaks contain those of graded_breaks(m0, ratio0).
 
     A geometric sequence of 2m spans of common ratio sqrt(q) sums pairwise to the sequence of m spans of ratio q, so
     level k has the span ratio q0^(1 / 2^k), q0 = ratio0^(1 / (m0 - 1)), and the end-to-end ratio q^(m - 1)."""
     return ratio0 ** ((m - 1) * m0 / ((m0 - 1) * m))
+
+
+def rigid_rate(p: int) -> dict:
+    """The rate in h the glued contact's solution allows, whatever p: the strain jumps across the contact edge, a
+    curve no knot line of the tensor-product net follows, so the displacement is H^(3/2 - eps) near it, its
+    energy-norm error h^(1/2) and that of the energy functionals h^1; the axial diameter is 2 (z_tip + w), w the
+    bead displacement, the work conjugate of F, one of them. The exact reduction's rigid band (at most p spans beyond
+    the edge, shell_iga.bead) costs O(h) as well."""
+    return {"energy_functional": 1, "point_value": 1}
 
 
 def optimal_rate(p: int) -> dict:
@@ -63,12 +82,15 @@ def optimal_rate(p: int) -> dict:
     return {"point_value": p + 1, "energy_functional": 2 * p}
 
 
-def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
+def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float, contact: str = "traction") -> dict:
     """One graded run in its own process; the row records status, diameters, unknowns, Newton iterations, times."""
     n = p + m
     overrides = [f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}",
                  f"discretization.grading_ratio={ratio!r}", f"tweezers.steps={steps}",
-                 "output.surface_samples_per_element=0"]
+                 "output.surface_samples_per_element=0", f"tweezers.contact='{contact}'",
+                 "discretization.grading_ctrl=0"]  # the ratio is this net's own: the levels are nested
+    if contact == "rigid":
+        overrides += ["discretization.grade_toward='contact_edge'"]
     row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
     with tempfile.TemporaryDirectory(prefix="tw_conv_") as tmp:
         command = [sys.executable, "-m", "coupling.run", str(SCENE), *[a for o in overrides for a in ("--set", o)],
@@ -92,11 +114,12 @@ def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
                 "fit_error_um": results.get("mechanics", {}).get("fit_error_um"),
                 "last_load_pN": steps_done[-1]["load"] if steps_done else 0.0})
     if steps_done and steps_done[-1]["load"] == 200.0 and not row["message"]:
-        row.update(status="ok", **{k: steps_done[-1][k] for k in ("axial_um", "transverse_um", "polar_um")})
+        row.update(status="ok", **{k: steps_done[-1][k] for k in ("axial_um", "transverse_um", "polar_um",
+                                                                  "bead_displacement_um") if k in steps_done[-1]})
     return row
 
 
-def analyse(runs: list[dict]) -> dict:
+def analyse(runs: list[dict], rate=optimal_rate) -> dict:
     """Per degree: Richardson over each three consecutive levels (h = 1/spans) of the successful runs, the rate
     against the optimal one; then, when at least two degrees have a fitted rate, the value over them (their mean,
     the uncertainty the larger of half the spread between degrees and the largest single estimated error)."""
@@ -106,7 +129,7 @@ def analyse(runs: list[dict]) -> dict:
         m, axial = [r["spans"] for r in ok], [r["axial_um"] for r in ok]
         triples = [asdict(extrapolate(m[k:k + 3], axial[k:k + 3])) for k in range(max(len(ok) - 2, 0))]
         per_degree[p] = {"spans": m, "axial_um": axial, "differences_um": np.diff(axial).tolist(),
-                         "optimal_rate": optimal_rate(p), "fits": triples,
+                         "optimal_rate": rate(p), "fits": triples,
                          "finest": asdict(extrapolate(m, axial)) if ok else None}
     # the finest run of every degree, fitted or not: where no sequence has a rate, their spread is the evidence left
     finest_runs = {p: {"spans": d["spans"][-1], "axial_um": d["axial_um"][-1]} for p, d in per_degree.items()
@@ -132,28 +155,33 @@ def main(argv=None) -> int:
     # p = 2, 50 x 50 and p = 4, 36 x 36 reach 150 and 137.5 pN in 28 s and 175 s of wall (at load 6), then Newton
     # cuts the next step for as long as it is let (4 minutes and more, measured): the limit is what they cost
     p.add_argument("--timeout", type=float, default=300.0, help="wall-time limit per run [s]")
-    p.add_argument("--out", type=Path, default=OUT / "tweezers_convergence.json")
+    p.add_argument("--contact", choices=("traction", "rigid"), default="traction")
+    p.add_argument("--out", type=Path, default=None, help="default benchmarks/out/tweezers_convergence[_rigid].json")
     p.add_argument("--keep", action="store_true", help="keep the runs already in --out and run only the others")
     args = p.parse_args(argv)
+    rigid = args.contact == "rigid"
+    args.out = args.out or OUT / ("tweezers_convergence_rigid.json" if rigid else "tweezers_convergence.json")
+    rate = rigid_rate if rigid else optimal_rate
     runs = json.loads(args.out.read_text())["runs"] if args.keep and args.out.exists() else []
     done = {(r["degree"], r["spans"]) for r in runs}
     for k in range(args.levels):  # coarse first: a timeout on a fine net still leaves the coarse levels
         for deg in args.degrees:
-            m0 = BASE_SPANS[deg]
-            ratio = RATIO if args.fixed_ratio else nested_ratio(m0 * 2 ** k, m0)
+            m0 = 8 if rigid else BASE_SPANS[deg]
+            ratio = EDGE_RATIO if rigid else RATIO if args.fixed_ratio else nested_ratio(m0 * 2 ** k, m0)
             if (deg, m0 * 2 ** k) in done:
                 continue
-            runs.append(one_run(deg, m0 * 2 ** k, ratio, args.steps, args.timeout))
+            runs.append(one_run(deg, m0 * 2 ** k, ratio, args.steps, args.timeout, args.contact))
             r = runs[-1]
             print(f"[convergence] p={deg} m={r['spans']:3d} n={r['ctrl_per_dir']:3d} ratio {ratio:7.4f} "
                   f"{r['status']:6s} axial {r.get('axial_um', math.nan):.5f} um  wall {r['wall_s']:6.1f} s  "
                   f"cpu {r['cpu_s']:6.1f} s  newton {r['newton_iterations']}  {r.get('message', '')}", flush=True)
-            write_report(args.out, {"nested": not args.fixed_ratio, "base_ratio": RATIO, "runs": runs,
-                                    **analyse(runs)}, command_line("benchmarks.tweezers_convergence", argv))
-    result = analyse(runs)
+            write_report(args.out, {"contact": args.contact, "nested": rigid or not args.fixed_ratio,
+                                    "base_ratio": EDGE_RATIO if rigid else RATIO, "runs": runs, **analyse(runs, rate)},
+                         command_line("benchmarks.tweezers_convergence", argv))
+    result = analyse(runs, rate)
     for deg, d in result["per_degree"].items():
         rates = [f["rate"] for f in d["fits"]]
-        print(f"[convergence] p={deg}: rates {rates} (optimal point value {d['optimal_rate']['point_value']}), "
+        print(f"[convergence] p={deg}: rates {rates} (allowed {d['optimal_rate']['point_value']}), "
               f"extrapolated {d['finest'] and d['finest']['value']}", flush=True)
     print(f"[convergence] converged: {result['converged']} -> {args.out}", flush=True)
     return 0

@@ -31,7 +31,7 @@ def knot_grading(discretization: dict, contact_diameter_um: float | None = None)
     """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) the scene asks for, or the
     EdgeGradings of grade_toward = 'contact_edge' (the bead contact of diameter contact_diameter_um).
 
-    With discretization.grading_ctrl = n0 < ctrl_per_dir the ratio is the one of n0 control points: the finer net
+    With discretization.grading_ctrl = n0 < ctrl_per_dir (z_tip, rim, pole) the ratio is the one of n0 control points: the finer net
     keeps that net's smallest span at the graded end and lowers its ratio (held_ratio). Measured (traction contact,
     p = 3, [32, 64] held at 10): 16, 24 and 40 control points reach 200 pN (17.0751, 17.0784, 17.0792 um against
     17.0448 at 10), where the unheld ratio on 24 stalls at 148 pN: the tip spans are the scale the traction's

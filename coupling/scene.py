@@ -90,7 +90,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # field) pierces the membrane; rim / pole: u only
         "grade_toward": Key(str, "z_tip", check=_one_of(*GRADE_TOWARD)),
         # the net (control points per direction) grading_ratio is meant for: a finer net keeps that net's smallest
-        # span and lowers the ratio (0: the ratio applies to ctrl_per_dir itself); see coupling.mechanics.knot_grading
+        # span and lowers the ratio (0: the ratio applies to ctrl_per_dir itself); see coupling.mechanics.knot_grading.
+        # Not read by grade_toward = contact_edge, whose contact zone refines with the net
         "grading_ctrl": Key(int, 0, check=_non_negative),
     },
     "material": {
@@ -289,9 +290,6 @@ def _check_relations(s: dict) -> None:
             raise _complain("discretization.grade_toward", toward, "needs the tweezers effect on the rbc shape")
         if isinstance(ratio, list):
             raise _complain("discretization.grading_ratio", ratio, "grade_toward = 'contact_edge' takes one ratio")
-        if s["discretization"]["grading_ctrl"]:
-            raise _complain("discretization.grading_ctrl", s["discretization"]["grading_ctrl"],
-                            "grade_toward = 'contact_edge' refines its contact zone with the net (use 0)")
     elif isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
         raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} grades u only (v ratio 1)")
     held = s["discretization"]["grading_ctrl"]

@@ -316,12 +316,14 @@ def graded_breaks(n_spans, ratio=1.0, toward=1):
 
 def held_ratio(n_spans, n_spans0, ratio0):
     """The ratio of graded_breaks(n_spans, ratio) whose shortest span equals that of graded_breaks(n_spans0,
-    ratio0); 1 (uniform) where uniform spans are already that short."""
+    ratio0), for n_spans >= n_spans0 (so ratio <= ratio0); 1 (uniform) where uniform spans are already that short."""
+    if n_spans < n_spans0:
+        raise ValueError(f"n_spans must be >= n_spans0 = {n_spans0}, got {n_spans}")
     target = np.diff(graded_breaks(n_spans0, ratio0))[-1]
     if 1.0 / n_spans <= target:
         return 1.0
-    low, high = 1.0, float(ratio0) * n_spans / n_spans0 + 1.0  # the shortest span falls monotonically with ratio
-    for _ in range(200):
+    low, high = 1.0, float(ratio0)  # the shortest span falls monotonically with the ratio
+    for _ in range(100):
         mid = 0.5 * (low + high)
         low, high = (mid, high) if np.diff(graded_breaks(n_spans, mid))[-1] > target else (low, mid)
     return 0.5 * (low + high)
