@@ -45,7 +45,9 @@ TUNED = ((3, 10, [32, 64]), (3, 14, 32.0))
 
 
 def _shell(p: int, n: int, ratio: float | list = 1.0) -> tuple[str, ...]:
-    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}", f"discretization.grading_ratio={ratio}")
+    # grading_ctrl = 0: each path's ratio is its own net's, not held at the scene's 10 x 10 spans
+    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}", f"discretization.grading_ratio={ratio}",
+            "discretization.grading_ctrl=0")
 
 
 def _fits(p: int, n: int, ratio: float) -> bool:
