@@ -27,17 +27,6 @@ def rigid_control_points(contact):
     return np.unique(contact.ctrl[contact.R > 0])
 
 
-def greville_control_points(surface, contact_diameter_um):
-    """Control points whose Greville abscissae map into the contact region (experiment)."""
-    g = [np.array([k[i + 1:i + p + 1].mean() for i in range(len(k) - p - 1)])
-         for k, p in zip(surface.knots, surface.degree)]
-    u, v = (a.ravel() for a in np.meshgrid(*g, indexing="ij"))
-    X = surface.evaluate(u, v)
-    z_cut = 0.5 * surface.evaluate(1.0, 1.0)[0, 2]
-    inside = (X[:, 0] ** 2 + X[:, 1] ** 2 <= (0.5 * contact_diameter_um) ** 2) & (X[:, 2] > z_cut)
-    return np.flatnonzero(inside)
-
-
 def rigid_reduction(T, rigid):
     """T_rigid = T M: the symmetry reduction T (3 n_ctrl, n_red) with the dofs of the control points `rigid` moved
     as one body along z: their x and y components (and every dof tied to them) held at zero, their z components
@@ -67,10 +56,10 @@ class RigidBeadModel(ShellModel):
     """The tweezers octant with the glued rigid bead: ShellModel on the reduction T_rigid, the load F along the bead
     dof (the octant's F / 4 is the traction pattern's total, which lies on the rigid dofs only)."""
 
-    def __init__(self, surface, params, terms, contact, n_gauss=None, rigid=None):
+    def __init__(self, surface, params, terms, contact, n_gauss=None):
         super().__init__(surface, params, terms, None, n_gauss)
         self.contact = contact
-        self.rigid = rigid_control_points(contact) if rigid is None else rigid
+        self.rigid = rigid_control_points(contact)
         self.T, self.bead_dof = rigid_reduction(self.T, self.rigid)
         self.T_t = self.T.T.tocsr()
         self.n_dof = self.T.shape[1]

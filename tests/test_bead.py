@@ -229,3 +229,23 @@ def test_the_scene_grading_is_held_on_finer_nets():
     s = load_scene(SCENE, ["tweezers.contact='rigid'", "discretization.grade_toward='contact_edge'",
                            "discretization.grading_ratio=8"])
     assert knot_grading(s["discretization"], D) == contact_grading(D, 8.0)
+
+
+def test_a_rigid_run_reports_the_bead_and_its_reaction(tmp_path):
+    import json
+
+    out = subprocess.run([sys.executable, "-m", "coupling.run", str(SCENE), "--set", "tweezers.contact='rigid'",
+                          "--set", "discretization.grade_toward='contact_edge'", "--set",
+                          "discretization.grading_ratio=8", "--set", "discretization.ctrl_per_dir=11", "--set",
+                          "tweezers.steps=2", "--set", "tweezers.force_pN=50", "--set",
+                          "output.surface_samples_per_element=0", "--out", str(tmp_path), "--quiet"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    results = json.loads((tmp_path / "results.json").read_text())
+    for step in results["steps"]:
+        # the tip lies in the contact region: the axial diameter is twice the rim radius plus the bead's travel
+        assert step["axial_um"] == pytest.approx(2 * (3.91 + step["bead_displacement_um"]), abs=1e-9)
+        assert step["contact_reaction_pN"] == pytest.approx(step["load"], rel=1e-6)  # the scene's Newton tolerance
+    contact = results["contact"]
+    assert contact["rigid_control_points"] == len(contact["reaction_xyz_pN"]) == len(contact["reference_xyz_um"])
+    assert 4 * sum(r[2] for r in contact["reaction_xyz_pN"]) == pytest.approx(50.0, rel=1e-6)
