@@ -85,27 +85,24 @@ def deformed(model):
     return a
 
 
-def test_rigid_residual_is_minus_the_energy_gradient(model, deformed):
+# the reduced model's finite-difference checks of test_model, on the rigid reduction (fixtures model, deformed here)
+from test_model import (test_reduced_residual_is_minus_the_energy_gradient,  # noqa: E402, F401
+                        test_reduced_tangent_is_the_residual_derivative, test_reduced_tangent_is_symmetric)
+
+
+def test_the_bead_dof_is_the_work_conjugate_of_its_force(model, deformed):
+    """Along w alone: -dW/dw = F/4 - (the z forces of the glued points), and its derivative is the tangent's."""
     h, load = 1e-6, 40.0
-    for d in np.random.default_rng(4).normal(size=(3, model.n_dof)):
-        fd = (model.energy(deformed + h * d, load) - model.energy(deformed - h * d, load)) / (2 * h)
-        assert -model.residual(deformed, load) @ d == pytest.approx(fd, rel=1e-6)
-    # along the bead dof alone: the bead's work F / 4 w and the internal forces of the glued points
     d = np.zeros(model.n_dof)
     d[model.bead_dof] = 1.0
     fd = (model.energy(deformed + h * d, load) - model.energy(deformed - h * d, load)) / (2 * h)
     assert -model.residual(deformed, load) @ d == pytest.approx(fd, rel=1e-6)
-
-
-def test_rigid_tangent_is_the_residual_derivative(model, deformed):
-    h, load = 1e-6, 40.0
+    assert model.residual(deformed, load)[model.bead_dof] == pytest.approx(
+        load / 4 - model.reaction_resultant(deformed), rel=1e-12)
     K = model.tangent(deformed, load)
-    directions = np.random.default_rng(5).normal(size=(3, model.n_dof))
-    directions[0] = np.eye(model.n_dof)[model.bead_dof]
-    for d in directions:
-        fd = -(model.residual(deformed + h * d, load) - model.residual(deformed - h * d, load)) / (2 * h)
-        Kd = K.sparse @ d + sum(c * v * (v @ d) for c, v in K.rank_one)
-        assert np.linalg.norm(Kd - fd) < 1e-6 * np.linalg.norm(fd)
+    fd = -(model.residual(deformed + h * d, load) - model.residual(deformed - h * d, load)) / (2 * h)
+    Kd = K.sparse @ d + sum(c * v * (v @ d) for c, v in K.rank_one)
+    assert np.linalg.norm(Kd - fd) < 1e-6 * np.linalg.norm(fd)
 
 
 def test_newton_converges_quadratically_on_the_rigid_bead(model):
