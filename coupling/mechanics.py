@@ -31,8 +31,8 @@ def knot_grading(discretization: dict, contact_diameter_um: float | None = None)
     """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) the scene asks for, or the
     EdgeGradings of grade_toward = 'contact_edge' (the bead contact of diameter contact_diameter_um).
 
-    With discretization.grading_ctrl = n0 < ctrl_per_dir (z_tip, rim, pole) the ratio is the one of n0 control points: the finer net
-    keeps that net's smallest span at the graded end and lowers its ratio (held_ratio). Measured (traction contact,
+    With discretization.grading_ctrl = n0 < ctrl_per_dir (z_tip, rim, pole) the ratio is the one of n0 control
+    points: the finer net keeps that net's smallest span at the graded end and lowers its ratio (held_ratio). Measured (traction contact,
     p = 3, [32, 64] held at 10): 16, 24 and 40 control points reach 200 pN (17.0751, 17.0784, 17.0792 um against
     17.0448 at 10), where the unheld ratio on 24 stalls at 148 pN: the tip spans are the scale the traction's
     collapse is resolved at (docs/graded_knots.md)."""
@@ -281,11 +281,18 @@ def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
             "reaction_xyz_pN": reactions.tolist()}
 
 
+COLLAPSED_TIP = -0.5
+"""Tip area change below which a traction failure is the tip's collapse: docs/graded_knots.md measured -80 to -98 %
+where Newton stalled, -36 % at 150 pN on the default net, which carries on to 200 pN."""
+
+
 def tip_collapse(model: ShellModel, err: LoadStepError) -> str:
-    """The traction contact's failure named by its cause: the membrane's area change at the bead tip (u = v = 1) in
-    the last converged state, beside the load-step message."""
+    """The traction contact's failure named by its cause when it is the tip's collapse: the membrane's area change at
+    the bead tip (u = v = 1) in the last converged state, beside the load-step message."""
     surface = model.current_surface(err.state)
     (_, g_u, g_v), (_, G_u, G_v) = (s.derivatives(1.0, 1.0)[:3] for s in (surface, model.surface))
-    ratio = np.linalg.norm(np.cross(g_u, g_v)) / np.linalg.norm(np.cross(G_u, G_v))
-    return (f"the membrane at the bead tip collapses under the traction contact (tip area change {ratio - 1:+.0%} "
+    change = np.linalg.norm(np.cross(g_u, g_v)) / np.linalg.norm(np.cross(G_u, G_v)) - 1.0
+    if change > COLLAPSED_TIP:
+        return f"{err} (tip area change {change:+.0%} at {err.load:g} pN)"
+    return (f"the membrane at the bead tip collapses under the traction contact (tip area change {change:+.0%} "
             f"at {err.load:g} pN; tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); {err}")
