@@ -32,10 +32,10 @@ def knot_grading(discretization: dict, contact_diameter_um: float | None = None)
     EdgeGradings of grade_toward = 'contact_edge' (the bead contact of diameter contact_diameter_um).
 
     With discretization.grading_ctrl = n0 < ctrl_per_dir (z_tip, rim, pole) the ratio is the one of n0 control
-    points: the finer net keeps that net's smallest span at the graded end and lowers its ratio (held_ratio). Measured (traction contact,
-    p = 3, [32, 64] held at 10): 16, 24 and 40 control points reach 200 pN (17.0751, 17.0784, 17.0792 um against
-    17.0448 at 10), where the unheld ratio on 24 stalls at 148 pN: the tip spans are the scale the traction's
-    collapse is resolved at (docs/graded_knots.md)."""
+    points: the finer net keeps that net's smallest span at the graded end and lowers its ratio (held_ratio).
+    Measured (traction contact, p = 3, [32, 64] held at 10): 16, 20, 24, 32 and 40 control points reach 200 pN
+    (17.0751 to 17.0792 um against 17.0448 at 10), where the unheld ratio on 24 stalls at 148 pN: the tip spans are
+    the scale the traction's collapse is resolved at (docs/graded_knots.md, docs/bead_contact.md)."""
     ratio = discretization["grading_ratio"]
     if discretization["grade_toward"] == "contact_edge":
         return contact_grading(contact_diameter_um, float(ratio))
@@ -295,4 +295,5 @@ def tip_collapse(model: ShellModel, err: LoadStepError) -> str:
     if change > COLLAPSED_TIP:
         return f"{err} (tip area change {change:+.0%} at {err.load:g} pN)"
     return (f"the membrane at the bead tip collapses under the traction contact (tip area change {change:+.0%} "
-            f"at {err.load:g} pN; tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); {err}")
+            f"at {err.load:g} pN; tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); "
+            f"{err}")

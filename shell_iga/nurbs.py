@@ -337,8 +337,8 @@ class EdgeGrading:
     The breaks are phi(i / m) of one C1 map phi for every number of spans m, so the spline spaces of m and 2m spans
     are nested and h = 1 / m is the refinement parameter of a Richardson sequence: exponential on [0, s_c],
     phi = t_c (1 - (e^(beta (1 - s / s_c)) - 1) / (e^beta - 1)) with beta = ln(ratio), linear on [s_c, 1], s_c from
-    phi' being continuous at s_c. A glued contact's edge is a curve across the tensor-product net that no knot line follows;
-    the zone holds the whole edge and the band where its strain jump decays.
+    phi' being continuous at s_c. A glued contact's edge is a curve across the tensor-product net that no knot line
+    follows; the zone holds the whole edge and the band where its strain jump decays.
     """
 
     edge: float
@@ -377,8 +377,8 @@ def k_refine(surface, degree, ctrl_per_dir, grading=((1.0, 1), (1.0, 1))):
     `ctrl_per_dir` control points (int or per-direction pair for both arguments).
 
     The inserted knots are the interior breaks of graded_breaks(n_new + 1, ratio, toward), one (ratio, toward) pair
-    (or an EdgeGrading) per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span in a direction they
-    become its knot vector there; knot insertion keeps the surface, so grading never changes the geometry.
+    (or an EdgeGrading) per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span in a
+    direction they become its knot vector there; knot insertion keeps the surface, so grading never changes the geometry.
     """
     degrees = np.broadcast_to(np.asarray(degree, dtype=int), (2,))
     targets = np.broadcast_to(np.asarray(ctrl_per_dir, dtype=int), (2,))
