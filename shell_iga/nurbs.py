@@ -377,8 +377,9 @@ def k_refine(surface, degree, ctrl_per_dir, grading=((1.0, 1), (1.0, 1))):
     `ctrl_per_dir` control points (int or per-direction pair for both arguments).
 
     The inserted knots are the interior breaks of graded_breaks(n_new + 1, ratio, toward), one (ratio, toward) pair
-    (or an EdgeGrading) per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span in a
-    direction they become its knot vector there; knot insertion keeps the surface, so grading never changes the geometry.
+    (or an EdgeGrading) per direction in `grading` (ratio 1: uniformly spaced). On a patch that is one Bezier span
+    in a direction they become its knot vector there; knot insertion keeps the surface, so grading never changes
+    the geometry.
     """
     degrees = np.broadcast_to(np.asarray(degree, dtype=int), (2,))
     targets = np.broadcast_to(np.asarray(ctrl_per_dir, dtype=int), (2,))
