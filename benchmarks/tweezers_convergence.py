@@ -156,10 +156,15 @@ def main(argv=None) -> int:
     # cuts the next step for as long as it is let (4 minutes and more, measured): the limit is what they cost
     p.add_argument("--timeout", type=float, default=300.0, help="wall-time limit per run [s]")
     p.add_argument("--contact", choices=("traction", "rigid"), default="traction")
+    p.add_argument("--spans", type=int, nargs="+", help="rigid: these spans per direction instead of the levels "
+                   "(every m is a level of the one EdgeGrading map)")
     p.add_argument("--out", type=Path, default=None, help="default benchmarks/out/tweezers_convergence[_rigid].json")
     p.add_argument("--keep", action="store_true", help="keep the runs already in --out and run only the others")
     args = p.parse_args(argv)
     rigid = args.contact == "rigid"
+    if args.spans and not rigid:
+        p.error("--spans needs --contact rigid (the traction's nested levels are m0 2^k)")
+    args.levels = len(args.spans) if args.spans else args.levels
     args.out = args.out or OUT / ("tweezers_convergence_rigid.json" if rigid else "tweezers_convergence.json")
     rate = rigid_rate if rigid else optimal_rate
     runs = json.loads(args.out.read_text())["runs"] if args.keep and args.out.exists() else []
@@ -167,10 +172,11 @@ def main(argv=None) -> int:
     for k in range(args.levels):  # coarse first: a timeout on a fine net still leaves the coarse levels
         for deg in args.degrees:
             m0 = 8 if rigid else BASE_SPANS[deg]
-            ratio = EDGE_RATIO if rigid else RATIO if args.fixed_ratio else nested_ratio(m0 * 2 ** k, m0)
-            if (deg, m0 * 2 ** k) in done:
+            spans = args.spans[k] if args.spans else m0 * 2 ** k
+            ratio = EDGE_RATIO if rigid else RATIO if args.fixed_ratio else nested_ratio(spans, m0)
+            if (deg, spans) in done:
                 continue
-            runs.append(one_run(deg, m0 * 2 ** k, ratio, args.steps, args.timeout, args.contact))
+            runs.append(one_run(deg, spans, ratio, args.steps, args.timeout, args.contact))
             r = runs[-1]
             print(f"[convergence] p={deg} m={r['spans']:3d} n={r['ctrl_per_dir']:3d} ratio {ratio:7.4f} "
                   f"{r['status']:6s} axial {r.get('axial_um', math.nan):.5f} um  wall {r['wall_s']:6.1f} s  "
