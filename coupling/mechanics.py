@@ -281,19 +281,20 @@ def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
             "reaction_xyz_pN": reactions.tolist()}
 
 
-COLLAPSED_TIP = -0.5
-"""Tip area change below which a traction failure is the tip's collapse: docs/graded_knots.md measured -80 to -98 %
-where Newton stalled, -36 % at 150 pN on the default net, which carries on to 200 pN."""
+COMPRESSED_TIP = -0.2
+"""Tip area change below which a traction failure is blamed on the tip: docs/graded_knots.md measured the tip going
+from -28 % to -97 % within the failing step (p = 3, 35 x 35), and 24 x 24 at [32, 64] stops with -39 % in its last
+converged state (148.4 pN; docs/bead_contact.md); a healthy run has -36 % at 150 pN, but it does not fail."""
 
 
 def tip_collapse(model: ShellModel, err: LoadStepError) -> str:
-    """The traction contact's failure named by its cause when it is the tip's collapse: the membrane's area change at
+    """The traction contact's failure named by its cause when the tip is compressed: the membrane's area change at
     the bead tip (u = v = 1) in the last converged state, beside the load-step message."""
     surface = model.current_surface(err.state)
     (_, g_u, g_v), (_, G_u, G_v) = (s.derivatives(1.0, 1.0)[:3] for s in (surface, model.surface))
     change = np.linalg.norm(np.cross(g_u, g_v)) / np.linalg.norm(np.cross(G_u, G_v)) - 1.0
-    if change > COLLAPSED_TIP:
-        return f"{err} (tip area change {change:+.0%} at {err.load:g} pN)"
-    return (f"the membrane at the bead tip collapses under the traction contact (tip area change {change:+.0%} "
-            f"at {err.load:g} pN; tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); "
-            f"{err}")
+    measured = f"tip area change {change:+.0%} at {err.load:g} pN"
+    if change > COMPRESSED_TIP:
+        return f"{err} ({measured})"
+    return (f"the membrane at the bead tip is compressed toward its collapse under the traction contact ({measured}; "
+            f"tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); {err}")

@@ -174,11 +174,12 @@ def test_tip_collapse_names_the_tip_area_change():
     a = np.linalg.lstsq(model.T.toarray(), -0.5 * model.X, rcond=None)[0]
     assert np.allclose(model.displacement(a), -0.5 * model.X, atol=1e-12)
     message = tip_collapse(model, LoadStepError("load step to 150 failed", 137.5, a))
-    assert "collapses" in message and "tip area change -75% at 137.5 pN" in message and "\n" not in message
-    # a mild contraction x = 0.9 X (area -19 %) is no collapse: the message says only what the tip's area did
-    a = np.linalg.lstsq(model.T.toarray(), -0.1 * model.X, rcond=None)[0]
+    assert "compressed toward its collapse" in message and "tip area change -75% at 137.5 pN" in message
+    assert "\n" not in message
+    # a mild contraction x = 0.95 X (area -10 %) is not blamed on the tip: the message only says what its area did
+    a = np.linalg.lstsq(model.T.toarray(), -0.05 * model.X, rcond=None)[0]
     message = tip_collapse(model, LoadStepError("load step to 150 failed", 137.5, a))
-    assert "collapses" not in message and "tip area change -19% at 137.5 pN" in message
+    assert "collapse" not in message and "tip area change -10% at 137.5 pN" in message
 
 
 def test_an_unknown_contact_is_refused_naming_the_key():
