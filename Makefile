@@ -24,4 +24,4 @@ bench: setup
 	$(PY) -m benchmarks.run_all $(ARGS)
 
 study: setup
-	$(PY) -m coupling.study $(ARGS)
+	$(PY) -m studies.refinement $(ARGS)

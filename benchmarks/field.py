@@ -49,7 +49,7 @@ def worker(args) -> None:
     """One rank count: mesh on rank 0, distribute, then assemble + solve and sample tractions per solver."""
     from mpi4py import MPI
 
-    from coupling.field_fem_solver import electrical_parameters
+    from coupling.fields.fem import electrical_parameters
     from coupling.scene import load_scene
     from field_fem.potential import import_mesh, solve_potential
     from field_fem.traction import membrane_traction

@@ -1,12 +1,12 @@
 """The spectrum's two ways to a coupled state at frequency f and voltage V: its own voltage ramp from rest (what
-coupling.spectrum runs, electric.steps = coupling.spectrum.RAMP_STEPS), or continuation in frequency, Algorithm 1 at
+studies.spectrum runs, electric.steps = studies.spectrum.RAMP_STEPS), or continuation in frequency, Algorithm 1 at
 V started from the converged state of a neighbouring frequency. Same scene, one rank, in this process.
 
 `.venv/bin/python -m benchmarks.spectrum_continuation [--base 1e6] [--to 3.16e5 3.16e6] [--voltage 1] [--set ...]`
 ramps at the base frequency, then at each target frequency both ramps and continues from the base state, and writes
 benchmarks/out/spectrum_continuation.json: wall time, fixed-point and Newton iterations of each, and the relative
 differences of the final diameters and force between the two. `--chain` instead sweeps the spectrum's frequencies
-(coupling.spectrum.FREQUENCIES) as continuation would: a ramp at the first, then each from the one before, one
+(studies.spectrum.FREQUENCIES) as continuation would: a ramp at the first, then each from the one before, one
 after the other; with `--reference spectrum.csv` its states are compared with that spectrum's coupled rows.
 """
 from __future__ import annotations
@@ -18,8 +18,9 @@ import time
 import numpy as np
 
 from benchmarks import OUT, command_line, write_report
-from coupling import api, spectrum
-from coupling.electric import CoupledRun, _loads
+from coupling import api
+from studies import spectrum
+from coupling.scheme import CoupledRun, _loads
 from coupling.mechanics import state_record
 
 FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")

@@ -6,11 +6,11 @@ direction (m = ctrl_per_dir - p; m0 = BASE_SPANS[p]), each level's knots the pre
 in two geometrically (grading_ratio = nested_ratio(m)): the spline spaces are nested, the grading (the map from
 uniform to graded knots) is fixed and h is halved everywhere. Each run is its own `python -m coupling.run`
 process (no surfaces written), with a time limit. Writes benchmarks/out/tweezers_convergence.json: every run, and
-per degree the Richardson fit of each three consecutive levels (coupling.study_fit.extrapolate, h = 1/m), the
+per degree the Richardson fit of each three consecutive levels (studies.extrapolation.extrapolate, h = 1/m), the
 measured rate against the degree's optimal one, and the value combined over the degrees.
 
 `--fixed-ratio` keeps RATIO itself at every level instead (graded_breaks(2m, r) does not contain the breaks of
-graded_breaks(m, r): the spaces are not nested); the study's graded paths (coupling.study GRADED) refine
+graded_breaks(m, r): the spaces are not nested); the study's graded paths (studies.refinement GRADED) refine
 ctrl_per_dir 7, 10, 14, 20, 28 that way, h shrinking by a different factor at each step.
 """
 from __future__ import annotations
@@ -33,7 +33,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import OUT, ROOT, command_line, write_report  # noqa: E402
-from coupling.study_fit import extrapolate  # noqa: E402
+from studies.extrapolation import extrapolate  # noqa: E402
 
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
 # The coarsest level's ratio, for every degree: the study's graded paths use 16 at p = 3 and 4 (32 at p = 2, which

@@ -45,7 +45,7 @@ def runner(scene: dict):
     """The function that runs this scene's effects: the electric runs (field-only or coupled) or the tweezers."""
     fx = effects(scene)
     if "electric" in fx:
-        from coupling.electric import run_electric
+        from coupling.scheme import run_electric
 
         return run_electric
     if "tweezers" in fx:

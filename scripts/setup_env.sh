@@ -32,7 +32,10 @@ fi
 SITE=$(.venv/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
 echo "import os; os.environ.setdefault('PETSC_DIR', '$PETSC_COMPLEX')" > "$SITE/00_petsc_complex.pth"
 
-if ! (cd / && "$OLDPWD/.venv/bin/python" -c "import shell_iga, field_iga") >/dev/null 2>&1; then
+# Installed means every package of pyproject.toml imports from outside the tree: an existing venv reinstalls when
+# a package is added (an editable install maps only the packages it was made with).
+PACKAGES=$(/usr/bin/python3 -c "import tomllib; print(','.join(tomllib.load(open('pyproject.toml', 'rb'))['tool']['setuptools']['packages']))")
+if ! (cd / && "$OLDPWD/.venv/bin/python" -c "import importlib; [importlib.import_module(p) for p in '$PACKAGES'.split(',')]") >/dev/null 2>&1; then
     echo "[setup] installing the project in editable mode"
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 fi

@@ -87,7 +87,7 @@ def test_bad_node_parameters_are_refused():
 
 @functools.lru_cache(maxsize=None)
 def sphere_solver(h):
-    from coupling.field_fem_solver import FieldSolver
+    from coupling.fields.fem import FieldSolver
     from coupling.mechanics import membrane_patch
     from coupling.scene import load_scene
     from shell_iga.quadrature import gauss_quadrature
@@ -99,7 +99,7 @@ def sphere_solver(h):
 
 
 def test_anchored_traction_is_as_accurate_as_the_search():
-    from coupling.electric import _sphere_errors
+    from coupling.scheme import _sphere_errors
     from field_fem.traction import membrane_traction
 
     scene, surface, solver = sphere_solver(0.8)

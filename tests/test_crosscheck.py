@@ -1,4 +1,4 @@
-"""coupling.crosscheck: two membrane files of one surface compared point by point; bad files are one-line errors."""
+"""studies.crosscheck: two membrane files of one surface compared point by point; bad files are one-line errors."""
 import json
 import subprocess
 import sys
@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupling.crosscheck import COLUMNS, compare, read_membrane, sample_areas
+from studies.crosscheck import COLUMNS, compare, read_membrane, sample_areas
 from shell_iga.geometry import sphere_octant
 from shell_iga.quadrature import gauss_quadrature
 
@@ -37,7 +37,7 @@ def test_areas_add_up_to_the_octant_and_the_force_to_its_integral(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "coupling.crosscheck", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "studies.crosscheck", *map(str, args)], capture_output=True,
                           text=True, cwd=ROOT)
 
 

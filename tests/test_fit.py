@@ -1,4 +1,4 @@
-"""coupling.fit: bad data refused by name (exit 2), the run cache (a refit runs no model), the scaling of the
+"""studies.fit: bad data refused by name (exit 2), the run cache (a refit runs no model), the scaling of the
 network, and a noise-free synthetic curve recovered on a coarse tweezers scene."""
 import json
 from pathlib import Path
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from coupling import api
-from coupling.fit import interpolate, main, model_curve, moduli, prepared, run_key, stiffened
-from coupling.fit_data import noisy, synthetic_curve, write_curve
+from studies.fit import interpolate, main, model_curve, moduli, prepared, run_key, stiffened
+from studies.fit_data import noisy, synthetic_curve, write_curve
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(ROOT / "scenes" / "optical_tweezers.toml")
@@ -64,7 +64,7 @@ def test_the_cache_key_is_the_resolved_scene():
 
 
 def test_the_spline_through_16_steps_is_a_64_step_run_to_1e_2_um(tmp_path):
-    # the fit interpolates the model curve at the data's loads (coupling.fit.interpolate); Mills' loads to 193 pN
+    # the fit interpolates the model curve at the data's loads (studies.fit.interpolate); Mills' loads to 193 pN
     loads = np.array([16.0, 19.4, 30.5, 38.0, 46.7, 67.5, 87.6, 108.8, 130.0, 151.0, 173.0, 193.0])
     runs = [model_curve(prepared(api.load_scene(SCENE, COARSE + [f"tweezers.steps={n}", "tweezers.force_pN=193"])),
                         tmp_path / str(n)) for n in (16, 64)]
@@ -80,7 +80,7 @@ def test_a_noise_free_synthetic_curve_is_recovered_and_a_refit_runs_no_model(tmp
     write_curve(data, loads, values)
     assert _fit(tmp_path, data) == 0
     first = json.loads((tmp_path / "fit" / "fit.json").read_text())
-    # to the run grid's 1e-4 in log s (coupling.fit.LOG_FACTOR_RESOLUTION)
+    # to the run grid's 1e-4 in log s (studies.fit.LOG_FACTOR_RESOLUTION)
     assert first["stiffness_factor"] == pytest.approx(1.37, rel=6e-5)
     assert first["shear_modulus_uN_per_m"] == pytest.approx(1.37 * 6.253774, rel=6e-5)
     lo, hi = first["interval_uN_per_m"]

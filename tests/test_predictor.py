@@ -4,7 +4,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from coupling.electric import CoupledRun
+from coupling.scheme import CoupledRun
 
 B = np.array([0.3, -0.1, 0.2])
 

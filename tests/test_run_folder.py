@@ -233,7 +233,7 @@ def test_surface_sampling_is_selectable_and_can_be_switched_off(tmp_path):
 def test_field_scene_resumes_and_writes_the_traction_and_jump_on_the_whole_cell(tmp_path):
     import meshio
 
-    from coupling.field_methods import exact_sphere
+    from coupling.fields.interface import exact_sphere
     from coupling.run import main
     from coupling.scene import load_scene
 

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupling import api, spectrum
+from coupling import api
+from studies import spectrum
 from coupling.scene import SceneError
-from coupling.field_methods import exact_sphere
+from coupling.fields.interface import exact_sphere
 from field_fem import units
 from field_fem.sphere import SingleShellSphere, table3_sphere
 from conftest import child_env
@@ -119,7 +120,7 @@ def test_quick_spectrum_is_physical(quick_spectrum):
 
 
 def test_bad_frequency_is_a_one_line_error_and_exit_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "coupling.spectrum", "--frequencies", "1e5,-3",
+    proc = subprocess.run([sys.executable, "-m", "studies.spectrum", "--frequencies", "1e5,-3",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, env=child_env())
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == ["error: --frequencies = 100000.0,-3.0: must be positive finite "
@@ -127,7 +128,7 @@ def test_bad_frequency_is_a_one_line_error_and_exit_2(tmp_path):
 
 
 def test_bad_override_names_its_key_before_any_run(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "coupling.study", "--only", "spectrum", "--set",
+    proc = subprocess.run([sys.executable, "-m", "studies.refinement", "--only", "spectrum", "--set",
                            "field_mesh.membrane_size_um=-1", "--out", str(tmp_path)], cwd=ROOT,
                           capture_output=True, text=True, env=child_env())
     assert proc.returncode == 2 and "field_mesh.membrane_size_um = -1" in proc.stderr

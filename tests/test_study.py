@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupling.study import StudyTable, run_study
-from coupling.study_fit import cheapest, extrapolate
-from coupling.study_runs import RunSpec, run_coupled, run_mechanics
-from coupling.study_summary import refinement_path
+from studies.refinement import StudyTable, run_study
+from studies.extrapolation import cheapest, extrapolate
+from studies.refinement_runs import RunSpec, run_coupled, run_mechanics
+from studies.refinement_summary import refinement_path
 from conftest import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -89,7 +89,7 @@ def test_a_coupled_run_over_its_time_limit_is_a_failed_row(tmp_path):
 @pytest.fixture(scope="module")
 def quick_tweezers(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "tweezers", "--out", str(out)],
+    done = subprocess.run([sys.executable, "-m", "studies.refinement", "--quick", "--only", "tweezers", "--out", str(out)],
                           cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr
     return out
@@ -146,7 +146,7 @@ def test_quick_tweezers_study_writes_plots_and_a_report_linking_them(quick_tweez
 
 @pytest.mark.mpi
 def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
-    done = subprocess.run([sys.executable, "-m", "coupling.study", "--quick", "--only", "electro",
+    done = subprocess.run([sys.executable, "-m", "studies.refinement", "--quick", "--only", "electro",
                            "--timeout", "150", "--out", str(quick_tweezers)],
                           cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
     assert done.returncode == 0, done.stderr
@@ -177,7 +177,7 @@ def test_rerunning_one_run_keeps_the_other_rows(tmp_path):
 def test_report_says_beside_the_paper_when_rows_are_unlike_it():
     """Issue 12, item 8: quick 1 V rows beside Table 4 and the paper's 2 V value, a level the table calls not
     judged, and a time split that leaves part of the wall time out, each said in the same line."""
-    from coupling.study_report import _at_voltage, _lessons, _table4
+    from studies.refinement_report import _at_voltage, _lessons, _table4
 
     row = {"study": "electro", "status": "ok", "label": "ed_quick", "ctrl_per_dir": 8, "shell_n_dof": 93,
            "field_n_dof": 1000, "cpu_s": 20.0, "wall_s": 12.0, "target_load": 1.0, "shell_s": 1.0, "mesh_s": 1.0,

@@ -1,4 +1,4 @@
-"""The field study (coupling.study_field): errors as relative L2 norms over the membrane, the reference of the RBC
+"""The field study (studies.refinement_field): errors as relative L2 norms over the membrane, the reference of the RBC
 rows, the goal's ratios, and the quick study: both methods, errors falling under refinement, table, plot, report."""
 import csv
 import json
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from coupling.study import run_study
-from coupling.study_field import SAMPLES, assign_reference, errors, field_specs
-from coupling.study_summary import field_summary
+from studies.refinement import run_study
+from studies.refinement_field import SAMPLES, assign_reference, errors, field_specs
+from studies.refinement_summary import field_summary
 
 
 def _samples(n=50, seed=0):
@@ -115,8 +115,8 @@ def test_quick_field_study_report_links_its_plot(quick_field):
 
 def test_a_field_run_that_cannot_be_built_is_a_failed_row(tmp_path):
     # an intermediate sphere inside the membrane (R = 1 um < 3.91 um) leaves no fluid patch to build
-    from coupling.study_field import run_field_spec
-    from coupling.study_runs import RunSpec
+    from studies.refinement_field import run_field_spec
+    from studies.refinement_runs import RunSpec
 
     spec = RunSpec("field", "inside", "sphere_field.toml", ("electric.method='iga'",
                                                               "field_iga.intermediate_radius_um=1.0"))

@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-import coupling.electric as electric
-from coupling.electric import FIELD_MESH_BASE, CoupledRun
+import coupling.scheme as electric
+from coupling.scheme import FIELD_MESH_BASE, CoupledRun
 from coupling.mechanics import load_state, saved_array
 from field_fem import _dolfinx, maxwell
 from field_fem.potential import TAGS
@@ -51,7 +51,7 @@ N_EIG = 6
 
 
 class Recorder:
-    """Wraps coupling.electric.solve_with_homotopy to keep the fixed point's (a_j, G(a_j)) pairs."""
+    """Wraps coupling.scheme.solve_with_homotopy to keep the fixed point's (a_j, G(a_j)) pairs."""
 
     def __init__(self):
         self.pairs = []

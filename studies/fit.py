@@ -1,6 +1,6 @@
-"""`python -m coupling.fit SCENE --data FILE.csv --out DIR [--set ...] [--resume] [--executor E --workers N]`.
+"""`python -m studies.fit SCENE --data FILE.csv --out DIR [--set ...] [--resume] [--executor E --workers N]`.
 
-Fits the spectrin network's stiffness to a measured curve (diameters against load, coupling.fit_data) by least
+Fits the spectrin network's stiffness to a measured curve (diameters against load, studies.fit_data) by least
 squares through full model runs of the scene, and reports the small-strain shear modulus mu_0 with a 95 % interval.
 
 The parameter is the stiffness factor s of the network: the WLC persistence length p = p_scene / s at fixed L_max and
@@ -34,7 +34,7 @@ from scipy.interpolate import CubicSpline
 from coupling import api
 from coupling.errors import RunFailed
 from coupling.executors import make_executor, run_all
-from coupling.fit_data import DIAMETERS, MeasuredCurve, read_curve
+from studies.fit_data import DIAMETERS, MeasuredCurve, read_curve
 from coupling.materials import parameter_set
 from coupling.outputs import write_atomic
 from coupling.run import INPUT_ERROR, RUN_FAILED, _Parser
@@ -344,7 +344,7 @@ def prepare_folder(out: Path) -> None:
 
 
 def parse_args(argv=None):
-    p = _Parser(prog="python -m coupling.fit", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.fit", description=__doc__.splitlines()[0])
     p.add_argument("scene", help="scene TOML (a tweezers or an electric scene with a shell)")
     p.add_argument("--data", required=True, help="measured curve: CSV with load, axial_um [, transverse_um, SDs]")
     p.add_argument("--out", required=True, help="fit folder: fit.json, fit.png, runs/ (an earlier fit's is re-used)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, replace
 
-from coupling.study_fit import Extrapolation, best_extrapolation, cheapest, extrapolate, relative_error
+from studies.extrapolation import Extrapolation, best_extrapolation, cheapest, extrapolate, relative_error
 
 LEVELS = (0.01, 0.005, 0.001)
 RESOLVABLE = 1 / 3  # a level is judged only if the reference's own estimated error is below a third of it
@@ -149,10 +149,10 @@ def _rate(g: list[dict], quantity: str) -> float | None:
 
 def field_summary(rows: list[dict]) -> dict | None:
     """Per scene (sphere, rbc): the reference and its own estimated error, per refinement path the runs and the
-    observed orders, the cheapest run (CPU time: coupling.study_field) per method and path to each level per
+    observed orders, the cheapest run (CPU time: studies.refinement_field) per method and path to each level per
     quantity, and the goal: the IGA run matching the FEM P2 default's traction error with the fewest unknowns and
     in the least time."""
-    from coupling.study_field import FEM_DEFAULT, path_of
+    from studies.refinement_field import FEM_DEFAULT, path_of
 
     out = {}
     for scene in ("sphere", "rbc"):

@@ -1,8 +1,8 @@
 """The measured curve a fit takes (coupling.measured's CSV, checked for fitting) and synthetic curves made by the model.
 
-    python -m coupling.fit_data SCENE --factor 1.25 --noise 0.02 --seed 1 --out curve.csv [--set ...] [--loads ...]
+    python -m studies.fit_data SCENE --factor 1.25 --noise 0.02 --seed 1 --out curve.csv [--set ...] [--loads ...]
 
-writes the model's diameters at `--factor` times the scene's network stiffness (coupling.fit.stiffened), at the
+writes the model's diameters at `--factor` times the scene's network stiffness (studies.fit.stiffened), at the
 run's own load steps (or `--loads`), with Gaussian noise of relative SD `--noise` on every value and that SD as the
 `*_sd_um` columns: the data of the recovery tests and of the README's measured recoveries.
 """
@@ -98,7 +98,7 @@ def noisy(values: dict, relative_sd: float, seed: int) -> tuple[dict, dict]:
 def synthetic_curve(scene: dict, factor: float, folder: Path, loads=None) -> tuple[np.ndarray, dict]:
     """The model's diameters at `factor` times the scene's network stiffness: at its converged steps' loads (no
     interpolation), or interpolated at `loads` as the fit does."""
-    from coupling.fit import interpolate, model_curve, prepared, stiffened
+    from studies.fit import interpolate, model_curve, prepared, stiffened
 
     curve = model_curve(stiffened(prepared(scene), factor), folder)
     if loads is None:
@@ -110,7 +110,7 @@ def synthetic_curve(scene: dict, factor: float, folder: Path, loads=None) -> tup
 def main(argv=None) -> int:
     from coupling import api
 
-    p = _Parser(prog="python -m coupling.fit_data", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.fit_data", description=__doc__.splitlines()[0])
     p.add_argument("scene")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--factor", type=float, required=True, help="network stiffness factor of the synthetic cell")

@@ -1,10 +1,10 @@
-"""`python -m coupling.study [--quick] [--out DIR] [--only tweezers|electro|sets|field|spectrum] [--run LABEL]
+"""`python -m studies.refinement [--quick] [--out DIR] [--only tweezers|electro|sets|field|spectrum] [--run LABEL]
 [--executor E --workers N]`: what accuracy costs in time.
 
 Refinement studies of the IGA shell (tweezers, Fig. 4; parameter sets, Fig. 6), of the coupled IGA shell + FEM
-field (electro-deformation, Fig. 8, Table 4) and of the field alone, IGA against FEM (coupling.study_field). Each
+field (electro-deformation, Fig. 8, Table 4) and of the field alone, IGA against FEM (studies.refinement_field). Each
 run is timed and added to `study.csv` / `study.json` as it completes (a failed run is a row with its message); then
-come the PNG plots and `report.md`. `--only spectrum` runs coupling.spectrum into DIR/spectrum (its options:
+come the PNG plots and `report.md`. `--only spectrum` runs studies.spectrum into DIR/spectrum (its options:
 --voltage, --frequencies, --set, --parts, --ranks, and the same --executor, --workers); it is not part of the
 default set of studies.
 """
@@ -24,9 +24,9 @@ from coupling.mechanics import membrane_patch  # noqa: E402
 from coupling.outputs import write_table  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 from coupling.scene import SceneError, load_scene  # noqa: E402
-from coupling.study_field import assign_reference, field_specs, run_field_spec  # noqa: E402
-from coupling.study_runs import COLUMNS, SCENES, RunSpec, run_coupled, run_mechanics  # noqa: E402
-from coupling.study_summary import ratio_text  # noqa: E402
+from studies.refinement_field import assign_reference, field_specs, run_field_spec  # noqa: E402
+from studies.refinement_runs import COLUMNS, SCENES, RunSpec, run_coupled, run_mechanics  # noqa: E402
+from studies.refinement_summary import ratio_text  # noqa: E402
 
 STUDIES = ("tweezers", "sets", "electro", "field")
 TWEEZERS = "optical_tweezers.toml"
@@ -140,8 +140,8 @@ def run_study(out: Path, quick: bool = False, only: tuple[str, ...] = STUDIES, t
     """Run the chosen studies into `out` (with `labels`, only those runs of them); returns the summary (also in
     study.json and report.md). The runs go through `executor` (default serial: the study times them, and two runs
     sharing a core would each take longer), each row written as its run completes."""
-    from coupling.study_report import write_report
-    from coupling.study_summary import summarise
+    from studies.refinement_report import write_report
+    from studies.refinement_summary import summarise
 
     executor = executor or SerialExecutor()
     for name in only:
@@ -183,8 +183,8 @@ def _log_line(row: dict) -> str:
 
 def rebuild_report(out: Path) -> dict:
     """Summary, plots and report.md again from the runs already in `out`/study.json (no run is repeated)."""
-    from coupling.study_report import write_report
-    from coupling.study_summary import summarise
+    from studies.refinement_report import write_report
+    from studies.refinement_summary import summarise
 
     path = out / "study.json"
     if not path.exists():
@@ -198,7 +198,7 @@ def rebuild_report(out: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = _Parser(prog="python -m coupling.study", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.refinement", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="small meshes, few load steps (minutes)")
     p.add_argument("--out", default="results/study", help="output folder (default results/study)")
     p.add_argument("--only", action="append", choices=STUDIES + ("spectrum",), help="run only this study "
@@ -210,7 +210,7 @@ def main(argv=None) -> int:
     p.add_argument("--executor", default=None, help="engine of the runs (coupling.executors; default serial for "
                    "the refinement studies, so that the timed runs do not share cores, process for the spectrum)")
     p.add_argument("--workers", type=int, default=None, help="worker count of the executor")
-    from coupling import spectrum
+    from studies import spectrum
 
     spectrum.add_options(p.add_argument_group("--only spectrum"), engine=False)
     args = p.parse_args(argv)

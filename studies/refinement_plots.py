@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend choice)
 
 from coupling.mechanics import PAPER_AXIAL_200PN  # noqa: E402
-from coupling.study_summary import LEVELS, refinement_path  # noqa: E402
+from studies.refinement_summary import LEVELS, refinement_path  # noqa: E402
 
 PAPER_AXIAL_2V = 12.05  # um, Sec. 5.2
 
@@ -130,7 +130,7 @@ FIELD_TITLES = {"jump_error": "jump", "traction_error": "traction", "force_error
 def field_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
     """Per scene: the relative errors of the jump, the traction and the force against the field's unknowns (top)
     and the field solve's CPU time (bottom), one line per refinement path (IGA p = 2, 3, 4 solid; FEM dashed)."""
-    from coupling.study_field import path_of
+    from studies.refinement_field import path_of
 
     names = []
     for scene, s in summary.items():

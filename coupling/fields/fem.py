@@ -1,4 +1,4 @@
-"""The FEM field method behind coupling.field_methods' interface: a gmsh mesh of the domain around the membrane
+"""The FEM field method behind coupling.fields.interface' interface: a gmsh mesh of the domain around the membrane
 (moved with it, replaced when it degrades), the dolfinx phasor potential with the admittance jump (eqs. 35-39),
 and the Maxwell-stress tractions at the shell's quadrature points (eq. 45), sampled through fixed anchors.
 """
@@ -10,7 +10,7 @@ import numpy as np
 from mpi4py import MPI
 
 from coupling.errors import RunFailed
-from coupling.field_methods import MembraneField, exact_sphere
+from coupling.fields.interface import MembraneField, exact_sphere
 from field_fem.potential import ElectricalParameters, import_mesh, solve_potential
 from field_fem.traction import membrane_traction
 from meshes.anchors import anchor

@@ -1,5 +1,5 @@
 """spectrum.png: the coupled state, the resting cell's force and tip potential, and the sphere check against log
-frequency, with the relaxation frequencies of coupling.spectrum.relaxations as vertical lines."""
+frequency, with the relaxation frequencies of studies.spectrum.relaxations as vertical lines."""
 from __future__ import annotations
 
 import math

@@ -23,7 +23,7 @@ COLUMNS = ("study", "label", "status", "message", "degree", "ctrl_per_dir", "gra
            "element", "membrane_size_um", "field_n_dof", "field_n_cells", "parameter_set", "target_load", "load",
            "axial_um", "transverse_um", "polar_um", "force_z_half_pN", "steps_done", "wall_s", "cpu_s", "shell_s",
            "field_s", "mesh_s", "solve_s", "traction_s", "load_avg", "folder",
-           # the field study's (coupling.study_field): which scene and method, the path's degree, elements per
+           # the field study's (studies.refinement_field): which scene and method, the path's degree, elements per
            # direction (IGA) or 1 / h (FEM), the errors and what they are measured against
            "scene", "method", "field_degree", "refinement", "jump_error", "traction_error", "force_error",
            "reference")

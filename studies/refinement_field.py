@@ -1,4 +1,4 @@
-"""The field study (`python -m coupling.study --only field`): the IGA field at p = 2, 3, 4 under h-refinement against
+"""The field study (`python -m studies.refinement --only field`): the IGA field at p = 2, 3, 4 under h-refinement against
 FEM P1 and P2, like for like: the same membrane patch, box, media and boundary conditions, one process each (the
 IGA solve is serial; one FEM process makes the two times comparable on a shared 2-core machine).
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from coupling.membrane_norms import relative_l2
 from coupling.scene import load_scene
-from coupling.study_runs import NAN, SCENES, RunSpec
+from studies.refinement_runs import NAN, SCENES, RunSpec
 
 SPHERE, RBC = "sphere_field.toml", "rbc_field.toml"
 SAMPLES = "samples.npz"  # each run's membrane samples: points, area, jump, traction (the RBC errors read them)
@@ -78,11 +78,11 @@ def path_of(row: dict) -> str:
 
 def run_field_spec(spec: RunSpec, folder: Path) -> dict:
     """One field solve in this process; its samples go to folder/samples.npz (and membrane_001.csv, the format of
-    coupling.crosscheck); any exception becomes a failed row."""
+    studies.crosscheck); any exception becomes a failed row."""
     from mpi4py import MPI
 
-    from coupling.field_methods import exact_sphere
-    from coupling.field_methods import make_field_solver
+    from coupling.fields.interface import exact_sphere
+    from coupling.fields.interface import make_field_solver
     from coupling.mechanics import membrane_patch
     from shell_iga.quadrature import gauss_quadrature
 

@@ -1,4 +1,4 @@
-"""`python -m coupling.spectrum [--quick] [--out DIR] [--voltage V] [--frequencies F,F,...] [--set KEY=VALUE]
+"""`python -m studies.spectrum [--quick] [--out DIR] [--voltage V] [--frequencies F,F,...] [--set KEY=VALUE]
 [--parts sphere,field,coupled] [--ranks N] [--executor E] [--workers N] [--timeout S]`: the deformation spectrum.
 
 For every frequency, three independent runs (coupling.executors.run_all):
@@ -44,7 +44,7 @@ QUICK_FREQUENCIES = (1e5, 1e7)  # either side of the force's sign change near 20
 # ended within 6e-5 of each other (axial 9.21203 / 9.21200 / 9.21192 um, force 31.552 / 31.548 / 31.547 pN) after 4,
 # 6 and 9 fixed-point iterations, 30 / 46 / 206 s wall (load 5-8). A step whose fixed point fails is halved anyway.
 RAMP_STEPS = 1
-# The quick variant: the coarse meshes of the study's quick electro run (coupling.study.electro_specs).
+# The quick variant: the coarse meshes of the study's quick electro run (studies.refinement.electro_specs).
 QUICK_SHELL = ("discretization.degree=2", "discretization.ctrl_per_dir=8")
 QUICK_FIELD = ("field_mesh.element='P1'", "field_mesh.membrane_size_um=0.8", "field_mesh.geometry_order=1",
                "field_mesh.max_size_um=5.0")
@@ -149,7 +149,7 @@ def row(job: Job, scene: dict, wall: float, message: str = "") -> dict:
         r |= {"axial_um": a, "transverse_um": t, "polar_um": last["polar_um"], "deformation_index": (a - t) / (a + t),
               "fixed_point_iterations": sum(s["fixed_point_iterations"] for s in res.steps)}
     if job.part == "sphere":
-        from coupling.field_methods import exact_sphere
+        from coupling.fields.interface import exact_sphere
 
         exact = exact_sphere(scene, last["load"])
         f_exact = exact.force_z_half()
@@ -244,7 +244,7 @@ def run_spectrum(out: Path, frequencies=FREQUENCIES, voltage: float = 1.0, overr
                  quick: bool = False, ranks: int = 1, executor: str = "process", workers: int | None = None,
                  timeout_s: float | None = None, log=print) -> list[dict]:
     """Every run of the spectrum into `out`; returns the rows (also in spectrum.csv / .json, plotted)."""
-    from coupling.spectrum_plot import plot_spectrum
+    from studies.spectrum_plot import plot_spectrum
 
     frequencies = check_frequencies(frequencies)
     if not (math.isfinite(voltage) and voltage > 0):
@@ -290,7 +290,7 @@ def run_spectrum(out: Path, frequencies=FREQUENCIES, voltage: float = 1.0, overr
 
 def exact_sphere_curve(frequencies, points: int = 200) -> tuple[np.ndarray, list[float]]:
     """The exact sphere scene's half-cell force on a fine log grid over the frequencies' span."""
-    from coupling.field_methods import exact_sphere
+    from coupling.fields.interface import exact_sphere
 
     grid = np.geomspace(min(frequencies), max(frequencies), points)
     scene = api.load_scene(SCENE_FILES["sphere"])
@@ -341,7 +341,7 @@ def run_from_args(args, out: Path, quick: bool, timeout_s: float | None) -> list
 
 
 def main(argv=None) -> int:
-    p = _Parser(prog="python -m coupling.spectrum", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.spectrum", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="coarse meshes, 2 frequencies, one voltage step")
     p.add_argument("--out", default="results/spectrum", help="output folder (default results/spectrum)")
     p.add_argument("--timeout", type=float, default=None, metavar="S", help="wall-time limit per mpirun run")

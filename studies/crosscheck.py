@@ -1,4 +1,4 @@
-"""Compare two electric runs on the membrane: `python -m coupling.crosscheck A B [--out DIR] [--tolerance UM]`.
+"""Compare two electric runs on the membrane: `python -m studies.crosscheck A B [--out DIR] [--tolerance UM]`.
 
 A and B are run folders (their last membrane_<step>.csv) or membrane CSV files of the documented format (README,
 "Outputs": x_um, y_um, z_um, nx, ny, nz, jump_re_V, jump_im_V, fx_Pa, fy_Pa, fz_Pa, one row per membrane point of the
@@ -133,7 +133,7 @@ def plot_difference(path: Path, a: dict, difference) -> None:
 
 
 def main(argv=None) -> int:
-    parser = _Parser(prog="python -m coupling.crosscheck", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="python -m studies.crosscheck", description=__doc__.splitlines()[0])
     parser.add_argument("A")
     parser.add_argument("B")
     parser.add_argument("--out", default=None, help="folder for crosscheck.json and crosscheck.png (default: A's)")

@@ -1,7 +1,7 @@
 """Scenes with the electric effect: the field around a fixed membrane, or the staggered electro-mechanical scheme.
 
 Algorithm 1 (Sec. 4): for each voltage step, repeat {the field on the current membrane and its Maxwell-stress
-tractions at the shell's quadrature points (either method behind coupling.field_methods: FEM, a gmsh mesh and
+tractions at the shell's quadrature points (either method behind coupling.fields.interface: FEM, a gmsh mesh and
 dolfinx on all ranks; IGA, NURBS patches on rank 0), consistent control-point loads (eq. 34), shell equilibrium
 under those loads from the last iterate (rank 0, broadcast)} until ||gamma^{j+1} - gamma^j|| / ||gamma^j|| < tol. A step whose fixed point or Newton solve fails is
 cut in half (adaptive substepping), at most `solver.max_cuts` times in a row.
@@ -18,7 +18,7 @@ from mpi4py import MPI
 from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
 from coupling.stabilisation import NoSpring, SoftModeSpring
-from coupling.field_methods import MembraneField, exact_sphere, field_info, make_field_solver
+from coupling.fields.interface import MembraneField, exact_sphere, field_info, make_field_solver
 from coupling.materials import parameter_set
 from coupling.membrane_norms import relative_l2
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,

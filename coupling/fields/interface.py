@@ -1,7 +1,7 @@
 """The two electrical methods behind one field-solver interface: `solve(surface, load) -> MembraneField`.
 
-`electric.method` chooses: "fem" is coupling.field_fem_solver.FieldSolver (gmsh mesh + dolfinx), "iga" is
-coupling.field_iga_solver.IgaFieldSolver (field_iga: volumetric NURBS patches that share the membrane patch, spline
+`electric.method` chooses: "fem" is coupling.fields.fem.FieldSolver (gmsh mesh + dolfinx), "iga" is
+coupling.fields.iga.IgaFieldSolver (field_iga: volumetric NURBS patches that share the membrane patch, spline
 potential, direct solve on rank 0). Both have solve, sample, info, write_potential, restore_base, base, generation,
 counts and solve_split. The fixed point, the outputs and the studies receive a MembraneField either way and never ask which
 they have.
@@ -44,10 +44,10 @@ class MembraneField:
 def make_field_solver(scene: dict, quad, comm):
     """The FEM FieldSolver or the IgaFieldSolver, as electric.method says (each imports only its own libraries)."""
     if scene["electric"].get("method", "fem") == "iga":
-        from coupling.field_iga_solver import IgaFieldSolver
+        from coupling.fields.iga import IgaFieldSolver
 
         return IgaFieldSolver(scene, quad, comm)
-    from coupling.field_fem_solver import FieldSolver
+    from coupling.fields.fem import FieldSolver
 
     return FieldSolver(scene, quad, comm)
 

@@ -1,4 +1,4 @@
-"""The IGA field method behind coupling.field_methods' interface: volumetric NURBS patches that share the membrane
+"""The IGA field method behind coupling.fields.interface' interface: volumetric NURBS patches that share the membrane
 patch (field_iga), the spline potential with the admittance jump, a direct solve on rank 0, and the tractions at
 the shell's (u, v) directly (no point location).
 """
@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from coupling.errors import RunFailed
-from coupling.field_methods import MembraneField, cell_media, exact_sphere
+from coupling.fields.interface import MembraneField, cell_media, exact_sphere
 from coupling.mechanics import membrane_patch
 from coupling.ranks import wait_for_root
 from field_fem import units
