@@ -18,7 +18,8 @@ from mpi4py import MPI
 from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
 from coupling.stabilisation import NoSpring, SoftModeSpring
-from coupling.fields.interface import MembraneField, exact_sphere, field_info, make_field_solver
+from coupling.fields.factory import make_field_solver
+from coupling.fields.interface import MembraneField, exact_sphere, field_info
 from coupling.materials import parameter_set
 from coupling.membrane_norms import relative_l2
 from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,

@@ -82,7 +82,7 @@ def run_field_spec(spec: RunSpec, folder: Path) -> dict:
     from mpi4py import MPI
 
     from coupling.fields.interface import exact_sphere
-    from coupling.fields.interface import make_field_solver
+    from coupling.fields.factory import make_field_solver
     from coupling.mechanics import membrane_patch
     from shell_iga.quadrature import gauss_quadrature
 

@@ -1,6 +1,6 @@
 """The two electrical methods behind one field-solver interface: `solve(surface, load) -> MembraneField`.
 
-`electric.method` chooses: "fem" is coupling.fields.fem.FieldSolver (gmsh mesh + dolfinx), "iga" is
+`electric.method` chooses (coupling.fields.factory): "fem" is coupling.fields.fem.FieldSolver (gmsh mesh + dolfinx), "iga" is
 coupling.fields.iga.IgaFieldSolver (field_iga: volumetric NURBS patches that share the membrane patch, spline
 potential, direct solve on rank 0). Both have solve, sample, info, write_potential, restore_base, base, generation,
 counts and solve_split. The fixed point, the outputs and the studies receive a MembraneField either way and never ask which
@@ -39,17 +39,6 @@ class MembraneField:
     def write_csv(self, path: Path) -> None:
         table = np.column_stack([self.points, self.normals, self.jump.real, self.jump.imag, self.traction])
         np.savetxt(path, table, delimiter=",", header=CSV_HEADER, comments="", fmt="%.9g")
-
-
-def make_field_solver(scene: dict, quad, comm):
-    """The FEM FieldSolver or the IgaFieldSolver, as electric.method says (each imports only its own libraries)."""
-    if scene["electric"].get("method", "fem") == "iga":
-        from coupling.fields.iga import IgaFieldSolver
-
-        return IgaFieldSolver(scene, quad, comm)
-    from coupling.fields.fem import FieldSolver
-
-    return FieldSolver(scene, quad, comm)
 
 
 def field_info(solver, field: MembraneField, ranks: int) -> dict:
