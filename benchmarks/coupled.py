@@ -27,8 +27,8 @@ GOAL_WALL_S = 300.0
 # Table 4: overall CPU time of the electro-mechanical coupling (p = 3, 24^2 shell / 28^3 field control points), and
 # the converged FEM of ref. [13]; quoted, not measured here, on the authors' machine.
 PAPER_CPU_S = {"iga_p3_quoted": 4959.0, "fem_ref13_quoted": 48075.0}
-QUICK = ["electric.steps=2", "electric.voltage_V=0.5", "discretization.degree=2", "discretization.ctrl_per_dir=8",
-         "field_mesh.membrane_size_um=0.8"]
+QUICK = ["electric.steps=2", "electric.voltage_V=0.5", "discretization.degree=2", "discretization.ctrl_per_dir=8"]
+QUICK_FEM = ["field_mesh.membrane_size_um=0.8"]  # the FEM field's coarser mesh (the IGA field keeps its defaults)
 PARTS = ("mesh_s", "solve_s", "traction_s", "shell_s")
 # Each case: the overrides of the default scene that make it.
 CASES = {"scene": [], "iqn-ils": ["coupling.acceleration=iqn-ils"], "aitken": ["coupling.acceleration=aitken"],
@@ -36,18 +36,24 @@ CASES = {"scene": [], "iqn-ils": ["coupling.acceleration=iqn-ils"], "aitken": ["
          "homotopy": ["solver.fallback=homotopy"],
          # the field on NURBS patches sharing the membrane patch (field_iga) instead of gmsh + dolfinx; its solve_s
          # is split into assembly and the direct solve (field_split_s)
-         "iga": ["electric.method=iga"],
+         "iga": [],
          # the scheme before the soft-mode spring (Aitken, homotopy, 80 Newton iterations), on today's anchored
          # tractions and step-start remeshing: at 1.75 V it wanders and cuts (docs/instability.md); no time limit
          "unstabilised": ["coupling.stabilisation=false", "coupling.acceleration=aitken", "solver.fallback=homotopy",
                           "solver.max_iterations=80"]}
 DEFAULT_CASES = ("scene", "aitken", "remesh")
+SCENE, IGA_SCENE = "scenes/electrodeformation.toml", "scenes/electrodeformation_iga.toml"
+
+
+def scene_of(case: str) -> str:
+    """The scene file a case overrides: the IGA case takes the IGA twin (the FEM mesh's keys are not its)."""
+    return IGA_SCENE if case == "iga" else SCENE
 FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 
 
-def run_scene(ranks: int, overrides: list[str], folder: Path) -> tuple[float, dict, dict | None]:
+def run_scene(ranks: int, scene: str, overrides: list[str], folder: Path) -> tuple[float, dict, dict | None]:
     """Wall time, results.json and, for a run that stopped, its exit code and output tails (None when it ran)."""
-    cmd = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", "--out", str(folder)]
+    cmd = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", scene, "--out", str(folder)]
     for item in overrides:
         cmd += ["--set", item]
     shutil.rmtree(folder, ignore_errors=True)  # no surfaces of an earlier run left beside this one's
@@ -111,10 +117,10 @@ def main(argv=None) -> int:
     base = QUICK if args.quick else []
     runs, failed = {}, None
     for case in args.cases:
-        overrides = base + CASES[case]
+        overrides = base + (QUICK_FEM if args.quick and case != "iga" else []) + CASES[case]
         # the run's own outputs stay beside the report (benchmarks/out is git-ignored), to look into a stopped run
         folder = out.with_name(f"{out.stem}_{case}_run")
-        wall, results, failure = run_scene(args.ranks, overrides, folder)
+        wall, results, failure = run_scene(args.ranks, scene_of(case), overrides, folder)
         if failure is not None and not results["steps"]:
             write_report(out, {"failed": failure, "case": case, "wall_s": wall},
                          command_line("benchmarks.coupled", argv))
@@ -122,8 +128,8 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
         summary = summarise(wall, results)
-        summary["case"] = {"name": case, "overrides": overrides, "run_folder": str(folder),
-                           "command": f"mpirun -n {args.ranks} python -m coupling.run"
+        summary["case"] = {"name": case, "scene": scene_of(case), "overrides": overrides, "run_folder": str(folder),
+                           "command": f"mpirun -n {args.ranks} python -m coupling.run {scene_of(case)}"
                                       + "".join(f" --set {o}" for o in overrides)}
         summary["failed"] = failure
         runs[case] = summary
@@ -141,7 +147,7 @@ def main(argv=None) -> int:
                   f"{failure['stderr_tail']}{failure['stdout_tail'][-600:]}", file=sys.stderr)
     first = runs[args.cases[0]]
     wall = first["wall_s"]
-    report = {"case": {"scene": "scenes/electrodeformation.toml", "ranks": args.ranks, **first["case"]},
+    report = {"case": {"ranks": args.ranks, **first["case"]},
               **{k: v for k, v in first.items() if k != "case"},
               "goal": {"wall_s": GOAL_WALL_S, "met": first["failed"] is None and wall <= GOAL_WALL_S},
               "paper_table4_cpu_s": PAPER_CPU_S,

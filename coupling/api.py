@@ -32,7 +32,7 @@ MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
 
 
 def load_scene(path: str | Path | None = None, overrides=()) -> dict:
-    """The resolved scene (every key with its default) of a TOML file and `section.key=value` overrides."""
+    """The resolved scene (every key its effects and method read, with its default) of a TOML file and overrides."""
     return _load_scene_file(path or DEFAULT_SCENE, list(overrides))
 
 

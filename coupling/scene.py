@@ -1,8 +1,9 @@
 """Scenes: one TOML format for every experiment; the listed effects decide which keys exist and what is built.
 
 A scene names its effects (`membrane`, `area`, `bending`, `volume`, `tweezers`, `electric`). Each key below belongs to
-one section and is read by the effects named beside it; a key that no listed effect reads, an unknown key or a value
-out of range is a `SceneError` whose one-line message names the key and the value.
+one section and is read by the effects named beside it, and some only under one setting (`when`: the field method's
+sections, IQN-ILS's reuse); a key that no listed effect or the scene's setting does not read, an unknown key or a
+value out of range is a `SceneError` whose one-line message names the key and the value.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class Key:
     default: Any
     effects: tuple[str, ...] = ANY
     check: Callable[[Any], str | None] | None = None  # returns a complaint or None
+    when: tuple[str, tuple] | None = None  # ("section.key", values): read only while that setting has one of them
 
 
 def _positive(v):
@@ -68,6 +70,9 @@ def _box(v):
 _ELECTRIC = ("electric",)
 _MECH = MECHANICS + ("tweezers",)
 _NUM = (int, float)
+_FEM = ("electric.method", ("fem",))  # read by the gmsh + dolfinx field only
+_IGA = ("electric.method", ("iga",))  # read by the IGA field only
+_IQN = ("coupling.acceleration", ("iqn-ils",))
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "scene": {
@@ -125,32 +130,36 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # the electrical method: dolfinx FEM on a gmsh mesh, or IGA on NURBS patches sharing the membrane patch
         "method": Key(str, "fem", _ELECTRIC, _one_of("fem", "iga")),
     },
+    # The FEM field's mesh (electric.method = "fem"); its box_um is the IGA field's box too
     "field_mesh": {
         "box_um": Key(list, [25.0, 25.0, 10.0], _ELECTRIC, _box),
-        "membrane_size_um": Key(_NUM, 0.5, _ELECTRIC, _positive),
-        "growth": Key(_NUM, 0.3, _ELECTRIC, _positive),
-        "max_size_um": Key(_NUM, 4.0, _ELECTRIC, _positive),
-        "element": Key(str, "P2", _ELECTRIC, _one_of("P1", "P2")),
-        "geometry_order": Key(int, 2, _ELECTRIC, _one_of(1, 2)),
-        "solver": Key(str, "gamg", _ELECTRIC, _one_of("gamg", "mumps")),
+        "membrane_size_um": Key(_NUM, 0.5, _ELECTRIC, _positive, when=_FEM),
+        "growth": Key(_NUM, 0.3, _ELECTRIC, _positive, when=_FEM),
+        "max_size_um": Key(_NUM, 4.0, _ELECTRIC, _positive, when=_FEM),
+        "element": Key(str, "P2", _ELECTRIC, _one_of("P1", "P2"), when=_FEM),
+        "geometry_order": Key(int, 2, _ELECTRIC, _one_of(1, 2), when=_FEM),
+        "solver": Key(str, "gamg", _ELECTRIC, _one_of("gamg", "mumps"), when=_FEM),
         # remesh: gmsh for every surface; move: move the last gmsh mesh with the membrane while it stays good, i.e.
         # its worst cell keeps remesh_quality of its gmsh quality and no membrane edge stretches by remesh_stretch
-        "motion": Key(str, "remesh", _ELECTRIC, _one_of("remesh", "move")),
-        "remesh_quality": Key(_NUM, 0.5, _ELECTRIC, lambda v: None if 0 < v < 1 else "must lie in (0, 1)"),
-        "remesh_stretch": Key(_NUM, 1.3, _ELECTRIC, lambda v: None if v > 1 else "must be > 1"),
+        "motion": Key(str, "remesh", _ELECTRIC, _one_of("remesh", "move"), when=_FEM),
+        "remesh_quality": Key(_NUM, 0.5, _ELECTRIC, lambda v: None if 0 < v < 1 else "must lie in (0, 1)",
+                              when=_FEM),
+        "remesh_stretch": Key(_NUM, 1.3, _ELECTRIC, lambda v: None if v > 1 else "must be > 1", when=_FEM),
     },
     # Resolution of the IGA field (electric.method = "iga"): degree and elements per direction of each patch family
     "field_iga": {
-        "degree": Key(int, 3, _ELECTRIC, _at_least(2)),
-        "elements_uv": Key(int, 8, _ELECTRIC, _at_least(1)),  # u and v, both patches
-        "elements_interior": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: cell centre -> membrane
-        "elements_offset": Key(int, 2, _ELECTRIC, _at_least(1)),  # w: membrane -> its normal offset
-        "elements_near": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: offset -> intermediate surface
-        "elements_far": Key(int, 3, _ELECTRIC, _at_least(1)),  # w: intermediate surface -> box
-        "far_ratio": Key(_NUM, 3.0, _ELECTRIC, _positive),  # last / first element length toward the box
-        "near_ratio": Key(_NUM, 1.0, _ELECTRIC, _positive),  # last / first element length, membrane -> intermediate
-        "intermediate_radius_um": Key(_NUM, None, _ELECTRIC, _positive),  # unset: halfway membrane -> nearest face
-        "offset_um": Key(_NUM, None, _ELECTRIC, _positive),  # unset: 0.15 of the membrane -> intermediate gap
+        "degree": Key(int, 3, _ELECTRIC, _at_least(2), when=_IGA),
+        "elements_uv": Key(int, 8, _ELECTRIC, _at_least(1), when=_IGA),  # u and v, both patches
+        "elements_interior": Key(int, 3, _ELECTRIC, _at_least(1), when=_IGA),  # w: cell centre -> membrane
+        "elements_offset": Key(int, 2, _ELECTRIC, _at_least(1), when=_IGA),  # w: membrane -> its normal offset
+        "elements_near": Key(int, 3, _ELECTRIC, _at_least(1), when=_IGA),  # w: offset -> intermediate surface
+        "elements_far": Key(int, 3, _ELECTRIC, _at_least(1), when=_IGA),  # w: intermediate surface -> box
+        # last / first element length toward the box, and from the membrane to the intermediate surface
+        "far_ratio": Key(_NUM, 3.0, _ELECTRIC, _positive, when=_IGA),
+        "near_ratio": Key(_NUM, 1.0, _ELECTRIC, _positive, when=_IGA),
+        # unset: halfway from the membrane to the nearest face; 0.15 of the membrane -> intermediate gap
+        "intermediate_radius_um": Key(_NUM, None, _ELECTRIC, _positive, when=_IGA),
+        "offset_um": Key(_NUM, None, _ELECTRIC, _positive, when=_IGA),
     },
     "coupling": {
         "tolerance": Key(_NUM, 1e-3, _ELECTRIC, _positive),
@@ -158,7 +167,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # coupling.acceleration (none: Algorithm 1 exactly as printed); reuse: converged voltage steps whose
         # quasi-Newton secants IQN-ILS keeps
         "acceleration": Key(str, "iqn-ils", _ELECTRIC, _one_of("iqn-ils", "aitken", "none")),
-        "reuse": Key(int, 2, _ELECTRIC, _non_negative),
+        "reuse": Key(int, 2, _ELECTRIC, _non_negative, when=_IQN),
         # the shell solve carries the field's stiffness along the shell's softest mode (coupling.stabilisation)
         "stabilisation": Key(bool, True, _ELECTRIC),
     },
@@ -252,11 +261,26 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
             if not set(spec.effects) & set(effects):
                 continue
             value = raw.get(section, {}).get(key)
+            if spec.when is not None:
+                setting, values = spec.when
+                chosen = _setting(raw, setting)
+                if chosen not in values:
+                    if value is not None:
+                        raise _complain(f"{section}.{key}", value, f"read only with {setting} = "
+                                        f"{' or '.join(map(repr, values))} (this scene's is {chosen!r})")
+                    continue
             out[key] = spec.default if value is None else value
         if out:
             resolved[section] = out
     _check_relations(resolved)
     return resolved
+
+
+def _setting(raw: dict, name: str):
+    """A setting's value in a raw scene whose keys have passed their checks, or its default."""
+    section, key = name.split(".")
+    value = raw.get(section, {}).get(key)
+    return SCHEMA[section][key].default if value is None else value
 
 
 def _finite(value) -> bool:
@@ -292,7 +316,7 @@ def _check_relations(s: dict) -> None:
         if e["membrane_C_F_per_m2"] == 0 and e["membrane_G_S_per_m2"] == 0:
             raise _complain("electric.membrane_C_F_per_m2", e["membrane_C_F_per_m2"],
                             "the membrane admittance G + i omega C is zero (give C or electric.membrane_G_S_per_m2)")
-        if m["membrane_size_um"] > m["max_size_um"]:
+        if e["method"] == "fem" and m["membrane_size_um"] > m["max_size_um"]:
             raise _complain("field_mesh.membrane_size_um", m["membrane_size_um"],
                             f"must be at most field_mesh.max_size_um = {m['max_size_um']!r}")
         box = m["box_um"]

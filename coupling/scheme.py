@@ -115,7 +115,7 @@ class SchemeSettings:
     tolerance: float  # on the control net's relative change
     max_iterations: int  # fixed-point iterations per voltage
     acceleration: str  # coupling.acceleration: iqn-ils, aitken or none
-    reuse: int  # converged steps whose secants IQN-ILS keeps
+    reuse: int | None  # converged steps whose secants IQN-ILS keeps (None: another acceleration)
     stabilisation: bool  # the soft-mode spring (coupling.stabilisation)
     fallback: str  # where Newton fails: pseudo-transient or homotopy
     newton: NewtonOptions
@@ -125,7 +125,7 @@ class SchemeSettings:
     def from_scene(cls, scene: dict) -> "SchemeSettings":
         c = scene["coupling"]
         newton, max_cuts = newton_options(scene)
-        return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c["reuse"], c["stabilisation"],
+        return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c.get("reuse"), c["stabilisation"],
                    scene["solver"]["fallback"], newton, max_cuts)
 
 
@@ -322,9 +322,11 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
         output.flush()
         if verbose:
             run.log = lambda line: print(line, flush=True)
-            m = scene["field_mesh"]
+            m, r = scene.get("field_mesh"), scene.get("field_iga")
+            field = (f"IGA p={r['degree']}, {r['elements_uv']} elements per direction" if r else
+                     f"{m['element']} membrane size {m['membrane_size_um']} um")
             print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
-                  f"dofs={model.n_dof}; field {m['element']} membrane size {m['membrane_size_um']} um; "
+                  f"dofs={model.n_dof}; field {field}; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank
         saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE) if root else None)

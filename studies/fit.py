@@ -8,7 +8,7 @@ L_0 (eqs. 16-18; `stiffened`). Each model run is the scene with its final load s
 model curve (the rest state and every step) is interpolated in load at the data's loads by a cubic spline
 (`interpolate`). Runs are cached in DIR/runs/<hash of the resolved scene>/, so a refit costs no run it has made;
 independent runs (a point and its finite-difference neighbour, the interval's ends) go through one executor
-(coupling.executors). A coupled scene should take the IGA field (electric.method = "iga"): the FEM field's
+(coupling.executors). A coupled scene should take the IGA field (scenes/electrodeformation_iga.toml): the FEM field's
 gmsh meshes change with the membrane by discrete steps, and measured on the coarse electro-deformation scene (p = 2,
 8 x 8, P1, h = 0.8 um) a 0.1 % stiffer network moved the 2 V axial diameter by +0.064 um (against -0.004 um
 expected), where the IGA field's finite differences at 0.1 % and 1 % agree to 0.3 %. Bad data or options: a

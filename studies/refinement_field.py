@@ -45,8 +45,8 @@ ERRORS = ("jump_error", "traction_error", "force_error")
 
 def _iga(scene: str, p: int, f: int) -> RunSpec:
     uv, interior, offset, near, far = (f * n for n in IGA_BASE[scene])
-    return RunSpec("field", f"{_short(scene)}_iga_p{p}_f{f}", scene,
-                   ("electric.method='iga'", f"field_iga.degree={p}", f"field_iga.elements_uv={uv}",
+    return RunSpec("field", f"{_short(scene)}_iga_p{p}_f{f}", scene.replace(".toml", "_iga.toml"),
+                   (f"field_iga.degree={p}", f"field_iga.elements_uv={uv}",
                     f"field_iga.elements_interior={interior}", f"field_iga.elements_offset={offset}",
                     f"field_iga.elements_near={near}", f"field_iga.elements_far={far}",
                     f"field_iga.far_ratio={IGA_FAR_RATIO[scene]}"))

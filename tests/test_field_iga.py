@@ -149,8 +149,7 @@ def test_sphere_traction_at_shell_points_converges():
 def _run_scene(tmp_path, scene, ranks=1, extra=()):
     from conftest import child_env
 
-    command = [sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / scene), "--set", "electric.method=iga",
-               *extra, "--out", str(tmp_path)]
+    command = [sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / scene), *extra, "--out", str(tmp_path)]
     if ranks > 1:
         command = ["mpirun", "-n", str(ranks)] + command
     out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, env=child_env(), timeout=900)
@@ -167,7 +166,7 @@ SMALL_SPHERE = ("--set", "field_iga.degree=3", "--set", "field_iga.elements_uv=4
 
 @pytest.mark.mpi
 def test_sphere_scene_with_iga_method_writes_the_fem_outputs_under_two_ranks(tmp_path):
-    results = _run_scene(tmp_path, "sphere_field.toml", ranks=2, extra=SMALL_SPHERE)
+    results = _run_scene(tmp_path, "sphere_field_iga.toml", ranks=2, extra=SMALL_SPHERE)
     field, step = results["field"], results["steps"][0]
     assert field["method"] == "iga" and field["n_dof"] == 1653 and field["ranks"] == 2
     assert {"assembly_s", "linear_solve_s", "mesh_s", "solve_s", "traction_s"} <= set(field)
@@ -185,7 +184,7 @@ def test_scene_rejects_an_unknown_method():
 
     with pytest.raises(SceneError, match="electric.method"):
         load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.method=bem"])
-    scene = load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.method=iga", "field_iga.degree=4"])
+    scene = load_scene(ROOT / "scenes" / "sphere_field_iga.toml", ["field_iga.degree=4"])
     assert scene["electric"]["method"] == "iga" and scene["field_iga"]["degree"] == 4
 
 
@@ -221,9 +220,9 @@ def test_coupled_scene_runs_with_the_iga_field(tmp_path):
     from conftest import child_env
     import json
 
-    command = [sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / "electrodeformation.toml"),
+    command = [sys.executable, "-m", "coupling.run", str(ROOT / "scenes" / "electrodeformation_iga.toml"),
                "--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
-               "--set", "electric.steps=2", "--set", "electric.voltage_V=1.2", "--set", "electric.method=iga",
+               "--set", "electric.steps=2", "--set", "electric.voltage_V=1.2",
                "--set", "field_iga.degree=2", "--set", "field_iga.elements_uv=6", "--set",
                "field_iga.elements_interior=2", "--set", "field_iga.elements_near=2", "--set",
                "field_iga.elements_far=2", "--set", "field_iga.elements_offset=1", "--quiet", "--out", str(tmp_path)]

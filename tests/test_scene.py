@@ -129,3 +129,72 @@ def test_electric_relations_are_checked_by_the_scene(overrides, key):
 def test_a_conducting_membrane_without_capacitance_is_valid():
     e = load_scene(ELECTRO, ["electric.membrane_C_F_per_m2=0", "electric.membrane_G_S_per_m2=1.0"])["electric"]
     assert e["membrane_C_F_per_m2"] == 0 and e["membrane_G_S_per_m2"] == 1.0
+
+
+# ---- keys checked per method (issue 23, item 3): a key the scene's method or acceleration does not read ----
+SCENES = ROOT / "scenes"
+
+
+@pytest.mark.parametrize("scene, override, message", [
+    ("sphere_field_iga.toml", "field_mesh.element=P1",
+     "field_mesh.element = 'P1': read only with electric.method = 'fem' (this scene's is 'iga')"),
+    ("electrodeformation_iga.toml", "field_mesh.motion=move",
+     "field_mesh.motion = 'move': read only with electric.method = 'fem' (this scene's is 'iga')"),
+    ("sphere_field.toml", "field_iga.degree=4",
+     "field_iga.degree = 4: read only with electric.method = 'iga' (this scene's is 'fem')"),
+    ("electrodeformation.toml", "coupling.acceleration=aitken",  # the file leaves reuse unset: no complaint
+     None),
+])
+def test_a_key_the_method_does_not_read_is_an_error(scene, override, message):
+    if message is None:
+        assert "reuse" not in load_scene(SCENES / scene, [override])["coupling"]
+        return
+    with pytest.raises(SceneError) as caught:
+        load_scene(SCENES / scene, [override])
+    assert str(caught.value) == message
+
+
+def test_reuse_under_aitken_is_an_error():
+    with pytest.raises(SceneError) as caught:
+        load_scene(ELECTRO, ["coupling.acceleration=aitken", "coupling.reuse=3"])
+    assert str(caught.value) == "coupling.reuse = 3: read only with coupling.acceleration = 'iqn-ils' (this scene's " \
+                                "is 'aitken')"
+
+
+def test_a_fem_scene_switched_to_iga_names_its_first_fem_key():
+    # the scene file's own mesh keys are what the IGA field would ignore: the twin *_iga.toml is the IGA scene
+    with pytest.raises(SceneError, match=r"^field_mesh\.membrane_size_um = 0\.4: read only with electric\.method"):
+        load_scene(SCENES / "rbc_field.toml", ["electric.method=iga"])
+
+
+@pytest.mark.parametrize("scene, override, key", [
+    ("sphere_field_iga.toml", "field_mesh.membrane_size_um=0.3", "field_mesh.membrane_size_um"),
+    ("rbc_field.toml", "field_iga.elements_uv=6", "field_iga.elements_uv"),
+    ("electrodeformation.toml", "coupling.acceleration=none", None),
+])
+def test_cli_key_of_another_method_one_line_exit_2(scene, override, key, tmp_path):
+    extra = ["--set", "coupling.reuse=1"] if key is None else []
+    key = key or "coupling.reuse"
+    out = subprocess.run([sys.executable, "-m", "coupling.run", str(SCENES / scene), "--set", override, *extra,
+                          "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].count(key) == 1 and "read only with" in lines[0], out.stderr
+    assert not (tmp_path / "results.json").exists()
+
+
+@pytest.mark.parametrize("name", ["sphere_field", "rbc_field", "electrodeformation"])
+def test_iga_twin_scenes_share_every_key_but_the_methods_own(name):
+    fem, iga = load_scene(SCENES / f"{name}.toml"), load_scene(SCENES / f"{name}_iga.toml")
+    assert "field_iga" not in fem and set(iga["field_mesh"]) == {"box_um"}  # each resolves only what its method reads
+    assert fem["electric"]["method"] == "fem" and iga["electric"]["method"] == "iga"
+    for s in (fem, iga):
+        s["electric"].pop("method"), s.pop("scene"), s.pop("field_iga", None)
+    fem["field_mesh"] = {"box_um": fem["field_mesh"]["box_um"]}
+    assert fem == iga
+
+
+@pytest.mark.parametrize("name", ["sphere_field_iga", "electrodeformation_iga"])
+def test_resolved_iga_scene_is_valid_input(name):
+    s = load_scene(SCENES / f"{name}.toml")
+    assert resolve(s) == s

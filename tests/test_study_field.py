@@ -118,8 +118,7 @@ def test_a_field_run_that_cannot_be_built_is_a_failed_row(tmp_path):
     from studies.refinement_field import run_field_spec
     from studies.refinement_runs import RunSpec
 
-    spec = RunSpec("field", "inside", "sphere_field.toml", ("electric.method='iga'",
-                                                              "field_iga.intermediate_radius_um=1.0"))
+    spec = RunSpec("field", "inside", "sphere_field_iga.toml", ("field_iga.intermediate_radius_um=1.0",))
     row = run_field_spec(spec, tmp_path / "run")
     assert row["status"] == "failed" and "intermediate radius 1" in row["message"]
     assert math.isnan(row["traction_error"]) and math.isnan(row["field_n_dof"]) and row["wall_s"] >= 0
