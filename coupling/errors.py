@@ -1,4 +1,8 @@
-"""Run failures that are not bad input: the run stopped before its last load step."""
+"""The two ways a run ends early: bad input (SceneError, exit 2) and a run that stopped (RunFailed)."""
+
+
+class SceneError(ValueError):
+    """Bad scene input; the message is one line naming the key and value."""
 
 
 class RunFailed(RuntimeError):

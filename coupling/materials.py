@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from coupling.scene import SceneError
+from coupling.errors import SceneError
 from shell_iga.constitutive import PARAMETER_SETS, ParameterSet
 
 # scene key -> (ParameterSet field, factor from the scene's unit)

@@ -11,7 +11,7 @@ import csv
 import math
 from pathlib import Path
 
-from coupling.scene import SceneError
+from coupling.errors import SceneError
 
 REQUIRED = ("load", "axial_um")
 OPTIONAL = ("transverse_um", "axial_sd_um", "transverse_sd_um")

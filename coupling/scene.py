@@ -15,13 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from coupling.errors import SceneError  # here for its users: a scene's error (materials, measured raise it too)
+
 EFFECTS = ("membrane", "area", "bending", "volume", "tweezers", "electric")
 MECHANICS = ("membrane", "area", "bending", "volume")
 ANY = EFFECTS  # read whatever the scene lists
-
-
-class SceneError(ValueError):
-    """Bad scene input; the message is one line naming the key and value."""
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ import pytest
 
 from coupling import api
 from studies.fit import interpolate, main, model_curve, moduli, prepared, run_key, stiffened
-from studies.fit_data import noisy, synthetic_curve, write_curve
+from studies.fit_data import write_curve
+from studies.synthetic import noisy, synthetic_curve
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(ROOT / "scenes" / "optical_tweezers.toml")
