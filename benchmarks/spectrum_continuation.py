@@ -21,7 +21,7 @@ from benchmarks import OUT, command_line, write_report
 from coupling import api
 from studies import spectrum
 from coupling.scheme import CoupledRun, _loads
-from coupling.mechanics import state_record
+from coupling.model import state_record
 
 FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 

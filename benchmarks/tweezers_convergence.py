@@ -37,7 +37,7 @@ from studies.extrapolation import extrapolate  # noqa: E402
 
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
 # The coarsest level's ratio, for every degree: the study's graded paths use 16 at p = 3 and 4 (32 at p = 2, which
-# coarse nets cannot carry: the Evans-Fung fit check of coupling.mechanics refuses p = 2 below 16 spans at ratio 32).
+# coarse nets cannot carry: the Evans-Fung fit check of coupling.model refuses p = 2 below 16 spans at ratio 32).
 RATIO = 16.0
 # The coarsest level per degree: the fewest spans whose patch passes that fit check at RATIO (p = 2 needs 12).
 BASE_SPANS = {2: 12, 3: 8, 4: 8, 5: 8}

@@ -46,3 +46,9 @@ def read_measured_csv(path: str | Path, key: str = "output.measured_csv") -> dic
     if min(columns["load"]) < 0:
         raise SceneError(f"{where}: negative load {min(columns['load']):g}")
     return columns
+
+
+def measured_diameters(scene: dict) -> dict | None:
+    """The scene's measured diameters for diameters.png (output.measured_csv), or None."""
+    path = scene["output"]["measured_csv"]
+    return read_measured_csv(path) if path else None

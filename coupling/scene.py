@@ -170,7 +170,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "stabilisation": Key(bool, True, _ELECTRIC),
     },
     "output": {
-        # points per knot span and direction of the ParaView surfaces (0: none); see coupling.mechanics.SurfaceWriter
+        # points per knot span and direction of the ParaView surfaces (0: none); see coupling.surfaces.SurfaceWriter
         "surface_samples_per_element": Key(int, 2, ANY, _non_negative),
         # measured diameters to overlay on diameters.png: CSV with columns load (pN or V), axial_um and optionally
         # transverse_um, axial_sd_um, transverse_sd_um; '#' lines are comments. "" for none.

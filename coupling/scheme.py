@@ -22,9 +22,10 @@ from coupling.fields.factory import make_field_solver
 from coupling.fields.interface import MembraneField, exact_sphere, field_info
 from coupling.materials import parameter_set
 from coupling.membrane_norms import relative_l2
-from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
-                                measured_diameters, newton_options, save_state, saved_array, saved_arrays,
-                                state_record, write_rest)
+from coupling.measured import measured_diameters
+from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
+from coupling.state import load_state, save_state, saved_array, saved_arrays
+from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import RunOutput, plot_diameters
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel

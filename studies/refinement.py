@@ -20,7 +20,7 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from coupling.executors import SerialExecutor, make_executor, run_all  # noqa: E402
-from coupling.mechanics import membrane_patch  # noqa: E402
+from coupling.model import membrane_patch  # noqa: E402
 from coupling.outputs import write_table  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 from coupling.scene import SceneError, load_scene  # noqa: E402
@@ -63,7 +63,7 @@ def tweezers_specs(quick: bool) -> list[RunSpec]:
     degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
     uniform = [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
                for n in sizes for p in degrees]
-    # a graded path starts at the first net that carries its grading (coupling.mechanics.FIT_TOLERANCE)
+    # a graded path starts at the first net that carries its grading (coupling.model.FIT_TOLERANCE)
     grading = {p: (QUICK_RATIO, max(sizes)) for p in degrees} if quick else GRADED
     graded = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{grading[p][0]:g}", TWEEZERS,
                       _shell(p, n, grading[p][0]) + (f"tweezers.steps={steps}",))

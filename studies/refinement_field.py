@@ -83,7 +83,7 @@ def run_field_spec(spec: RunSpec, folder: Path) -> dict:
 
     from coupling.fields.interface import exact_sphere
     from coupling.fields.factory import make_field_solver
-    from coupling.mechanics import membrane_patch
+    from coupling.model import membrane_patch
     from shell_iga.quadrature import gauss_quadrature
 
     scene = load_scene(SCENES / spec.scene, list(spec.overrides))

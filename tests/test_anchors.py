@@ -88,7 +88,7 @@ def test_bad_node_parameters_are_refused():
 @functools.lru_cache(maxsize=None)
 def sphere_solver(h):
     from coupling.fields.fem import FieldSolver
-    from coupling.mechanics import membrane_patch
+    from coupling.model import membrane_patch
     from coupling.scene import load_scene
     from shell_iga.quadrature import gauss_quadrature
 

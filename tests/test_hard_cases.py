@@ -378,7 +378,7 @@ def bulk_field(electric, frequency):
 def field_sweep():
     from coupling.fields.fem import electrical_parameters
     from coupling.fields.interface import exact_sphere
-    from coupling.mechanics import membrane_patch
+    from coupling.model import membrane_patch
     from field_fem.potential import import_mesh, solve_potential
     from field_fem.traction import membrane_traction
     from meshes.domain import build_octant_domain

@@ -53,7 +53,7 @@ def test_bad_input_names_the_key(override, key):
     ("8", "z_tip", ((8.0, 1), (8.0, 1))), ("[4, 32]", "z_tip", ((4.0, 1), (32.0, 1))),
     ("8", "rim", ((8.0, 1), (1.0, 1))), ("[8, 1]", "pole", ((8.0, 0), (1.0, 1))), ("1", "z_tip", ((1.0, 1),) * 2)])
 def test_grading_keys_give_the_knot_grading(ratio, toward, grading):
-    from coupling.mechanics import knot_grading
+    from coupling.model import knot_grading
 
     s = load_scene(TWEEZERS, [f"discretization.grading_ratio={ratio}", f"discretization.grade_toward='{toward}'"])
     assert knot_grading(s["discretization"]) == grading

@@ -10,7 +10,7 @@ import numpy as np
 
 from coupling.errors import RunFailed
 from coupling.fields.interface import MembraneField, cell_media, exact_sphere
-from coupling.mechanics import membrane_patch
+from coupling.model import membrane_patch
 from coupling.ranks import wait_for_root
 from field_fem import units
 from field_iga.output import write_potential

@@ -38,7 +38,7 @@ from mpi4py import MPI
 
 import coupling.scheme as electric
 from coupling.scheme import FIELD_MESH_BASE, CoupledRun
-from coupling.mechanics import load_state, saved_array
+from coupling.state import load_state, saved_array
 from field_fem import _dolfinx, maxwell
 from field_fem.potential import TAGS
 from field_fem.side_evaluation import N_CANDIDATES, local_side_values
@@ -406,7 +406,7 @@ def main(argv=None):
 
 def replot(run_dir, out, noise_at):
     from coupling.materials import parameter_set
-    from coupling.mechanics import energy_terms, membrane_patch
+    from coupling.model import energy_terms, membrane_patch
     from shell_iga.model import ShellModel
     scene = json.loads((run_dir / "results.json").read_text())["scene"]
     model = ShellModel(membrane_patch(scene)[0], parameter_set(scene["material"]), energy_terms(scene))

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from coupling.materials import parameter_set
-from coupling.mechanics import energy_terms, membrane_patch
+from coupling.model import energy_terms, membrane_patch
 from shell_iga.model import ShellModel
 from shell_iga.nurbs import points_and_normals
 
