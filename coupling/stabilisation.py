@@ -25,12 +25,6 @@ from scipy.sparse.linalg import LinearOperator, eigsh
 
 from shell_iga.newton import TangentSolver
 
-ALONG_MODE = 0.3
-"""A secant is read only when |phi . dx| >= ALONG_MODE |dx|: otherwise the other modes' loads dominate it."""
-RESTIFFEN = 0.2
-"""A relative change of the stiffness beyond which the accelerations forget their secants."""
-
-
 class SpringProblem:
     """The shell problem plus the spring c / 2 (phi . (a - anchor))^2 (energy, residual, tangent, feasible)."""
 
