@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from coupling.membrane_csv import COLUMNS
 from coupling.membrane_norms import relative_l2
 from coupling.run import INPUT_ERROR, _Parser
 
-COLUMNS = ("x_um", "y_um", "z_um", "nx", "ny", "nz", "jump_re_V", "jump_im_V", "fx_Pa", "fy_Pa", "fz_Pa")
 N_NEIGHBOURS = 6
 
 

@@ -33,6 +33,7 @@ from coupling.executors import make_executor, run_all  # noqa: E402
 from coupling.outputs import write_table  # noqa: E402
 from coupling.scene import SceneError, parse_override  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
+from studies.crosscheck import read_membrane  # noqa: E402
 
 SCENES = api.ROOT / "scenes"
 SCENE_FILES = {"coupled": SCENES / "electrodeformation.toml", "field": SCENES / "rbc_field.toml",
@@ -164,10 +165,10 @@ def tip_jump(path: Path) -> dict:
     distance from the axis. Near the tip the jump varies as cos(theta) (exactly so on the sphere), flat to second
     order: the default shell's nearest sample is 0.022 um off the axis (1 V, 500 kHz), and the six nearest, out to
     0.14 um, spread by 0.4 % (the FEM jump's mesh-scale noise, not the angle)."""
-    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    rho = np.hypot(table[:, 0], table[:, 1])
+    samples = read_membrane(path)
+    rho = np.hypot(samples["points"][:, 0], samples["points"][:, 1])
     k = int(np.argmin(rho))
-    jump = complex(table[k, 6], table[k, 7])
+    jump = complex(samples["jump"][k])
     return {"tip_jump_V": abs(jump), "tip_jump_phase_deg": math.degrees(np.angle(jump)), "tip_offset_um": rho[k]}
 
 

@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from coupling.membrane_csv import CSV_HEADER
 from field_fem import units
 from field_fem.sphere import SingleShellSphere
-
-CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
 @dataclass
