@@ -21,12 +21,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from coupling.executors import SerialExecutor, make_executor, run_all  # noqa: E402
 from coupling.model import membrane_patch  # noqa: E402
-from coupling.outputs import write_table  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 from coupling.scene import SceneError, load_scene  # noqa: E402
 from studies.refinement_field import assign_reference, field_specs, run_field_spec  # noqa: E402
 from studies.refinement_runs import COLUMNS, SCENES, RunSpec, run_coupled, run_mechanics  # noqa: E402
 from studies.refinement_summary import ratio_text  # noqa: E402
+from studies.table import RunTable  # noqa: E402
 
 STUDIES = ("tweezers", "sets", "electro", "field")
 TWEEZERS = "optical_tweezers.toml"
@@ -97,27 +97,17 @@ def electro_specs(quick: bool) -> list[RunSpec]:
             spec(3, 24, "P1", 0.4), spec(2, 24, "P2", 0.4), spec(3, 24, "P2", 0.4)]
 
 
-class StudyTable:
+def study_table(folder: Path, quick: bool, rerun: tuple[str, ...], labels: tuple[str, ...] = ()) -> RunTable:
     """study.csv and study.json, rewritten after every run; rows not rerun (same mode) are kept: those of other
     studies, and with `labels` those of the rerun studies with other labels."""
-
-    def __init__(self, folder: Path, quick: bool, rerun: tuple[str, ...], labels: tuple[str, ...] = ()):
-        self.folder, self.quick = folder, quick
-        self.rows: list[dict] = []
-        path = folder / "study.json"
-        if path.exists():
-            old = json.loads(path.read_text())
-            if old.get("quick") == quick:
-                self.rows = [_from_json(r) for r in old["runs"]
-                             if r["study"] not in rerun or (labels and r["label"] not in labels)]
-
-    def add(self, row: dict) -> None:
-        self.rows.append(row)
-        self.write()
-
-    def write(self, summary: dict | None = None) -> None:
-        write_table(self.folder, "study", {"quick": self.quick, "runs": self.rows, "summary": summary}, self.rows,
-                    COLUMNS)
+    rows = []
+    path = folder / "study.json"
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("quick") == quick:
+            rows = [_from_json(r) for r in old["runs"]
+                    if r["study"] not in rerun or (labels and r["label"] not in labels)]
+    return RunTable(folder, "study", COLUMNS, {"quick": quick}, "runs", "summary", rows)
 
 
 def _from_json(row: dict) -> dict:
@@ -153,7 +143,7 @@ def run_study(out: Path, quick: bool = False, only: tuple[str, ...] = STUDIES, t
         if label not in known:
             raise ValueError(f"run = {label!r}: not a run of {', '.join(only)} (known: {', '.join(sorted(known))})")
     out.mkdir(parents=True, exist_ok=True)
-    table = StudyTable(out, quick, only, labels)
+    table = study_table(out, quick, only, labels)
 
     def done(_, row):
         table.add(row)
@@ -190,7 +180,7 @@ def rebuild_report(out: Path) -> dict:
     if not path.exists():
         raise ValueError(f"--out = {str(out)!r}: no study.json in that folder")
     data = json.loads(path.read_text())
-    table = StudyTable(out, data["quick"], ())
+    table = study_table(out, data["quick"], ())
     summary = summarise(table.rows)
     table.write(summary)
     write_report(out, table.rows, summary, data["quick"])

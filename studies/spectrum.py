@@ -30,10 +30,10 @@ import numpy as np  # noqa: E402
 
 from coupling import api  # noqa: E402
 from coupling.executors import make_executor, run_all  # noqa: E402
-from coupling.outputs import write_table  # noqa: E402
 from coupling.scene import SceneError, parse_override  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 from studies.crosscheck import read_membrane  # noqa: E402
+from studies.table import RunTable  # noqa: E402
 
 SCENES = api.ROOT / "scenes"
 SCENE_FILES = {"coupled": SCENES / "electrodeformation.toml", "field": SCENES / "rbc_field.toml",
@@ -215,20 +215,10 @@ def charging_frequency(rows: list[dict], part: str, scales: dict) -> float:
     return float(np.exp(log_fc))
 
 
-class SpectrumTable:
+def spectrum_table(out: Path, options: dict, relaxations: dict) -> RunTable:
     """spectrum.csv and spectrum.json, rewritten as each run finishes (rows sorted by part and frequency)."""
-
-    def __init__(self, out: Path, options: dict, relaxations: dict):
-        self.out, self.options, self.relaxations, self.rows = out, options, relaxations, []
-
-    def add(self, r: dict) -> None:
-        self.rows.append(r)
-        self.rows.sort(key=lambda x: (PARTS.index(x["part"]), x["frequency_Hz"]))
-        self.write()
-
-    def write(self, totals: dict | None = None) -> None:
-        write_table(self.out, "spectrum", {"options": self.options, "relaxations": self.relaxations,
-                                           "rows": self.rows, "totals": totals}, self.rows, COLUMNS)
+    return RunTable(out, "spectrum", COLUMNS, {"options": options, "relaxations": relaxations}, "rows", "totals",
+                    order=lambda r: (PARTS.index(r["part"]), r["frequency_Hz"]))
 
 
 SHOWN = (("axial_um", "axial"), ("transverse_um", "transverse"), ("deformation_index", "DI"),
@@ -269,7 +259,7 @@ def run_spectrum(out: Path, frequencies=FREQUENCIES, voltage: float = 1.0, overr
     # the media are the scenes' (an override of electric.sigma_* changes them): the cell's from the coupled scene
     scales = {"cell": relaxations(api.load_scene(SCENE_FILES["coupled"], list(overrides))),
               "sphere": relaxations(api.load_scene(SCENE_FILES["sphere"]))}
-    table = SpectrumTable(out, options, scales)
+    table = spectrum_table(out, options, scales)
     t0 = time.perf_counter()
 
     def done(i, r):

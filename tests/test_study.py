@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studies.refinement import StudyTable, run_study
+from studies.refinement import run_study, study_table
 from studies.extrapolation import cheapest, extrapolate
 from studies.refinement_runs import RunSpec, run_coupled, run_mechanics
 from studies.refinement_summary import refinement_path
@@ -165,10 +165,10 @@ def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
 
 def test_rerunning_one_run_keeps_the_other_rows(tmp_path):
     # --run LABEL replaces only that row; an unknown label is refused before anything runs
-    table = StudyTable(tmp_path, True, ())
+    table = study_table(tmp_path, True, ())
     for label in ("tw_p2_n7", "tw_p3_n7"):
         table.add({"study": "tweezers", "label": label, "status": "ok"})
-    kept = StudyTable(tmp_path, True, ("tweezers",), ("tw_p3_n7",)).rows
+    kept = study_table(tmp_path, True, ("tweezers",), ("tw_p3_n7",)).rows
     assert [r["label"] for r in kept] == ["tw_p2_n7"]
     with pytest.raises(ValueError, match="run = 'nope'"):
         run_study(tmp_path, quick=True, only=("tweezers",), labels=("nope",))
