@@ -25,6 +25,13 @@ last field) the script records:
   second-best candidate); the net's wander that the noise produces through K^-1 (and (I - J_G)^-1 K^-1).
 
 Writes OUT/instability.json, OUT/eigenvalues.png, OUT/softest_mode.png, OUT/noise.png.
+
+Written for the scheme before the soft-mode spring (docs/instability.md), whose shell solve was the residual
+homotopy that Recorder wraps; not re-run on today's scheme. RUN_DIR's scene needs that scheme's settings:
+coupling.stabilisation = false, coupling.acceleration = "aitken", solver.fallback = "homotopy",
+solver.max_iterations = 80 (benchmarks/coupled.py's `unstabilised` case). Even so, today's CoupledRun.shell_solve
+tries Newton first and calls the homotopy only where Newton fails, so the Aitken history and the (a_j, G(a_j))
+pairs hold those solves only: recording every shell solve would wrap CoupledRun.shell_solve instead.
 """
 from __future__ import annotations
 

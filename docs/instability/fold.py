@@ -10,6 +10,9 @@ dimple under fixed loads, past which no nearby equilibrium exists), and K's lowe
 monotonic lambda(x_pole) means the shell alone is stable along the path, however soft.
 Writes OUT/fold.json, OUT/fold.png and OUT/mode_profile.png (the softest mode in (u, v), along the meridians,
 and the cell's meridian sections).
+
+The shell model is today's; STATES.npz comes from analyse.py, which needs the scheme before the soft-mode spring
+(its header names the settings).
 """
 from __future__ import annotations
 
