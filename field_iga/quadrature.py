@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from field_iga.space import PatchSpace
-from field_iga.splines import gauss_rule
+from shell_iga.quadrature import gauss_rule
 
 CHUNK_POINTS = 40000  # points tabulated at once: bounds the memory of the (points x local functions) arrays
 

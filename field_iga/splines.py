@@ -1,8 +1,9 @@
-"""Univariate B-spline spaces on [0, 1] (open knot vectors, chosen C0 lines) and Gauss rules on breakpoints."""
+"""Univariate B-spline spaces on [0, 1] (open knot vectors, chosen C0 lines) and their graded breakpoints."""
 from dataclasses import dataclass
 
 import numpy as np
 
+from shell_iga import nurbs
 from shell_iga.nurbs import bspline_basis
 
 
@@ -46,19 +47,11 @@ def graded_breaks(segments) -> np.ndarray:
     for start, end, n, ratio in segments:
         if int(n) != n or n < 1:
             raise ValueError(f"elements per segment must be an integer >= 1, got {n}")
-        q = ratio ** (1.0 / max(n - 1, 1))
-        lengths = q ** np.arange(n)
-        segment = start + (end - start) * np.cumsum(lengths) / lengths.sum()
+        # shell_iga's geometric spans on [0, 1], shortest at the end `toward`: the first for ratio >= 1
+        unit = nurbs.graded_breaks(int(n), max(ratio, 1.0 / ratio), 0 if ratio >= 1 else 1)
+        segment = start + (end - start) * unit[1:]
         segment[-1] = end  # exactly: the segment ends are C0 lines of the map
         out.append(segment)
     breaks = np.concatenate(out)
     breaks[-1] = segments[-1][1]
     return breaks
-
-
-def gauss_rule(breaks, n_gauss: int):
-    """Gauss points and weights on every interval of breaks: arrays (n_intervals, n_gauss)."""
-    x, w = np.polynomial.legendre.leggauss(int(n_gauss))
-    breaks = np.asarray(breaks, float)
-    a, b = breaks[:-1, None], breaks[1:, None]
-    return 0.5 * (a + b) + 0.5 * (b - a) * x, 0.5 * (b - a) * w

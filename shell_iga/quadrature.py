@@ -26,9 +26,10 @@ def _pair(n_gauss, surface):
     return pair
 
 
-def _gauss_1d(breaks, n):
-    """Gauss points and weights on each interval of `breaks`: arrays (n_intervals, n)."""
-    x, w = np.polynomial.legendre.leggauss(n)
+def gauss_rule(breaks, n):
+    """Gauss points and weights on each interval of `breaks`: arrays (n_intervals, n) (field_iga's rule too)."""
+    x, w = np.polynomial.legendre.leggauss(int(n))
+    breaks = np.asarray(breaks, float)
     a, b = breaks[:-1, None], breaks[1:, None]
     return 0.5 * (a + b) + 0.5 * (b - a) * x, 0.5 * (b - a) * w
 
@@ -36,8 +37,8 @@ def _gauss_1d(breaks, n):
 def _tabulate(surface, breaks_u, breaks_v, n_gauss):
     """Tensor Gauss rule over the rectangles of breaks_u x breaks_v, ordered rectangle by rectangle."""
     nu, nv = n_gauss
-    xu, wu = _gauss_1d(breaks_u, nu)
-    xv, wv = _gauss_1d(breaks_v, nv)
+    xu, wu = gauss_rule(breaks_u, nu)
+    xv, wv = gauss_rule(breaks_v, nv)
     m_u, m_v = xu.shape[0], xv.shape[0]
     u = np.broadcast_to(xu[:, None, :, None], (m_u, m_v, nu, nv)).ravel()
     v = np.broadcast_to(xv[None, :, None, :], (m_u, m_v, nu, nv)).ravel()
