@@ -7,7 +7,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from field_iga.patches import DegenerateParametrisation
-from field_iga.quadrature import cell_batches, face_area
+from field_iga.quadrature import cell_batches, face_area, membrane_batches
 
 
 def sparse_matrix(blocks, n):
@@ -78,15 +78,10 @@ def stiffness_blocks(ps, coefficient, n_gauss=None, stats=None):
 def membrane_blocks(discretisation, admittance, n_gauss=None):
     """int_gamma Y [[Phi]] [[dPhi]] dgamma, [[Phi]] = Phi_out - Phi_in (eq. 39): interior face w = 1 against fluid
     face w = 0 at the same (u, v), on the union of both sides' breakpoints."""
-    inner, outer = discretisation.interior, discretisation.fluid
-    breaks = {d: np.union1d(inner.quadrature_breaks[d], outer.quadrature_breaks[d]) for d in (0, 1)}
     blocks = []
-    sides = zip(cell_batches(inner, n_gauss, {2: 1.0}, breaks=breaks), cell_batches(outer, n_gauss, {2: 0.0},
-                                                                                    breaks=breaks))
-    for b_in, b_out in sides:
+    for b_in, b_out, da in membrane_batches(discretisation, n_gauss):
         dofs = np.concatenate([b_out.dofs, b_in.dofs], axis=1)
         c = np.concatenate([b_out.N, -b_in.N], axis=2)  # [[N]]
-        da = b_in.weight * face_area(b_in, 2)
         blocks.append((dofs, dofs, _weighted_gram(c, da), b_in.element.astype(np.int64) * 2 ** 31 + b_out.element))
     return [(d, e, admittance * k) for d, e, k in _by_element(blocks)]
 

@@ -2,7 +2,7 @@
 import numpy as np
 
 from field_iga.assembly import inverse_3x3
-from field_iga.quadrature import cell_batches, face_area
+from field_iga.quadrature import cell_batches, membrane_batches
 
 
 def l2_error(solution, side, exact, n_gauss=None):
@@ -20,12 +20,8 @@ def l2_error(solution, side, exact, n_gauss=None):
 
 def jump_l2_error(solution, exact_jump, n_gauss=None):
     """(||[[Phi_h]] - [[Phi]]||_L2(gamma), ||[[Phi]]||_L2(gamma)) with [[Phi]] = exact_jump(points)."""
-    d = solution.discretisation
-    breaks = {k: np.union1d(d.interior.quadrature_breaks[k], d.fluid.quadrature_breaks[k]) for k in (0, 1)}
     err = ref = 0.0
-    for b_in, b_out in zip(cell_batches(d.interior, n_gauss, {2: 1.0}, breaks=breaks),
-                           cell_batches(d.fluid, n_gauss, {2: 0.0}, breaks=breaks)):
-        dA = b_in.weight * face_area(b_in, 2)
+    for b_in, b_out, dA in membrane_batches(solution.discretisation, n_gauss):
         jump_h = (np.einsum("cga,ca->cg", b_out.N, solution.coefficients[b_out.dofs])
                   - np.einsum("cga,ca->cg", b_in.N, solution.coefficients[b_in.dofs]))
         jump = np.asarray(exact_jump(b_in.X.reshape(-1, 3))).reshape(dA.shape)

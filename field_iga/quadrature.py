@@ -118,3 +118,13 @@ def face_area(batch: CellBatch, fixed_direction: int) -> np.ndarray:
     """|dX/da x dX/db| over the two free directions of a face, (n_cells, n_g)."""
     a, b = [d for d in range(3) if d != fixed_direction]
     return np.linalg.norm(np.cross(batch.J[..., a], batch.J[..., b]), axis=-1)
+
+
+def membrane_batches(discretisation, n_gauss=None):
+    """The membrane gamma seen from both sides, cell by cell: (interior batch on its face w = 1, fluid batch on its
+    face w = 0 at the same (u, v) points, dgamma), on the union of both sides' breakpoints (eq. 39's jump term)."""
+    inner, outer = discretisation.interior, discretisation.fluid
+    breaks = {d: np.union1d(inner.quadrature_breaks[d], outer.quadrature_breaks[d]) for d in (0, 1)}
+    for b_in, b_out in zip(cell_batches(inner, n_gauss, {2: 1.0}, breaks=breaks),
+                           cell_batches(outer, n_gauss, {2: 0.0}, breaks=breaks)):
+        yield b_in, b_out, b_in.weight * face_area(b_in, 2)
