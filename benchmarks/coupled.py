@@ -16,12 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-from benchmarks import OUT, ROOT, command_line, mpi_env, write_report
+from benchmarks import OUT, ROOT, command_line, write_report
+from coupling import api
 
 GOAL_WALL_S = 300.0
 # Table 4: overall CPU time of the electro-mechanical coupling (p = 3, 24^2 shell / 28^3 field control points), and
@@ -52,20 +52,18 @@ FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 
 
 def run_scene(ranks: int, scene: str, overrides: list[str], folder: Path) -> tuple[float, dict, dict | None]:
-    """Wall time, results.json and, for a run that stopped, its exit code and output tails (None when it ran)."""
-    cmd = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", scene, "--out", str(folder)]
-    for item in overrides:
-        cmd += ["--set", item]
+    """Wall time, results.json and, for a run that stopped, its exit code, reason and stderr tail (None when it
+    ran). The run is coupling.api.launch's (mpirun -n ranks python -m coupling.run, quiet)."""
     shutil.rmtree(folder, ignore_errors=True)  # no surfaces of an earlier run left beside this one's
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, cwd=ROOT, env=mpi_env(), capture_output=True, text=True)
+    done = api.launch(ROOT / scene, folder, overrides, ranks=ranks)
     wall = time.perf_counter() - t0
     path = folder / "results.json"
     results = json.loads(path.read_text()) if path.exists() else {"steps": []}
     failure = None
     if done.returncode != 0:
-        failure = {"exit_code": done.returncode, "stderr_tail": done.stderr[-2000:],
-                   "stdout_tail": done.stdout[-2000:]}
+        failure = {"exit_code": done.returncode, "reason": api.launch_failure(done),
+                   "stderr_tail": done.stderr[-2000:]}
     return wall, results, failure
 
 
@@ -144,7 +142,7 @@ def main(argv=None) -> int:
         if failure is not None:
             failed = failed or case
             print(f"[coupled] coupling.run ({case}) stopped after {len(summary['steps'])} steps:\n"
-                  f"{failure['stderr_tail']}{failure['stdout_tail'][-600:]}", file=sys.stderr)
+                  f"{failure['stderr_tail']}", file=sys.stderr)
     first = runs[args.cases[0]]
     wall = first["wall_s"]
     report = {"case": {"ranks": args.ranks, **first["case"]},
