@@ -11,7 +11,7 @@ import copy
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -335,3 +335,49 @@ def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
 
 def effects(scene: dict) -> set[str]:
     return set(scene["scene"]["effects"])
+
+
+# ---- the typed scene (issue 23, item 2): each section of a resolved scene once as a frozen dataclass ----
+# The classes are made from SCHEMA, so a key exists in one place; a key the scene does not read (another method's,
+# IQN-ILS's reuse under Aitken) is None. Lists become tuples, so the objects are hashable and cannot change.
+def _section_class(section: str) -> type:
+    kinds = {key: (spec.kind if isinstance(spec.kind, type) else Any) for key, spec in SCHEMA[section].items()}
+    name = "".join(part.capitalize() for part in section.split("_"))
+    return make_dataclass(name, [(key, kinds[key] | None, None) for key in SCHEMA[section]], frozen=True)
+
+
+SECTIONS = {section: _section_class(section) for section in SCHEMA if section != "scene"}
+
+
+def _frozen(value):
+    return tuple(_frozen(v) for v in value) if isinstance(value, list) else value
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A resolved scene, typed: `scene.electric.voltage_V`, `scene.field_iga.degree`; a section that the scene's
+    effects do not read is None. `resolved` is the plain dict it was made from (what results.json records and what
+    --resume compares)."""
+
+    name: str
+    effects: frozenset
+    description: str
+    geometry: Any
+    discretization: Any
+    material: Any
+    tweezers: Any
+    electric: Any
+    field_mesh: Any
+    field_iga: Any
+    coupling: Any
+    output: Any
+    solver: Any
+    resolved: dict = field(compare=False, repr=False)
+
+    @classmethod
+    def of(cls, resolved: dict) -> "Scene":
+        """The typed view of resolve()'s output (load_scene's, api.load_scene's)."""
+        head = resolved["scene"]
+        sections = {s: SECTIONS[s](**{k: _frozen(v) for k, v in resolved[s].items()}) if s in resolved else None
+                    for s in SECTIONS}
+        return cls(head["name"], frozenset(head["effects"]), head["description"], **sections, resolved=resolved)

@@ -198,3 +198,36 @@ def test_iga_twin_scenes_share_every_key_but_the_methods_own(name):
 def test_resolved_iga_scene_is_valid_input(name):
     s = load_scene(SCENES / f"{name}.toml")
     assert resolve(s) == s
+
+
+# ---- the typed scene (issue 23, item 2) ----
+@pytest.mark.parametrize("name", sorted(p.name for p in SCENES.glob("*.toml")))
+def test_typed_scene_holds_every_resolved_value(name):
+    import dataclasses
+
+    from coupling.scene import SCHEMA, SECTIONS, Scene
+
+    resolved = load_scene(SCENES / name)
+    typed = Scene.of(resolved)
+    assert [f.name for f in dataclasses.fields(typed)][3:-1] == list(SECTIONS) == [s for s in SCHEMA if s != "scene"]
+    assert typed.name == resolved["scene"]["name"] and typed.effects == set(resolved["scene"]["effects"])
+    for section, cls in SECTIONS.items():
+        assert [f.name for f in dataclasses.fields(cls)] == list(SCHEMA[section])
+        part = getattr(typed, section)
+        assert (part is None) == (section not in resolved)
+        for key in SCHEMA[section] if part is not None else ():
+            value = resolved[section].get(key)
+            assert getattr(part, key) == (tuple(value) if isinstance(value, list) else value), (section, key)
+
+
+def test_typed_scene_is_frozen_and_says_none_for_what_is_not_read():
+    import dataclasses
+
+    from coupling.scene import Scene
+
+    iga = Scene.of(load_scene(SCENES / "electrodeformation_iga.toml", ["coupling.acceleration=aitken"]))
+    assert iga.field_mesh.box_um == (25.0, 25.0, 10.0) and iga.field_mesh.element is None
+    assert iga.field_iga.degree == 3 and iga.coupling.reuse is None and iga.tweezers is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        iga.electric.voltage_V = 3.0
+    assert hash(iga.discretization) == hash(Scene.of(load_scene(ELECTRO)).discretization)
