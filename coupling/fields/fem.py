@@ -1,4 +1,4 @@
-"""The FEM field method behind coupling.fields.interface' interface: a gmsh mesh of the domain around the membrane
+"""The FEM field method behind coupling.fields.interface: a gmsh mesh of the domain around the membrane
 (moved with it, replaced when it degrades), the dolfinx phasor potential with the admittance jump (eqs. 35-39),
 and the Maxwell-stress tractions at the shell's quadrature points (eq. 45), sampled through fixed anchors.
 """

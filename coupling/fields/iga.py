@@ -1,4 +1,4 @@
-"""The IGA field method behind coupling.fields.interface' interface: volumetric NURBS patches that share the membrane
+"""The IGA field method behind coupling.fields.interface: volumetric NURBS patches that share the membrane
 patch (field_iga), the spline potential with the admittance jump, a direct solve on rank 0, and the tractions at
 the shell's (u, v) directly (no point location).
 """
