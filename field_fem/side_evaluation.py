@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from field_fem import _dolfinx
+from meshes.rows import match_rows  # plain numpy
 
 N_CANDIDATES = 12
 AFFINE_MARGIN = 0.25
@@ -84,7 +85,7 @@ def anchored_side_values(u, cells, corners, barycentric, comm):
     if len(cells):
         nodes, values = _dolfinx.cell_polynomials(u, cells)
         vertices = _dolfinx.cell_vertex_input_indices(u.function_space.mesh, cells)  # (n_c, 4), dolfinx order
-        hit, local = _match_rows(np.sort(corners, axis=1), np.sort(vertices, axis=1))
+        hit, local = match_rows(np.sort(corners, axis=1), np.sort(vertices, axis=1))
         same = vertices[local][:, :, None] == corners[hit][:, None, :]  # (m, 4 local vertices, 4 corners)
         lam = np.einsum("mkj,mj->mk", same, barycentric[hit])
         phi[hit], grad[hit] = evaluate_in_cells(nodes[local], values[local], lam[:, 1:])
@@ -93,16 +94,6 @@ def anchored_side_values(u, cells, corners, barycentric, comm):
     if not np.all(found == 1.0):
         raise ValueError(f"{int(np.sum(found != 1.0))} anchored points found no cell (or more than one)")
     return phi, grad
-
-
-def _match_rows(queries, table):
-    """Indices of the query rows that occur in table (m,), and the table row of each (m,)."""
-    keys, inverse = np.unique(np.vstack([table, queries]), axis=0, return_inverse=True)
-    row_of_key = np.full(len(keys), -1)
-    row_of_key[inverse[:len(table)]] = np.arange(len(table))
-    rows = row_of_key[inverse[len(table):]]
-    hit = np.flatnonzero(rows >= 0)
-    return hit, rows[hit]
 
 
 def local_side_values(u, cells, points):

@@ -5,7 +5,7 @@ A mesh made by gmsh knows the parameters of its membrane nodes (`meshes.moving`)
 shell quadrature point, known by its (u, v), lies in one fixed facet at fixed facet coordinates for as long as the
 mesh lives, however the mesh moves. Sampling the field there makes the traction a smooth function of the control
 net: a search for the cell nearest to a point in space switches cells as the membrane moves, a jump of the size of
-the discretisation error that the soft modes of the coupled problem amplify (README, coupled run).
+the discretisation error that the soft modes of the coupled problem amplify (docs/field_methods.md).
 
 Facets are located in the chart zeta = u (cos(pi v / 2), sin(pi v / 2)) rather than in (u, v) itself: u = 0 is the
 collapsed pole, one point for every v, where (u, v) is singular and zeta is not.
@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from meshes.domain import CELL, FLUID, MEMBRANE, MeshData
+from meshes.rows import match_rows
 from meshes.simplex import shape_functions
 
 N_CANDIDATES = 8
@@ -96,13 +97,11 @@ def facet_cells(mesh: MeshData, triangles: np.ndarray) -> np.ndarray:
     faces = np.sort(tets[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
     owner = np.repeat(near, 4)
     wanted = np.sort(triangles, axis=1)
-    keys, inverse = np.unique(np.vstack([wanted, faces]), axis=0, return_inverse=True)
-    found = np.full((len(keys), 2), -1)
-    face_keys, face_owner = inverse[len(wanted):], owner
+    cells = np.full((len(wanted), 2), -1)
     for s, tag in enumerate(SIDES):
-        side = mesh.cell_tags[face_owner] == tag
-        found[face_keys[side], s] = face_owner[side]
-    cells = found[inverse[:len(wanted)]]
+        side = mesh.cell_tags[owner] == tag
+        hit, row = match_rows(wanted, faces[side])
+        cells[hit, s] = owner[side][row]
     if (cells < 0).any():
         raise ValueError("a membrane facet is not the face of one cell and one fluid cell")
     return cells
