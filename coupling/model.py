@@ -68,7 +68,7 @@ def mechanics_info(scene: dict, model: ShellModel, fit_error: float) -> dict:
 
 def cell_measures(model: ShellModel, a: np.ndarray) -> dict:
     """Whole-cell area and enclosed volume (eq. 8) and their changes relative to the reference cell: what the local
-    area and volume penalties hold (the README's polar-gap argument rests on them)."""
+    area and volume penalties hold (docs/paper_gaps.md's polar-gap argument rests on them)."""
     def area(x):
         return OCTANTS * float(model.quad.weight @ normal_and_area(current_state(model.quad, x))[1])
 

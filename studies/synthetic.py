@@ -4,7 +4,7 @@
 
 writes the model's diameters at `--factor` times the scene's network stiffness (studies.fit.stiffened), at the
 run's own load steps (or `--loads`), with Gaussian noise of relative SD `--noise` on every value and that SD as the
-`*_sd_um` columns: the data of the recovery tests and of the README's measured recoveries.
+`*_sd_um` columns: the data of the recovery tests and of docs/fitting.md's measured recoveries.
 """
 from __future__ import annotations
 

@@ -51,7 +51,7 @@ def test_a_fit_refuses_a_folder_that_holds_other_files(tmp_path, capsys):
 def test_the_stiffness_factor_scales_the_shear_modulus_exactly():
     scene = api.load_scene(SCENE, COARSE)
     mu, k = moduli(scene)
-    assert mu == pytest.approx(6.2538, abs=1e-4)  # set 1, 3/2 links per triangle (README: 6.25 uN/m)
+    assert mu == pytest.approx(6.2538, abs=1e-4)  # set 1, 3/2 links per triangle (docs/model.md: 6.25 uN/m)
     mu2, k2 = moduli(stiffened(scene, 1.25))
     assert mu2 / mu == pytest.approx(1.25, rel=1e-12)
     # only the network's part of the area modulus K = k_s + 2 mu scales; the area penalty k_s stays

@@ -304,7 +304,7 @@ def test_pole_has_no_curvature_spike_toward_locking(locking_path):
 @pytest.mark.xfail(strict=True, reason="at 2000 pN (p=3, 10x10) H on the ring u=1e-4 runs from 0.20 to 5.3 1/um "
                    "(0.63 to 5.3 on 16x16): the fold along y = 0 crosses the pole, which is C1, not C2, so its "
                    "curvature has a direction-dependent limit; the rational quarter circles cannot represent the "
-                   "anisotropic quadratic terms a C2 pole needs. See the README")
+                   "anisotropic quadratic terms a C2 pole needs. See docs/model.md")
 def test_pole_curvature_is_continuous_toward_locking(locking_path):
     model, states, _ = locking_path
     surface = model.current_surface(states[-1][1])

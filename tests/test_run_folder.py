@@ -193,7 +193,7 @@ def test_history_starts_at_the_rest_state_and_reports_area_and_volume(full_small
     rest = r["rest"]
     assert rest["load"] == 0.0 and rest["axial_um"] == pytest.approx(2 * 3.91)  # the Evans-Fung disc at rest
     assert rest["area_change"] == 0.0 and rest["volume_change"] == 0.0
-    # the Evans-Fung shape of radius 3.91 um: about 134 um^2 and 94 um^3 (README)
+    # the Evans-Fung shape of radius 3.91 um: about 134 um^2 and 94 um^3 (docs/paper_gaps.md)
     assert rest["area_um2"] == pytest.approx(134.1, abs=0.5) and rest["volume_um3"] == pytest.approx(94.1, abs=0.5)
     rows = history(full_small_run)
     assert [float(x["load"]) for x in rows] == [0.0, 20.0, 40.0, 60.0]
