@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from coupling.materials import resolved_material
-from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, effects
+from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, typed
 from shell_iga.geometry import UNIFORM, rbc_octant, sphere_octant
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.model import ShellModel
@@ -17,11 +17,11 @@ from shell_iga.newton import NewtonOptions
 OCTANTS = 8  # the modelled octant is one eighth of the cell
 
 
-def knot_grading(discretization: dict) -> tuple:
-    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) the scene asks for."""
-    ratio = discretization["grading_ratio"]
-    ratio_u, ratio_v = ratio if isinstance(ratio, list) and len(ratio) == 2 else (np.ravel(ratio)[0],) * 2
-    toward_u, toward_v = GRADE_TOWARD[discretization["grade_toward"]]
+def knot_grading(discretization) -> tuple:
+    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) a typed [discretization] asks for."""
+    ratio = discretization.grading_ratio
+    ratio_u, ratio_v = ratio if isinstance(ratio, tuple) and len(ratio) == 2 else (np.ravel(ratio)[0],) * 2
+    toward_u, toward_v = GRADE_TOWARD[discretization.grade_toward]
     return (float(ratio_u), toward_u), (UNIFORM if toward_v is None else (float(ratio_v), toward_v))
 
 
@@ -31,35 +31,38 @@ graded coarse net leaves the pole's region to one long knot span, and the fitted
 p = 2, 8 x 8, ratio [32, 64] misses the meridian by 0.31 um and the reference area by +5 %)."""
 
 
-def membrane_patch(scene: dict):
+def membrane_patch(scene):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
-    g, d = scene["geometry"], scene["discretization"]
+    s = typed(scene)
+    g, d = s.geometry, s.discretization
     grading = knot_grading(d)
-    if g["shape"] == "sphere":
-        return sphere_octant(g["radius_um"], d["degree"], d["ctrl_per_dir"], grading), 0.0
-    patch, error = rbc_octant(d["degree"], d["ctrl_per_dir"], R=g["radius_um"], grading=grading)
-    if error > FIT_TOLERANCE * g["radius_um"]:
-        raise SceneError(f"discretization.grading_ratio = {d['grading_ratio']!r}: with degree {d['degree']} and "
-                         f"{d['ctrl_per_dir']} control points per direction the Evans-Fung meridian is fitted to "
-                         f"{error:.3g} um (> {FIT_TOLERANCE * g['radius_um']:.3g} um); grade less or add control points")
+    if g.shape == "sphere":
+        return sphere_octant(g.radius_um, d.degree, d.ctrl_per_dir, grading), 0.0
+    patch, error = rbc_octant(d.degree, d.ctrl_per_dir, R=g.radius_um, grading=grading)
+    if error > FIT_TOLERANCE * g.radius_um:
+        ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
+        raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "
+                         f"{d.ctrl_per_dir} control points per direction the Evans-Fung meridian is fitted to "
+                         f"{error:.3g} um (> {FIT_TOLERANCE * g.radius_um:.3g} um); grade less or add control points")
     return patch, error
 
 
-def energy_terms(scene: dict) -> tuple[str, ...]:
-    return tuple(t for t in MECHANICS if t in effects(scene))
+def energy_terms(scene) -> tuple[str, ...]:
+    return tuple(t for t in MECHANICS if t in typed(scene).effects)
 
 
-def newton_options(scene: dict) -> tuple[NewtonOptions, int]:
-    s = scene["solver"]
-    return NewtonOptions(residual_rtol=s["tolerance"], increment_rtol=s["tolerance"],
-                         max_iterations=s["max_iterations"]), s["max_cuts"]
+def newton_options(scene) -> tuple[NewtonOptions, int]:
+    s = typed(scene).solver
+    return NewtonOptions(residual_rtol=s.tolerance, increment_rtol=s.tolerance,
+                         max_iterations=s.max_iterations), s.max_cuts
 
 
-def mechanics_info(scene: dict, model: ShellModel, fit_error: float) -> dict:
-    d = scene["discretization"]
+def mechanics_info(scene, model: ShellModel, fit_error: float) -> dict:
+    d = typed(scene).discretization
     params = model.shell.params
-    return {"degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"], "grading_ratio": d["grading_ratio"],
-            "grade_toward": d["grade_toward"], "knots_u": model.surface.knots[0].tolist(),
+    ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio
+    return {"degree": d.degree, "ctrl_per_dir": d.ctrl_per_dir, "grading_ratio": ratio,
+            "grade_toward": d.grade_toward, "knots_u": model.surface.knots[0].tolist(),
             "knots_v": model.surface.knots[1].tolist(), "n_ctrl": int(model.surface.n_ctrl),
             "n_dof": int(model.n_dof), "n_dof_unreduced": 3 * int(model.surface.n_ctrl),
             "terms": list(energy_terms(scene)), "fit_error_um": float(fit_error),

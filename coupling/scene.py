@@ -381,3 +381,9 @@ class Scene:
         sections = {s: SECTIONS[s](**{k: _frozen(v) for k, v in resolved[s].items()}) if s in resolved else None
                     for s in SECTIONS}
         return cls(head["name"], frozenset(head["effects"]), head["description"], **sections, resolved=resolved)
+
+
+def typed(scene) -> Scene:
+    """The typed scene of a resolved dict; a Scene is returned as it is (the builders take either while the runs
+    still hand the dict along)."""
+    return scene if isinstance(scene, Scene) else Scene.of(scene)

@@ -54,9 +54,10 @@ def test_bad_input_names_the_key(override, key):
     ("8", "rim", ((8.0, 1), (1.0, 1))), ("[8, 1]", "pole", ((8.0, 0), (1.0, 1))), ("1", "z_tip", ((1.0, 1),) * 2)])
 def test_grading_keys_give_the_knot_grading(ratio, toward, grading):
     from coupling.model import knot_grading
+    from coupling.scene import Scene
 
     s = load_scene(TWEEZERS, [f"discretization.grading_ratio={ratio}", f"discretization.grade_toward='{toward}'"])
-    assert knot_grading(s["discretization"]) == grading
+    assert knot_grading(Scene.of(s).discretization) == grading
 
 
 def test_a_v_ratio_where_only_u_is_graded_is_an_error():
