@@ -33,6 +33,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import OUT, ROOT, command_line, write_report  # noqa: E402
+from coupling import api  # noqa: E402
 from studies.extrapolation import extrapolate  # noqa: E402
 
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
@@ -71,14 +72,11 @@ def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
                  "output.surface_samples_per_element=0"]
     row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
     with tempfile.TemporaryDirectory(prefix="tw_conv_") as tmp:
-        command = [sys.executable, "-m", "coupling.run", str(SCENE), *[a for o in overrides for a in ("--set", o)],
-                   "--quiet", "--out", str(Path(tmp) / "run")]
         usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        try:
-            done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
-            lines = done.stderr.strip().splitlines() or [f"exit code {done.returncode}"]
-            row["message"] = lines[-1] if done.returncode else ""
+        try:  # python -m coupling.run in a process of its own (api.launch, one rank: no mpirun)
+            row["message"] = api.launch_failure(api.launch(SCENE, Path(tmp) / "run", overrides, ranks=1,
+                                                           timeout_s=timeout_s))
         except subprocess.TimeoutExpired:
             row["message"] = f"timeout after {timeout_s:g} s"
         row["wall_s"] = time.perf_counter() - t0

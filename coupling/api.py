@@ -123,12 +123,14 @@ def run(scene: dict, out: str | Path, *, overwrite: bool = False, resume: bool =
 def launch(scene_file: str | Path, out: str | Path, overrides=(), *, ranks: int = 2, overwrite: bool = True,
            timeout_s: float | None = None, quiet: bool = True) -> subprocess.CompletedProcess:
     """`mpirun -n ranks python -m coupling.run scene_file --set ... --out out` in a subprocess of its own session
-    (so a timeout ends mpirun and every rank together). Returns the finished process (returncode, stderr); read its
-    results with Results.load(out). Raises subprocess.TimeoutExpired after ending the run on a timeout."""
+    (so a timeout ends mpirun and every rank together); ranks = 1 runs the CLI without mpirun (no MPI start-up in a
+    timed run). Returns the finished process (returncode, stderr); read its results with Results.load(out).
+    Raises subprocess.TimeoutExpired after ending the run on a timeout."""
     import signal
 
-    command = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", str(scene_file),
+    command = [sys.executable, "-m", "coupling.run", str(scene_file),
                *[arg for o in overrides for arg in ("--set", o)], "--out", str(out)]
+    command = (["mpirun", "-n", str(ranks)] if ranks > 1 else []) + command
     command += ["--overwrite"] if overwrite else []
     command += ["--quiet"] if quiet else []
     proc = subprocess.Popen(command, cwd=ROOT, env={**os.environ, **MPI_ENV}, stdout=subprocess.DEVNULL,
