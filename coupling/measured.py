@@ -11,7 +11,7 @@ import csv
 import math
 from pathlib import Path
 
-from coupling.scene import SceneError
+from coupling.errors import SceneError
 
 REQUIRED = ("load", "axial_um")
 OPTIONAL = ("transverse_um", "axial_sd_um", "transverse_sd_um")
@@ -46,3 +46,9 @@ def read_measured_csv(path: str | Path, key: str = "output.measured_csv") -> dic
     if min(columns["load"]) < 0:
         raise SceneError(f"{where}: negative load {min(columns['load']):g}")
     return columns
+
+
+def measured_diameters(scene: dict) -> dict | None:
+    """The scene's measured diameters for diameters.png (output.measured_csv), or None."""
+    path = scene["output"]["measured_csv"]
+    return read_measured_csv(path) if path else None

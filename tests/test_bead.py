@@ -221,16 +221,16 @@ def test_bad_grading_keys_name_the_key(override, key):
 
 
 def test_the_scene_grading_is_held_on_finer_nets():
-    from coupling.mechanics import knot_grading
-    from coupling.scene import load_scene
+    from coupling.model import knot_grading
+    from coupling.scene import Scene, load_scene
 
     s = load_scene(SCENE, ["discretization.ctrl_per_dir=24"])
-    (r_u, _), (r_v, _) = knot_grading(s["discretization"])
+    (r_u, _), (r_v, _) = knot_grading(Scene.of(s).discretization)
     assert (r_u, r_v) == (pytest.approx(held_ratio(21, 7, 32.0)), pytest.approx(held_ratio(21, 7, 64.0)))
     assert r_u < 32 and r_v < 64
     s = load_scene(SCENE, ["tweezers.contact='rigid'", "discretization.grade_toward='contact_edge'",
                            "discretization.grading_ratio=8"])
-    assert knot_grading(s["discretization"], D) == contact_grading(D, 8.0)
+    assert knot_grading(Scene.of(s).discretization, D) == contact_grading(D, 8.0)
 
 
 def test_a_rigid_run_reports_the_bead_and_its_reaction(tmp_path):

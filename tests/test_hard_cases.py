@@ -304,7 +304,7 @@ def test_pole_has_no_curvature_spike_toward_locking(locking_path):
 @pytest.mark.xfail(strict=True, reason="at 2000 pN (p=3, 10x10) H on the ring u=1e-4 runs from 0.20 to 5.3 1/um "
                    "(0.63 to 5.3 on 16x16): the fold along y = 0 crosses the pole, which is C1, not C2, so its "
                    "curvature has a direction-dependent limit; the rational quarter circles cannot represent the "
-                   "anisotropic quadratic terms a C2 pole needs. See the README")
+                   "anisotropic quadratic terms a C2 pole needs. See docs/model.md")
 def test_pole_curvature_is_continuous_toward_locking(locking_path):
     model, states, _ = locking_path
     surface = model.current_surface(states[-1][1])
@@ -376,9 +376,9 @@ def bulk_field(electric, frequency):
 
 @pytest.fixture(scope="module")
 def field_sweep():
-    from coupling.field_fem_solver import electrical_parameters
-    from coupling.field_methods import exact_sphere
-    from coupling.mechanics import membrane_patch
+    from coupling.fields.fem import electrical_parameters
+    from coupling.fields.interface import exact_sphere
+    from coupling.model import membrane_patch
     from field_fem.potential import import_mesh, solve_potential
     from field_fem.traction import membrane_traction
     from meshes.domain import build_octant_domain
@@ -509,13 +509,13 @@ def test_one_and_two_ranks_agree_on_a_coupled_step(tmp_path):
 # ---- 9. a Krylov failure stops the run with a record (issue 11, item 6) -------------------------------------------
 
 def test_a_krylov_failure_stops_the_run_with_a_record(tmp_path, monkeypatch, capsys):
-    import coupling.field_fem_solver
+    import coupling.fields.fem
     from coupling.run import RUN_FAILED, main
 
     def failing(*args, **kwargs):  # what field_fem._dolfinx raises when GMRES does not converge
         raise RuntimeError("linear solver gamg did not converge (reason -3)")
 
-    monkeypatch.setattr(coupling.field_fem_solver, "solve_potential", failing)
+    monkeypatch.setattr(coupling.fields.fem, "solve_potential", failing)
     code = main([str(ROOT / "scenes" / "sphere_field.toml"), "--set", "field_mesh.element='P1'",
                  "--set", "field_mesh.geometry_order=1", "--set", "field_mesh.membrane_size_um=1.5",
                  "--out", str(tmp_path), "--quiet"])
@@ -535,12 +535,12 @@ def test_a_bug_on_one_rank_ends_every_rank(tmp_path):
     script.write_text(
         "import sys\n"
         "from mpi4py import MPI\n"
-        "import coupling.electric, coupling.run\n"
+        "import coupling.scheme, coupling.run\n"
         "def broken(*args, **kwargs):\n"
         "    if MPI.COMM_WORLD.rank == 0:\n"
         "        raise ZeroDivisionError('a bug')\n"
         "    MPI.COMM_WORLD.barrier()\n"
-        "coupling.electric.run_electric = broken\n"
+        "coupling.scheme.run_electric = broken\n"
         f"sys.exit(coupling.run.main(['{ROOT / 'scenes' / 'rbc_field.toml'}', '--out', '{tmp_path / 'out'}']))\n")
     done = subprocess.run(["mpirun", "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
                           cwd=ROOT, env={**ENV, "PYTHONPATH": str(ROOT)}, timeout=120)

@@ -56,10 +56,11 @@ def test_bad_input_names_the_key(override, key):
     ("8", "z_tip", ((8.0, 1), (8.0, 1))), ("[4, 32]", "z_tip", ((4.0, 1), (32.0, 1))),
     ("8", "rim", ((8.0, 1), (1.0, 1))), ("[8, 1]", "pole", ((8.0, 0), (1.0, 1))), ("1", "z_tip", ((1.0, 1),) * 2)])
 def test_grading_keys_give_the_knot_grading(ratio, toward, grading):
-    from coupling.mechanics import knot_grading
+    from coupling.model import knot_grading
+    from coupling.scene import Scene
 
     s = load_scene(TWEEZERS, [f"discretization.grading_ratio={ratio}", f"discretization.grade_toward='{toward}'"])
-    assert knot_grading(s["discretization"]) == grading
+    assert knot_grading(Scene.of(s).discretization) == grading
 
 
 def test_a_v_ratio_where_only_u_is_graded_is_an_error():
@@ -132,3 +133,105 @@ def test_electric_relations_are_checked_by_the_scene(overrides, key):
 def test_a_conducting_membrane_without_capacitance_is_valid():
     e = load_scene(ELECTRO, ["electric.membrane_C_F_per_m2=0", "electric.membrane_G_S_per_m2=1.0"])["electric"]
     assert e["membrane_C_F_per_m2"] == 0 and e["membrane_G_S_per_m2"] == 1.0
+
+
+# ---- keys checked per method (issue 23, item 3): a key the scene's method or acceleration does not read ----
+SCENES = ROOT / "scenes"
+
+
+@pytest.mark.parametrize("scene, override, message", [
+    ("sphere_field_iga.toml", "field_mesh.element=P1",
+     "field_mesh.element = 'P1': read only with electric.method = 'fem' (this scene's is 'iga')"),
+    ("electrodeformation_iga.toml", "field_mesh.motion=move",
+     "field_mesh.motion = 'move': read only with electric.method = 'fem' (this scene's is 'iga')"),
+    ("sphere_field.toml", "field_iga.degree=4",
+     "field_iga.degree = 4: read only with electric.method = 'iga' (this scene's is 'fem')"),
+    ("electrodeformation.toml", "coupling.acceleration=aitken",  # the file leaves reuse unset: no complaint
+     None),
+])
+def test_a_key_the_method_does_not_read_is_an_error(scene, override, message):
+    if message is None:
+        assert "reuse" not in load_scene(SCENES / scene, [override])["coupling"]
+        return
+    with pytest.raises(SceneError) as caught:
+        load_scene(SCENES / scene, [override])
+    assert str(caught.value) == message
+
+
+def test_reuse_under_aitken_is_an_error():
+    with pytest.raises(SceneError) as caught:
+        load_scene(ELECTRO, ["coupling.acceleration=aitken", "coupling.reuse=3"])
+    assert str(caught.value) == "coupling.reuse = 3: read only with coupling.acceleration = 'iqn-ils' (this scene's " \
+                                "is 'aitken')"
+
+
+def test_a_fem_scene_switched_to_iga_names_its_first_fem_key():
+    # the scene file's own mesh keys are what the IGA field would ignore: the twin *_iga.toml is the IGA scene
+    with pytest.raises(SceneError, match=r"^field_mesh\.membrane_size_um = 0\.4: read only with electric\.method"):
+        load_scene(SCENES / "rbc_field.toml", ["electric.method=iga"])
+
+
+@pytest.mark.parametrize("scene, override, key", [
+    ("sphere_field_iga.toml", "field_mesh.membrane_size_um=0.3", "field_mesh.membrane_size_um"),
+    ("rbc_field.toml", "field_iga.elements_uv=6", "field_iga.elements_uv"),
+    ("electrodeformation.toml", "coupling.acceleration=none", None),
+])
+def test_cli_key_of_another_method_one_line_exit_2(scene, override, key, tmp_path):
+    extra = ["--set", "coupling.reuse=1"] if key is None else []
+    key = key or "coupling.reuse"
+    out = subprocess.run([sys.executable, "-m", "coupling.run", str(SCENES / scene), "--set", override, *extra,
+                          "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].count(key) == 1 and "read only with" in lines[0], out.stderr
+    assert not (tmp_path / "results.json").exists()
+
+
+@pytest.mark.parametrize("name", ["sphere_field", "rbc_field", "electrodeformation"])
+def test_iga_twin_scenes_share_every_key_but_the_methods_own(name):
+    fem, iga = load_scene(SCENES / f"{name}.toml"), load_scene(SCENES / f"{name}_iga.toml")
+    assert "field_iga" not in fem and set(iga["field_mesh"]) == {"box_um"}  # each resolves only what its method reads
+    assert fem["electric"]["method"] == "fem" and iga["electric"]["method"] == "iga"
+    for s in (fem, iga):
+        s["electric"].pop("method"), s.pop("scene"), s.pop("field_iga", None)
+    fem["field_mesh"] = {"box_um": fem["field_mesh"]["box_um"]}
+    assert fem == iga
+
+
+@pytest.mark.parametrize("name", ["sphere_field_iga", "electrodeformation_iga"])
+def test_resolved_iga_scene_is_valid_input(name):
+    s = load_scene(SCENES / f"{name}.toml")
+    assert resolve(s) == s
+
+
+# ---- the typed scene (issue 23, item 2) ----
+@pytest.mark.parametrize("name", sorted(p.name for p in SCENES.glob("*.toml")))
+def test_typed_scene_holds_every_resolved_value(name):
+    import dataclasses
+
+    from coupling.scene import SCHEMA, SECTIONS, Scene
+
+    resolved = load_scene(SCENES / name)
+    typed = Scene.of(resolved)
+    assert [f.name for f in dataclasses.fields(typed)][3:-1] == list(SECTIONS) == [s for s in SCHEMA if s != "scene"]
+    assert typed.name == resolved["scene"]["name"] and typed.effects == set(resolved["scene"]["effects"])
+    for section, cls in SECTIONS.items():
+        assert [f.name for f in dataclasses.fields(cls)] == list(SCHEMA[section])
+        part = getattr(typed, section)
+        assert (part is None) == (section not in resolved)
+        for key in SCHEMA[section] if part is not None else ():
+            value = resolved[section].get(key)
+            assert getattr(part, key) == (tuple(value) if isinstance(value, list) else value), (section, key)
+
+
+def test_typed_scene_is_frozen_and_says_none_for_what_is_not_read():
+    import dataclasses
+
+    from coupling.scene import Scene
+
+    iga = Scene.of(load_scene(SCENES / "electrodeformation_iga.toml", ["coupling.acceleration=aitken"]))
+    assert iga.field_mesh.box_um == (25.0, 25.0, 10.0) and iga.field_mesh.element is None
+    assert iga.field_iga.degree == 3 and iga.coupling.reuse is None and iga.tweezers is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        iga.electric.voltage_V = 3.0
+    assert hash(iga.discretization) == hash(Scene.of(load_scene(ELECTRO)).discretization)

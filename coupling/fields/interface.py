@@ -1,7 +1,7 @@
 """The two electrical methods behind one field-solver interface: `solve(surface, load) -> MembraneField`.
 
-`electric.method` chooses: "fem" is coupling.field_fem_solver.FieldSolver (gmsh mesh + dolfinx), "iga" is
-coupling.field_iga_solver.IgaFieldSolver (field_iga: volumetric NURBS patches that share the membrane patch, spline
+`electric.method` chooses (coupling.fields.factory): "fem" is coupling.fields.fem.FieldSolver (gmsh mesh + dolfinx), "iga" is
+coupling.fields.iga.IgaFieldSolver (field_iga: volumetric NURBS patches that share the membrane patch, spline
 potential, direct solve on rank 0). Both have solve, sample, info, write_potential, restore_base, base, generation,
 counts and solve_split. The fixed point, the outputs and the studies receive a MembraneField either way and never ask which
 they have.
@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from coupling.membrane_csv import CSV_HEADER
 from field_fem import units
 from field_fem.sphere import SingleShellSphere
-
-CSV_HEADER = "x_um,y_um,z_um,nx,ny,nz,jump_re_V,jump_im_V,fx_Pa,fy_Pa,fz_Pa"
 
 
 @dataclass
@@ -39,17 +38,6 @@ class MembraneField:
     def write_csv(self, path: Path) -> None:
         table = np.column_stack([self.points, self.normals, self.jump.real, self.jump.imag, self.traction])
         np.savetxt(path, table, delimiter=",", header=CSV_HEADER, comments="", fmt="%.9g")
-
-
-def make_field_solver(scene: dict, quad, comm):
-    """The FEM FieldSolver or the IgaFieldSolver, as electric.method says (each imports only its own libraries)."""
-    if scene["electric"].get("method", "fem") == "iga":
-        from coupling.field_iga_solver import IgaFieldSolver
-
-        return IgaFieldSolver(scene, quad, comm)
-    from coupling.field_fem_solver import FieldSolver
-
-    return FieldSolver(scene, quad, comm)
 
 
 def field_info(solver, field: MembraneField, ranks: int) -> dict:

@@ -1,4 +1,4 @@
-"""`python -m coupling.spectrum [--quick] [--out DIR] [--voltage V] [--frequencies F,F,...] [--set KEY=VALUE]
+"""`python -m studies.spectrum [--quick] [--out DIR] [--voltage V] [--frequencies F,F,...] [--set KEY=VALUE]
 [--parts sphere,field,coupled] [--ranks N] [--executor E] [--workers N] [--timeout S]`: the deformation spectrum.
 
 For every frequency, three independent runs (coupling.executors.run_all):
@@ -30,9 +30,10 @@ import numpy as np  # noqa: E402
 
 from coupling import api  # noqa: E402
 from coupling.executors import make_executor, run_all  # noqa: E402
-from coupling.outputs import write_table  # noqa: E402
 from coupling.scene import SceneError, parse_override  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
+from studies.crosscheck import read_membrane  # noqa: E402
+from studies.table import RunTable  # noqa: E402
 
 SCENES = api.ROOT / "scenes"
 SCENE_FILES = {"coupled": SCENES / "electrodeformation.toml", "field": SCENES / "rbc_field.toml",
@@ -44,7 +45,7 @@ QUICK_FREQUENCIES = (1e5, 1e7)  # either side of the force's sign change near 20
 # ended within 6e-5 of each other (axial 9.21203 / 9.21200 / 9.21192 um, force 31.552 / 31.548 / 31.547 pN) after 4,
 # 6 and 9 fixed-point iterations, 30 / 46 / 206 s wall (load 5-8). A step whose fixed point fails is halved anyway.
 RAMP_STEPS = 1
-# The quick variant: the coarse meshes of the study's quick electro run (coupling.study.electro_specs).
+# The quick variant: the coarse meshes of the study's quick electro run (studies.refinement.electro_specs).
 QUICK_SHELL = ("discretization.degree=2", "discretization.ctrl_per_dir=8")
 QUICK_FIELD = ("field_mesh.element='P1'", "field_mesh.membrane_size_um=0.8", "field_mesh.geometry_order=1",
                "field_mesh.max_size_um=5.0")
@@ -149,7 +150,7 @@ def row(job: Job, scene: dict, wall: float, message: str = "") -> dict:
         r |= {"axial_um": a, "transverse_um": t, "polar_um": last["polar_um"], "deformation_index": (a - t) / (a + t),
               "fixed_point_iterations": sum(s["fixed_point_iterations"] for s in res.steps)}
     if job.part == "sphere":
-        from coupling.field_methods import exact_sphere
+        from coupling.fields.interface import exact_sphere
 
         exact = exact_sphere(scene, last["load"])
         f_exact = exact.force_z_half()
@@ -164,10 +165,10 @@ def tip_jump(path: Path) -> dict:
     distance from the axis. Near the tip the jump varies as cos(theta) (exactly so on the sphere), flat to second
     order: the default shell's nearest sample is 0.022 um off the axis (1 V, 500 kHz), and the six nearest, out to
     0.14 um, spread by 0.4 % (the FEM jump's mesh-scale noise, not the angle)."""
-    table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    rho = np.hypot(table[:, 0], table[:, 1])
+    samples = read_membrane(path)
+    rho = np.hypot(samples["points"][:, 0], samples["points"][:, 1])
     k = int(np.argmin(rho))
-    jump = complex(table[k, 6], table[k, 7])
+    jump = complex(samples["jump"][k])
     return {"tip_jump_V": abs(jump), "tip_jump_phase_deg": math.degrees(np.angle(jump)), "tip_offset_um": rho[k]}
 
 
@@ -214,20 +215,10 @@ def charging_frequency(rows: list[dict], part: str, scales: dict) -> float:
     return float(np.exp(log_fc))
 
 
-class SpectrumTable:
+def spectrum_table(out: Path, options: dict, relaxations: dict) -> RunTable:
     """spectrum.csv and spectrum.json, rewritten as each run finishes (rows sorted by part and frequency)."""
-
-    def __init__(self, out: Path, options: dict, relaxations: dict):
-        self.out, self.options, self.relaxations, self.rows = out, options, relaxations, []
-
-    def add(self, r: dict) -> None:
-        self.rows.append(r)
-        self.rows.sort(key=lambda x: (PARTS.index(x["part"]), x["frequency_Hz"]))
-        self.write()
-
-    def write(self, totals: dict | None = None) -> None:
-        write_table(self.out, "spectrum", {"options": self.options, "relaxations": self.relaxations,
-                                           "rows": self.rows, "totals": totals}, self.rows, COLUMNS)
+    return RunTable(out, "spectrum", COLUMNS, {"options": options, "relaxations": relaxations}, "rows", "totals",
+                    order=lambda r: (PARTS.index(r["part"]), r["frequency_Hz"]))
 
 
 SHOWN = (("axial_um", "axial"), ("transverse_um", "transverse"), ("deformation_index", "DI"),
@@ -244,7 +235,7 @@ def run_spectrum(out: Path, frequencies=FREQUENCIES, voltage: float = 1.0, overr
                  quick: bool = False, ranks: int = 1, executor: str = "process", workers: int | None = None,
                  timeout_s: float | None = None, log=print) -> list[dict]:
     """Every run of the spectrum into `out`; returns the rows (also in spectrum.csv / .json, plotted)."""
-    from coupling.spectrum_plot import plot_spectrum
+    from studies.spectrum_plot import plot_spectrum
 
     frequencies = check_frequencies(frequencies)
     if not (math.isfinite(voltage) and voltage > 0):
@@ -268,7 +259,7 @@ def run_spectrum(out: Path, frequencies=FREQUENCIES, voltage: float = 1.0, overr
     # the media are the scenes' (an override of electric.sigma_* changes them): the cell's from the coupled scene
     scales = {"cell": relaxations(api.load_scene(SCENE_FILES["coupled"], list(overrides))),
               "sphere": relaxations(api.load_scene(SCENE_FILES["sphere"]))}
-    table = SpectrumTable(out, options, scales)
+    table = spectrum_table(out, options, scales)
     t0 = time.perf_counter()
 
     def done(i, r):
@@ -290,7 +281,7 @@ def run_spectrum(out: Path, frequencies=FREQUENCIES, voltage: float = 1.0, overr
 
 def exact_sphere_curve(frequencies, points: int = 200) -> tuple[np.ndarray, list[float]]:
     """The exact sphere scene's half-cell force on a fine log grid over the frequencies' span."""
-    from coupling.field_methods import exact_sphere
+    from coupling.fields.interface import exact_sphere
 
     grid = np.geomspace(min(frequencies), max(frequencies), points)
     scene = api.load_scene(SCENE_FILES["sphere"])
@@ -341,7 +332,7 @@ def run_from_args(args, out: Path, quick: bool, timeout_s: float | None) -> list
 
 
 def main(argv=None) -> int:
-    p = _Parser(prog="python -m coupling.spectrum", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.spectrum", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="coarse meshes, 2 frequencies, one voltage step")
     p.add_argument("--out", default="results/spectrum", help="output folder (default results/spectrum)")
     p.add_argument("--timeout", type=float, default=None, metavar="S", help="wall-time limit per mpirun run")
