@@ -11,29 +11,27 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 from benchmarks import OUT, ROOT, command_line, write_report
+from coupling import api
 
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
 
 
 def one_run(overrides: list[str]) -> dict:
     with tempfile.TemporaryDirectory(prefix="tw_refine_") as tmp:
-        command = [sys.executable, "-m", "coupling.run", str(SCENE), *[a for o in overrides for a in ("--set", o)],
-                   "--quiet", "--out", str(Path(tmp) / "run")]
         t0 = time.perf_counter()
-        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
+        done = api.launch(SCENE, Path(tmp) / "run", overrides, ranks=1)  # the process wall, imports included
         wall = time.perf_counter() - t0
         path = Path(tmp) / "run" / "results.json"
         results = json.loads(path.read_text()) if path.exists() else {}
     steps = results.get("steps", [])
     return {"overrides": overrides, "returncode": done.returncode, "wall_s": wall,
-            "message": (done.stderr.strip().splitlines() or [""])[-1] if done.returncode else "",
+            "message": api.launch_failure(done),
             "last_load_pN": steps[-1]["load"] if steps else 0.0, "axial_um": steps[-1]["axial_um"] if steps else None,
             "n_dof": results.get("mechanics", {}).get("n_dof"),
             "newton_iterations": sum(s["newton_iterations"] for s in steps)}
