@@ -1,0 +1,1 @@
+"""Rotation-free triangle shell (basic shell triangle) with the membrane law of shell_iga."""
