@@ -48,6 +48,10 @@ def runner(scene: dict):
         from coupling.electric import run_electric
 
         return run_electric
+    if "tweezers" in fx and scene["discretization"]["method"] == "fem":
+        from coupling.mechanics_fem import run_tweezers_fem
+
+        return run_tweezers_fem
     if "tweezers" in fx:
         from coupling.mechanics import run_tweezers
 

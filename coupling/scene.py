@@ -80,6 +80,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "radius_um": Key(_NUM, 3.91, check=_positive),
     },
     "discretization": {
+        # the membrane's discretisation: the IGA shell (shell_iga: degree, ctrl_per_dir, grading) or the rotation-free
+        # triangle shell (shell_fem: fem_elements_per_edge), the same membrane law and loads
+        "method": Key(str, "iga", check=_one_of("iga", "fem")),
+        # fem: the octant's three edges cut into n, n^2 linear triangles, (n + 1)(n + 2) / 2 nodes; unset: FEM_EDGE
+        "fem_elements_per_edge": Key(int, None, _MECH, _at_least(2)),
         "degree": Key(int, 3, check=_at_least(2)),
         "ctrl_per_dir": Key(int, 24, check=_at_least(3)),
         # knot spans in geometric progression: the span at the graded end `grading_ratio` times shorter than the
@@ -272,7 +277,26 @@ def _type_name(kind) -> str:
     return " or ".join({int: "integer", float: "number", str: "string", list: "list"}[k] for k in kinds)
 
 
+FEM_EDGE = 48
+"""discretization.fem_elements_per_edge when unset (1,225 nodes, 3,528 unknowns): the tweezers' axial diameter at
+200 pN within 0.6 % of the IGA shell's converged 17.081 um (docs/fem_shell.md)."""
+
+
+def _check_method(d: dict, effects: list) -> None:
+    """The FEM resolution key only under method = "fem", which the coupled run does not have (yet)."""
+    if d["method"] == "iga":
+        if d.get("fem_elements_per_edge") is not None:
+            raise _complain("discretization.fem_elements_per_edge", d["fem_elements_per_edge"],
+                            'read only by discretization.method = "fem"')
+        return
+    if "electric" in effects:
+        raise _complain("discretization.method", d["method"], "the electric runs have the IGA shell only")
+    if d["fem_elements_per_edge"] is None:
+        d["fem_elements_per_edge"] = FEM_EDGE
+
+
 def _check_relations(s: dict) -> None:
+    _check_method(s["discretization"], s["scene"]["effects"])
     p, n = s["discretization"]["degree"], s["discretization"]["ctrl_per_dir"]
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")

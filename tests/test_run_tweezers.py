@@ -26,6 +26,7 @@ def test_tweezers_run_writes_outputs_and_imports_no_field_library(tmp_path):
     assert results["scene"]["tweezers"]["force_pN"] == 60
     assert set(results["mechanics"]) >= {"degree", "ctrl_per_dir", "n_ctrl", "n_dof"}
     assert results["mechanics"]["n_ctrl"] == 64 and results["wall_s"] > 0
+    assert results["mechanics"]["method"] == "iga"
     steps = results["steps"]
     assert [s["load"] for s in steps] == [20.0, 40.0, 60.0]
     for s in steps:
