@@ -63,14 +63,11 @@ def optimal_rate(p: int) -> dict:
     return {"point_value": p + 1, "energy_functional": 2 * p}
 
 
-def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
-    """One graded run in its own process; the row records status, diameters, unknowns, Newton iterations, times."""
-    n = p + m
-    overrides = [f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}",
-                 f"discretization.grading_ratio={ratio!r}", f"tweezers.steps={steps}",
-                 "output.surface_samples_per_element=0"]
-    row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
-    with tempfile.TemporaryDirectory(prefix="tw_conv_") as tmp:
+def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_") -> dict:
+    """The tweezers scene with these overrides in its own `coupling.run` process, with a time limit: its
+    results.json ({} when none), the last line of its error output ("" on success), wall and CPU time."""
+    row = {}
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
         command = [sys.executable, "-m", "coupling.run", str(SCENE), *[a for o in overrides for a in ("--set", o)],
                    "--quiet", "--out", str(Path(tmp) / "run")]
         usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -85,7 +82,20 @@ def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
         usage = resource.getrusage(resource.RUSAGE_CHILDREN)
         row["cpu_s"] = usage.ru_utime + usage.ru_stime - usage0.ru_utime - usage0.ru_stime
         path = Path(tmp) / "run" / "results.json"
-        results = json.loads(path.read_text()) if path.exists() else {}
+        row["results"] = json.loads(path.read_text()) if path.exists() else {}
+    return row
+
+
+def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
+    """One graded run in its own process; the row records status, diameters, unknowns, Newton iterations, times."""
+    n = p + m
+    overrides = [f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}",
+                 f"discretization.grading_ratio={ratio!r}", f"tweezers.steps={steps}",
+                 "output.surface_samples_per_element=0"]
+    row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
+    run = run_scene(overrides, timeout_s)
+    results = run.pop("results")
+    row.update(run)
     steps_done = results.get("steps", [])
     row.update({"n_dof": results.get("mechanics", {}).get("n_dof"), "steps_done": len(steps_done),
                 "newton_iterations": sum(s["newton_iterations"] for s in steps_done),
