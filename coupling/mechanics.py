@@ -193,17 +193,28 @@ def write_rest(output: RunOutput, surfaces: SurfaceWriter, model: ShellModel, **
                                   "surface_file": surfaces.write(0, 0.0, model.surface)}
 
 
-def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
-                 stop_after: int | None = None, resumed_with: dict | None = None) -> RunOutput:
-    """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes."""
-    t_start = time.perf_counter()
+def iga_tweezers_setup(scene: dict) -> tuple:
+    """The IGA shell of a tweezers scene: (model, results.json "mechanics", the surface writer of a RunOutput, the
+    resolution for the log line)."""
     surface, fit_error = membrane_patch(scene)
-    tw = scene["tweezers"]
     model = tweezers_model(surface, parameter_set(scene["material"]), energy_terms(scene),
-                           contact_diameter_um=tw["contact_diameter_um"])
+                           contact_diameter_um=scene["tweezers"]["contact_diameter_um"])
+    return (model, mechanics_info(scene, model, fit_error),
+            lambda output: SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model),
+            f"p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]}")
+
+
+def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
+                 stop_after: int | None = None, resumed_with: dict | None = None,
+                 setup=iga_tweezers_setup) -> RunOutput:
+    """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes. setup(scene)
+    builds the shell (iga_tweezers_setup; coupling.mechanics_fem for discretization.method = "fem")."""
+    t_start = time.perf_counter()
+    tw = scene["tweezers"]
+    model, info, surface_writer, resolution = setup(scene)
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
-    output.results["mechanics"] = mechanics_info(scene, model, fit_error)
-    surfaces = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model)
+    output.results["mechanics"] = info
+    surfaces = surface_writer(output)
     write_rest(output, surfaces, model, newton_iterations=0)
     output.flush()
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
@@ -211,9 +222,8 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     options, max_cuts = newton_options(scene)
     clock = {"t": time.perf_counter(), "step": first}
     if verbose:
-        print(f"[tweezers] p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]} "
-              f"dofs={model.n_dof} terms={','.join(energy_terms(scene))} set={scene['material']['parameter_set']} "
-              f"setup {time.perf_counter() - t_start:.2f} s", flush=True)
+        print(f"[tweezers] {resolution} dofs={model.n_dof} terms={','.join(energy_terms(scene))} "
+              f"set={scene['material']['parameter_set']} setup {time.perf_counter() - t_start:.2f} s", flush=True)
 
     def on_step(load, a, info):
         clock["step"] += 1

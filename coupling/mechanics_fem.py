@@ -1,22 +1,18 @@
 """The tweezers experiment (paper Sec. 5.1) on the rotation-free triangle shell (shell_fem), for the scene key
-discretization.method = "fem": the same membrane law, load model, load steps, solver and outputs as
-coupling.mechanics.run_tweezers on the IGA shell. Imports shell_fem and shell_iga only.
+discretization.method = "fem": coupling.mechanics.run_tweezers (the same load steps, solver and outputs) on the
+triangle shell. Imports shell_fem and shell_iga only.
 """
 from __future__ import annotations
 
-import time
-from pathlib import Path
+from functools import partial
 
 import numpy as np
 
-from coupling.errors import RunFailed
 from coupling.materials import parameter_set, resolved_material
-from coupling.mechanics import (OCTANTS, PAPER_AXIAL_200PN, energy_terms, load_state, measured_diameters,
-                                newton_options, save_state, state_record)
-from coupling.outputs import DiametersPlotter, RunOutput, write_pvd, write_surface_vtu
+from coupling.mechanics import OCTANTS, energy_terms, run_tweezers
+from coupling.outputs import RunOutput, write_pvd, write_surface_vtu
 from shell_fem.mesh import whole_cell_mesh
 from shell_fem.model import FemShellModel, tweezers_model
-from shell_iga.newton import LoadStepError, follow_load_path
 
 
 def fem_model(scene: dict) -> FemShellModel:
@@ -74,54 +70,13 @@ class FemSurfaceWriter:
         return name
 
 
-def run_tweezers_fem(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
-                     stop_after: int | None = None, resumed_with: dict | None = None) -> RunOutput:
-    """coupling.mechanics.run_tweezers on the triangle shell: 16 load steps of the bead force to F, each written."""
-    t_start = time.perf_counter()
-    tw = scene["tweezers"]
+def fem_tweezers_setup(scene: dict) -> tuple:
+    """The triangle shell of a tweezers scene, as coupling.mechanics.iga_tweezers_setup."""
     model = fem_model(scene)
-    output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
-    output.results["mechanics"] = fem_mechanics_info(scene, model)
-    surfaces = FemSurfaceWriter(output, model, scene["output"]["surface_samples_per_element"] > 0)
-    if "rest" not in output.results:
-        output.results["rest"] = {**state_record(model, 0, 0.0, np.zeros(model.n_dof)), "newton_iterations": 0,
-                                  "surface_file": surfaces.write(0, 0.0, model.mesh.X)}
-    output.flush()
-    first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
-    loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:(stop_after or tw["steps"]) + 1]
-    options, max_cuts = newton_options(scene)
-    clock = {"t": time.perf_counter(), "step": first}
-    if verbose:
-        print(f"[tweezers] fem n={scene['discretization']['fem_elements_per_edge']} nodes={model.mesh.n_nodes} "
-              f"dofs={model.n_dof} terms={','.join(energy_terms(scene))} set={scene['material']['parameter_set']} "
-              f"setup {time.perf_counter() - t_start:.2f} s", flush=True)
+    enabled = scene["output"]["surface_samples_per_element"] > 0
+    return (model, fem_mechanics_info(scene, model), lambda output: FemSurfaceWriter(output, model, enabled),
+            f"fem n={scene['discretization']['fem_elements_per_edge']} nodes={model.mesh.n_nodes}")
 
-    def on_step(load, a, info):
-        clock["step"] += 1
-        step = clock["step"]
-        record = {**state_record(model, step, load, a), "newton_iterations": info.iterations,
-                  "surface_file": surfaces.write(step, load, model.current_nodes(a))}
-        now = time.perf_counter()
-        record["wall_s"] = now - clock["t"]
-        clock["t"] = now
-        output.add_step(record)
-        save_state(output.folder, step, load, a)
-        if verbose:
-            print(f"[tweezers] step {step:2d}/{tw['steps']}  F = {load:7.2f} pN  axial {record['axial_um']:7.3f}  "
-                  f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "
-                  f"newton {info.iterations:2d}  {output.elapsed():6.2f} s", flush=True)
 
-    plotter = DiametersPlotter()
-    try:
-        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
-    except LoadStepError as err:
-        output.set("stopped", str(err))
-        raise RunFailed(f"tweezers stopped: {err}; {len(output.steps)} converged steps kept in {output.folder}") \
-            from None
-    finally:
-        plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
-                     reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
-                     if scene["geometry"]["shape"] == "rbc" else None, measured=measured_diameters(scene))
-        output.flush()
-    output.finish(tw["steps"], "tweezers", verbose)
-    return output
+run_tweezers_fem = partial(run_tweezers, setup=fem_tweezers_setup)
+"""coupling.mechanics.run_tweezers on the triangle shell: 16 load steps of the bead force to F, each written."""

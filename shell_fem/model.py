@@ -61,12 +61,18 @@ class FemShellModel(ShellModel):
         self.load_pattern = q
         self.reduced_load = self.T_t[:, :n] @ q
 
+    @property
+    def surface(self):
+        """The reference nodes (n_nodes, 3): the shell's geometry as the surface writers take it."""
+        return self.mesh.X
+
     def current_nodes(self, a):
         """x = X + u of the mesh nodes (without the ghosts), (n_nodes, 3)."""
         return self.current_control_points(a)[:self.mesh.n_nodes]
 
     def current_surface(self, a):
-        raise NotImplementedError("a triangle shell has no NURBS surface; use current_nodes")
+        """current_nodes: the counterpart of ShellModel.current_surface for coupling.mechanics.run_tweezers."""
+        return self.current_nodes(a)
 
     def lumped_area(self):
         """A third of each triangle's reference area per vertex (n_nodes,)."""
