@@ -24,21 +24,23 @@ def term_model(request):
     return octant_model(6, "rbc", 3.91, PARAMS, terms=(request.param,))
 
 
+def _central_difference(f, a, seed, h=1e-6):
+    """(f(a + h d) - f(a - h d)) / 2h along a random direction d, and d."""
+    d = np.random.default_rng(seed).standard_normal(a.size)
+    return (f(a + h * d) - f(a - h * d)) / (2 * h), d
+
+
 def test_residual_is_minus_the_energy_gradient_per_term(term_model):
     a = _perturbation(term_model, 1)
-    r = term_model.residual(a, 0.0)
-    d = np.random.default_rng(2).standard_normal(term_model.n_dof)
-    h = 1e-6
-    fd = (term_model.energy(a + h * d, 0.0) - term_model.energy(a - h * d, 0.0)) / (2 * h)
-    assert abs(fd + r @ d) <= 1e-6 * abs(r @ d)
+    fd, d = _central_difference(lambda b: term_model.energy(b, 0.0), a, 2)
+    slope = term_model.residual(a, 0.0) @ d
+    assert abs(fd + slope) <= 1e-6 * abs(slope)
 
 
 def test_tangent_is_the_residual_derivative_per_term(term_model):
     a = _perturbation(term_model, 3)
     K = term_model.tangent(a, 0.0)
-    d = np.random.default_rng(4).standard_normal(term_model.n_dof)
-    h = 1e-6
-    fd = (term_model.residual(a + h * d, 0.0) - term_model.residual(a - h * d, 0.0)) / (2 * h)
+    fd, d = _central_difference(lambda b: term_model.residual(b, 0.0), a, 4)
     Kd = K.matvec(d)
     assert np.linalg.norm(fd + Kd) <= 1e-6 * np.linalg.norm(Kd)
     assert abs(d @ K.matvec(d[::-1]) - d[::-1] @ K.matvec(d)) <= 1e-10 * np.linalg.norm(Kd) * np.linalg.norm(d)
