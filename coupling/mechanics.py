@@ -66,7 +66,8 @@ def newton_options(scene: dict) -> tuple[NewtonOptions, int]:
 def mechanics_info(scene: dict, model: ShellModel, fit_error: float) -> dict:
     d = scene["discretization"]
     params = model.shell.params
-    return {"method": "iga", "degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"], "grading_ratio": d["grading_ratio"],
+    return {"method": "iga", "degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"],
+            "grading_ratio": d["grading_ratio"],
             "grade_toward": d["grade_toward"], "knots_u": model.surface.knots[0].tolist(),
             "knots_v": model.surface.knots[1].tolist(), "n_ctrl": int(model.surface.n_ctrl),
             "n_dof": int(model.n_dof), "n_dof_unreduced": 3 * int(model.surface.n_ctrl),

@@ -24,7 +24,8 @@ def fem_model(scene: dict) -> FemShellModel:
 def fem_mechanics_info(scene: dict, model: FemShellModel) -> dict:
     mesh = model.mesh
     return {"method": "fem", "element": "basic shell triangle (Onate and Zarate 2000): constant-strain membrane, "
-            "curvature from the six-node patch", "fem_elements_per_edge": scene["discretization"]["fem_elements_per_edge"],
+            "curvature from the six-node patch",
+            "fem_elements_per_edge": scene["discretization"]["fem_elements_per_edge"],
             "n_nodes": int(mesh.n_nodes), "n_triangles": int(len(mesh.triangles)), "n_dof": int(model.n_dof),
             "n_dof_unreduced": 3 * int(mesh.n_nodes), "terms": list(energy_terms(scene)),
             "material": resolved_material(model.shell.params, OCTANTS * model.shell.reference_volume)}
