@@ -73,3 +73,19 @@ def test_fem_tweezers_run_writes_the_outputs_and_agrees_with_the_model(tmp_path)
     assert model.diameters(result[-1][1]).axial == pytest.approx(axial[-1], rel=1e-9)
     # the whole cell written for ParaView: the octant's 64 triangles mirrored into the eight octants
     assert b'NumberOfCells="512"' in surfaces[-1].read_bytes()
+
+
+def test_benchmark_analysis_recovers_a_known_rate_and_the_cheapest_run():
+    from benchmarks.fem_tweezers import IGA_CONVERGED, analyse
+
+    ref = IGA_CONVERGED[0]
+    fem = [{"n": n, "status": "ok", "axial_um": ref - 5.0 / n ** 1.5, "cpu_s": float(n)} for n in (8, 16, 32, 64)]
+    for r in fem:
+        r["error_vs_iga"] = r["axial_um"] / ref - 1.0
+    iga = [{"net": "a", "status": "ok", "axial_um": ref, "error_vs_iga": 0.0, "cpu_s": 1.0}]
+    result = analyse(fem, iga)
+    assert [p["rate"] for p in result["fem_rates_vs_iga"]] == pytest.approx([1.5] * 3, rel=1e-12)
+    assert result["fem_rate_finest_levels"] == pytest.approx(1.5, rel=1e-12)
+    assert result["fem_richardson"]["value"] == pytest.approx(ref, rel=1e-12)
+    # 5 / 16^1.5 = 0.078 um is the first error below 1 % of 17.081 um
+    assert result["cheapest_within_1pc"]["fem"]["n"] == 16 and result["cheapest_within_1pc"]["iga"]["net"] == "a"
