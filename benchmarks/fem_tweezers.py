@@ -5,7 +5,7 @@ value on the same load model.
 `nice -n 5 .venv/bin/python -m benchmarks.fem_tweezers [--levels 8 12 16 24 32 48 64 96 128] [--iga default uniform24]`
 runs scenes/optical_tweezers.toml with discretization.method = "fem" at each fem_elements_per_edge n ((n+1)(n+2)/2
 nodes) and the named IGA nets, each in its own `coupling.run` process (no surfaces written), and writes
-benchmarks/out/fem_tweezers.json: every run (unknowns, nodes or control points, axial diameter, Newton iterations,
+benchmarks/out/fem_tweezers.json (and the plot fem_tweezers.png): every run (unknowns, nodes or control points, axial diameter, Newton iterations,
 wall and CPU time), each run's error against IGA_CONVERGED, the FEM rates between consecutive levels (in
 h ~ 1/n, i.e. in sqrt(nodes)), the least-squares rate of the finest levels, the Richardson fit of the FEM's own three
 finest levels, and per method the cheapest run (CPU) within 1 %.
@@ -17,6 +17,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as coupling.run: before numpy loads OpenBLAS
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 from dataclasses import asdict  # noqa: E402
@@ -74,13 +75,40 @@ def analyse(fem: list[dict], iga: list[dict]) -> dict:
             "cheapest_within_1pc": {"fem": cheapest(fem), "iga": cheapest(iga)}}
 
 
+def plot(report: dict, path: Path) -> None:
+    """Fig. 4 like for like: axial diameter at 200 pN against sqrt(N) (nodes or control points of the octant)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fem = [r for r in report["fem"] if r["status"] == "ok"]
+    ax.plot([math.sqrt(r["n_nodes"]) for r in fem], [r["axial_um"] for r in fem], "o-", label="FEM (BST), uniform")
+    for r in (r for r in report["iga"] if r["status"] == "ok"):
+        ax.plot(math.sqrt(r["n_nodes"]), r["axial_um"], "s", label=f"IGA {r['net']}")
+    ref, spread = report["reference_um"], report["reference_spread_um"]
+    ax.axhspan(ref - spread, ref + spread, color="0.85", label=f"IGA converged {ref} +- {spread}")
+    ax.axhspan(0.99 * ref, 1.01 * ref, color="0.95", zorder=0, label="+-1 %")
+    ax.set_xlabel("sqrt(N): nodes (FEM) or control points (IGA) of the octant")
+    ax.set_ylabel("axial diameter at 200 pN [um]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.fem_tweezers", description=__doc__.splitlines()[0])
     p.add_argument("--levels", type=int, nargs="+", default=[8, 12, 16, 24, 32, 48, 64, 96, 128])
     p.add_argument("--iga", nargs="*", default=list(IGA_NETS), choices=list(IGA_NETS))
     p.add_argument("--timeout", type=float, default=600.0, help="wall-time limit per run [s]")
     p.add_argument("--out", type=Path, default=OUT / "fem_tweezers.json")
+    p.add_argument("--plot-only", action="store_true", help="redraw the PNG beside --out from its JSON")
     args = p.parse_args(argv)
+    if args.plot_only:
+        plot(json.loads(args.out.read_text()), args.out.with_suffix(".png"))
+        return 0
     fem, iga = [], []
 
     def report():
@@ -104,6 +132,7 @@ def main(argv=None) -> int:
               flush=True)
         report()
     result = analyse(fem, iga)
+    plot(json.loads(args.out.read_text()), args.out.with_suffix(".png"))
     print(f"[fem_tweezers] rates {result['fem_rates_vs_iga']}; finest-level rate {result['fem_rate_finest_levels']}; "
           f"Richardson {result['fem_richardson']} -> {args.out}", flush=True)
     return 0
