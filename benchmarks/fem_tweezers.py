@@ -84,7 +84,9 @@ def plot(report: dict, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     fem = [r for r in report["fem"] if r["status"] == "ok"]
-    ax.plot([math.sqrt(r["n_nodes"]) for r in fem], [r["axial_um"] for r in fem], "o-", label="FEM (BST), uniform")
+    grading = {r.get("tip_grading", 1.0) for r in fem}
+    label = "uniform" if grading == {1.0} else f"tip grading {', '.join(map(str, sorted(grading)))}"
+    ax.plot([math.sqrt(r["n_nodes"]) for r in fem], [r["axial_um"] for r in fem], "o-", label=f"FEM (BST), {label}")
     for r in (r for r in report["iga"] if r["status"] == "ok"):
         ax.plot(math.sqrt(r["n_nodes"]), r["axial_um"], "s", label=f"IGA {r['net']}")
     ref, spread = report["reference_um"], report["reference_spread_um"]
@@ -102,6 +104,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.fem_tweezers", description=__doc__.splitlines()[0])
     p.add_argument("--levels", type=int, nargs="+", default=[8, 12, 16, 24, 32, 48, 64, 96, 128])
     p.add_argument("--iga", nargs="*", default=list(IGA_NETS), choices=list(IGA_NETS))
+    p.add_argument("--tip-grading", type=float, default=1.0, help="discretization.fem_tip_grading of the FEM rows")
     p.add_argument("--timeout", type=float, default=600.0, help="wall-time limit per run [s]")
     p.add_argument("--out", type=Path, default=OUT / "fem_tweezers.json")
     p.add_argument("--plot-only", action="store_true", help="redraw the PNG beside --out from its JSON")
@@ -124,8 +127,9 @@ def main(argv=None) -> int:
         report()
     for n in args.levels:
         fem.append(_row(run_scene(["discretization.method=fem", f"discretization.fem_elements_per_edge={n}",
+                                   f"discretization.fem_tip_grading={args.tip_grading!r}",
                                    "output.surface_samples_per_element=0"], args.timeout, "fem_tw_"),
-                        method="fem", n=n))
+                        method="fem", n=n, tip_grading=args.tip_grading))
         r = fem[-1]
         print(f"[fem_tweezers] fem n={n:3d} nodes {r['n_nodes']} dofs {r['n_dof']} {r['status']} axial "
               f"{r.get('axial_um', math.nan):.5f} wall {r['wall_s']:6.1f} s cpu {r['cpu_s']:6.1f} s {r['message']}",

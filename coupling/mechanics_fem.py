@@ -16,9 +16,9 @@ from shell_fem.model import FemShellModel, tweezers_model
 
 
 def fem_model(scene: dict) -> FemShellModel:
-    g, tw = scene["geometry"], scene["tweezers"]
-    return tweezers_model(scene["discretization"]["fem_elements_per_edge"], g["shape"], g["radius_um"],
-                          parameter_set(scene["material"]), energy_terms(scene), tw["contact_diameter_um"])
+    g, tw, d = scene["geometry"], scene["tweezers"], scene["discretization"]
+    return tweezers_model(d["fem_elements_per_edge"], g["shape"], g["radius_um"], parameter_set(scene["material"]),
+                          energy_terms(scene), tw["contact_diameter_um"], d["fem_tip_grading"])
 
 
 def fem_mechanics_info(scene: dict, model: FemShellModel) -> dict:
@@ -26,6 +26,7 @@ def fem_mechanics_info(scene: dict, model: FemShellModel) -> dict:
     return {"method": "fem", "element": "basic shell triangle (Onate and Zarate 2000): constant-strain membrane, "
             "curvature from the six-node patch",
             "fem_elements_per_edge": scene["discretization"]["fem_elements_per_edge"],
+            "fem_tip_grading": scene["discretization"]["fem_tip_grading"],
             "n_nodes": int(mesh.n_nodes), "n_triangles": int(len(mesh.triangles)), "n_dof": int(model.n_dof),
             "n_dof_unreduced": 3 * int(mesh.n_nodes), "terms": list(energy_terms(scene)),
             "material": resolved_material(model.shell.params, OCTANTS * model.shell.reference_volume)}

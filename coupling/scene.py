@@ -85,6 +85,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "method": Key(str, "iga", check=_one_of("iga", "fem")),
         # fem: the octant's three edges cut into n, n^2 linear triangles, (n + 1)(n + 2) / 2 nodes; unset: FEM_EDGE
         "fem_elements_per_edge": Key(int, None, _MECH, _at_least(2)),
+        # fem: triangles at the bead tip this many times smaller than on the uniform grid (shell_fem.mesh.tip_graded)
+        "fem_tip_grading": Key(_NUM, None, _MECH, _at_least(1)),
         "degree": Key(int, 3, check=_at_least(2)),
         "ctrl_per_dir": Key(int, 24, check=_at_least(3)),
         # knot spans in geometric progression: the span at the graded end `grading_ratio` times shorter than the
@@ -284,15 +286,17 @@ FEM_EDGE = 48
 
 def _check_method(d: dict, effects: list) -> None:
     """The FEM resolution key only under method = "fem", which the coupled run does not have (yet)."""
+    fem_keys = ("fem_elements_per_edge", "fem_tip_grading")
     if d["method"] == "iga":
-        if d.get("fem_elements_per_edge") is not None:
-            raise _complain("discretization.fem_elements_per_edge", d["fem_elements_per_edge"],
-                            'read only by discretization.method = "fem"')
+        for key in fem_keys:
+            if d.get(key) is not None:
+                raise _complain(f"discretization.{key}", d[key], 'read only by discretization.method = "fem"')
         return
     if "electric" in effects:
         raise _complain("discretization.method", d["method"], "the electric runs have the IGA shell only")
-    if d["fem_elements_per_edge"] is None:
-        d["fem_elements_per_edge"] = FEM_EDGE
+    for key, default in zip(fem_keys, (FEM_EDGE, 1.0)):
+        if d[key] is None:
+            d[key] = default
 
 
 def _check_relations(s: dict) -> None:

@@ -70,7 +70,8 @@ def surface_map(shape, radius):
     def rbc(d):
         t = np.arctan2(np.hypot(d[:, 1], d[:, 2]), d[:, 0])
         x, _ = evans_fung_meridian(t, radius, *RBC_SHAPE)
-        return np.stack([x, radius * d[:, 1], radius * d[:, 2]], axis=1)
+        # cos(pi/2) is 6e-17: the rim nodes on the plane x = 0 exactly
+        return np.stack([np.where(d[:, 0] == 0.0, 0.0, x), radius * d[:, 1], radius * d[:, 2]], axis=1)
 
     return rbc
 
@@ -79,6 +80,22 @@ def directions(lattice):
     """Unit directions of the lattice nodes: the flat barycentric point projected onto the sphere."""
     d = np.asarray(lattice, dtype=float)
     return d / np.linalg.norm(d, axis=1)[:, None]
+
+
+def tip_graded(d, ratio):
+    """Directions d (m, 3) pulled toward the bead tip +z: the angle a from +z becomes (pi/2) G(2a/pi) with
+    G(s) = s (1 + (ratio - 1) s) / ratio, so elements at the tip are `ratio` times smaller and at the plane z = 0
+    (2 - 1/ratio) times larger than on the uniform grid; the azimuth about z is kept, so are the three symmetry
+    planes (zeros of d stay exact)."""
+    if not ratio >= 1:
+        raise ValueError(f"ratio must be >= 1, got {ratio}")
+    s = np.arccos(np.clip(d[:, 2], -1.0, 1.0)) / (0.5 * np.pi)
+    a = 0.5 * np.pi * s * (1.0 + (ratio - 1.0) * s) / ratio
+    rho = np.hypot(d[:, 0], d[:, 1])
+    scale = np.divide(np.sin(a), rho, out=np.zeros_like(rho), where=rho > 0)
+    graded = np.stack([d[:, 0] * scale, d[:, 1] * scale, np.cos(a)], axis=1)
+    graded[d == 0] = 0.0
+    return graded
 
 
 def _patches(triangles, n_nodes):
@@ -103,9 +120,10 @@ def _patches(triangles, n_nodes):
     return np.concatenate([triangles, neighbour_vertex.reshape(n_tri, 3)], axis=1)
 
 
-def octant_mesh(n, shape="rbc", radius=RBC_RADIUS):
+def octant_mesh(n, shape="rbc", radius=RBC_RADIUS, tip_grading=1.0):
     """The octant of the sphere or the Evans-Fung cell on the n x n barycentric grid ((n+1)(n+2)/2 nodes, n^2
-    triangles), its boundary patches closed by ghosts mirrored across the symmetry planes.
+    triangles), its boundary patches closed by ghosts mirrored across the symmetry planes; tip_grading > 1 refines
+    it toward the bead tip (tip_graded).
 
     A missing neighbour across an edge on the plane x_m = 0 is the mirror image of the triangle itself, so the ghost
     is the triangle's own opposite vertex reflected across that plane: the whole cell's patch, exactly.
@@ -113,7 +131,7 @@ def octant_mesh(n, shape="rbc", radius=RBC_RADIUS):
     if int(n) != n or n < 2:
         raise ValueError(f"n must be an integer >= 2, got {n}")
     labels, triangles = _lattice(int(n))
-    X = surface_map(shape, radius)(directions(labels))
+    X = surface_map(shape, radius)(tip_graded(directions(labels), tip_grading))
     patches = _patches(triangles, len(labels))
     boundary = np.argwhere(patches[:, 3:] < 0)
     t, e = boundary[:, 0], boundary[:, 1]

@@ -127,9 +127,9 @@ def tweezers_loads(mesh, force_pN, contact_diameter_um=1.1, subdivisions=16):
     return q.ravel()
 
 
-def tweezers_model(n, shape, radius, params, terms=TERMS, contact_diameter_um=1.1):
+def tweezers_model(n, shape, radius, params, terms=TERMS, contact_diameter_um=1.1, tip_grading=1.0):
     """The octant under the bead force F [pN] (the octant carries F / 4), as shell_iga.model.tweezers_model."""
-    mesh = octant_mesh(n, shape, radius)
+    mesh = octant_mesh(n, shape, radius, tip_grading)
     return FemShellModel(mesh, shape, radius, params, terms, tweezers_loads(mesh, 1.0, contact_diameter_um))
 
 

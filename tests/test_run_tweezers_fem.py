@@ -21,14 +21,18 @@ def test_fem_key_defaults_under_fem_and_is_refused_under_iga():
     assert s["discretization"]["fem_elements_per_edge"] == FEM_EDGE
     assert resolve(s) == s
     assert load_scene(SCENE)["discretization"]["method"] == "iga"
+    assert s["discretization"]["fem_tip_grading"] == 1.0
     with pytest.raises(SceneError, match=r"discretization\.fem_elements_per_edge = 8: read only by"):
         load_scene(SCENE, ["discretization.fem_elements_per_edge=8"])
+    with pytest.raises(SceneError, match=r"discretization\.fem_tip_grading = 4: read only by"):
+        load_scene(SCENE, ["discretization.fem_tip_grading=4"])
 
 
 @pytest.mark.parametrize("override, key", [
     ("discretization.method='fe'", "discretization.method"),
     ("discretization.fem_elements_per_edge=1", "discretization.fem_elements_per_edge"),
     ("discretization.fem_elements_per_edge=8.5", "discretization.fem_elements_per_edge"),
+    ("discretization.fem_tip_grading=0.5", "discretization.fem_tip_grading"),
 ])
 def test_bad_fem_input_names_the_key(override, key):
     with pytest.raises(SceneError, match=key.replace(".", r"\.")):

@@ -14,7 +14,7 @@ TWEEZERS = ROOT / "scenes" / "optical_tweezers.toml"
 def test_tweezers_scene_resolves_with_defaults():
     s = load_scene(TWEEZERS)
     assert s["scene"]["effects"] == ["membrane", "area", "bending", "volume", "tweezers"]
-    assert s["discretization"] == {"method": "iga", "fem_elements_per_edge": None, "degree": 3, "ctrl_per_dir": 10,
+    assert s["discretization"] == {"method": "iga", "fem_elements_per_edge": None, "fem_tip_grading": None, "degree": 3, "ctrl_per_dir": 10,
                                    "grading_ratio": [32, 64], "grade_toward": "z_tip"}
     assert s["tweezers"]["force_pN"] == 200.0 and s["tweezers"]["steps"] == 16
     assert "electric" not in s and "field_mesh" not in s
@@ -23,7 +23,7 @@ def test_tweezers_scene_resolves_with_defaults():
 def test_overrides_apply_after_validation():
     s = load_scene(TWEEZERS, ["discretization.degree=4", "discretization.ctrl_per_dir=32",
                               "discretization.grading_ratio=1"])
-    assert s["discretization"] == {"method": "iga", "fem_elements_per_edge": None, "degree": 4, "ctrl_per_dir": 32,
+    assert s["discretization"] == {"method": "iga", "fem_elements_per_edge": None, "fem_tip_grading": None, "degree": 4, "ctrl_per_dir": 32,
                                    "grading_ratio": 1, "grade_toward": "z_tip"}
 
 

@@ -147,3 +147,22 @@ def test_bad_input_raises():
         octant_mesh(4, "cube")
     with pytest.raises(ValueError, match="contact_diameter_um"):
         tweezers_loads(octant_mesh(4), 1.0, 0.0)
+
+
+def test_tip_grading_keeps_the_planes_and_shrinks_the_tip_triangles_by_its_ratio():
+    uniform, graded = octant_mesh(128), octant_mesh(128, tip_grading=4.0)
+    assert np.all(graded.X[graded.lattice == 0] == 0.0)
+
+    def tip_edge(mesh):
+        tip = np.argmax(mesh.X[:, 2])
+        around = mesh.triangles[(mesh.triangles == tip).any(axis=1)]
+        return np.linalg.norm(mesh.X[around] - mesh.X[around][:, [1, 2, 0]], axis=2).mean()
+
+    # G'(0) = 1 / ratio: the tip's triangles 4 times smaller, to O(h) (3.77 at n = 32, 3.94 at 128)
+    assert tip_edge(uniform) / tip_edge(graded) == pytest.approx(4.0, rel=0.03)
+    small = octant_mesh(12, tip_grading=4.0)
+    whole_cell_mesh(small)  # still closes when mirrored
+    model = FemShellModel(small, "rbc", 3.91, PARAMS)
+    assert np.linalg.norm(model.residual(np.zeros(model.n_dof), 0.0)) < 1e-9
+    with pytest.raises(ValueError, match="ratio"):
+        octant_mesh(4, tip_grading=0.5)
