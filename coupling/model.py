@@ -61,7 +61,7 @@ def mechanics_info(scene, model: ShellModel, fit_error: float) -> dict:
     d = typed(scene).discretization
     params = model.shell.params
     ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio
-    return {"degree": d.degree, "ctrl_per_dir": d.ctrl_per_dir, "grading_ratio": ratio,
+    return {"method": "iga", "degree": d.degree, "ctrl_per_dir": d.ctrl_per_dir, "grading_ratio": ratio,
             "grade_toward": d.grade_toward, "knots_u": model.surface.knots[0].tolist(),
             "knots_v": model.surface.knots[1].tolist(), "n_ctrl": int(model.surface.n_ctrl),
             "n_dof": int(model.n_dof), "n_dof_unreduced": 3 * int(model.surface.n_ctrl),

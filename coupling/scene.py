@@ -83,6 +83,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "radius_um": Key(_NUM, 3.91, check=_positive),
     },
     "discretization": {
+        # the membrane's discretisation: the IGA shell (shell_iga: degree, ctrl_per_dir, grading) or the rotation-free
+        # triangle shell (shell_fem: fem_elements_per_edge), the same membrane law and loads
+        "method": Key(str, "iga", check=_one_of("iga", "fem")),
+        # fem: the octant's three edges cut into n, n^2 linear triangles, (n + 1)(n + 2) / 2 nodes; unset: FEM_EDGE
+        "fem_elements_per_edge": Key(int, None, _MECH, _at_least(2)),
+        # fem: triangles at the bead tip this many times smaller than on the uniform grid (shell_fem.mesh.tip_graded)
+        "fem_tip_grading": Key(_NUM, None, _MECH, _at_least(1)),
         "degree": Key(int, 3, check=_at_least(2)),
         "ctrl_per_dir": Key(int, 24, check=_at_least(3)),
         # knot spans in geometric progression: the span at the graded end `grading_ratio` times shorter than the
@@ -294,7 +301,28 @@ def _type_name(kind) -> str:
     return " or ".join({int: "integer", float: "number", str: "string", list: "list"}[k] for k in kinds)
 
 
+FEM_EDGE = 48
+"""discretization.fem_elements_per_edge when unset (1,225 nodes, 3,528 unknowns): the tweezers' axial diameter at
+200 pN within 0.6 % of the IGA shell's converged 17.081 um (docs/fem_shell.md)."""
+
+
+def _check_method(d: dict, effects: list) -> None:
+    """The FEM resolution key only under method = "fem", which the coupled run does not have (yet)."""
+    fem_keys = ("fem_elements_per_edge", "fem_tip_grading")
+    if d["method"] == "iga":
+        for key in fem_keys:
+            if d.get(key) is not None:
+                raise _complain(f"discretization.{key}", d[key], 'read only by discretization.method = "fem"')
+        return
+    if "electric" in effects:
+        raise _complain("discretization.method", d["method"], "the electric runs have the IGA shell only")
+    for key, default in zip(fem_keys, (FEM_EDGE, 1.0)):
+        if d[key] is None:
+            d[key] = default
+
+
 def _check_relations(s: dict) -> None:
+    _check_method(s["discretization"], s["scene"]["effects"])
     p, n = s["discretization"]["degree"], s["discretization"]["ctrl_per_dir"]
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
