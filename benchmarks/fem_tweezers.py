@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks import OUT, command_line, write_report  # noqa: E402
 from benchmarks.tweezers_convergence import run_scene  # noqa: E402
-from coupling.study_fit import extrapolate  # noqa: E402
+from studies.extrapolation import extrapolate  # noqa: E402
 
 IGA_CONVERGED = (17.081, 0.004)
 """um: the IGA shell's converged axial diameter at 200 pN on this load model and its spread (docs/graded_knots.md

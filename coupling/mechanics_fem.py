@@ -9,7 +9,8 @@ from functools import partial
 import numpy as np
 
 from coupling.materials import parameter_set, resolved_material
-from coupling.mechanics import OCTANTS, energy_terms, run_tweezers
+from coupling.mechanics import run_tweezers
+from coupling.model import OCTANTS, energy_terms
 from coupling.outputs import RunOutput, write_pvd, write_surface_vtu
 from shell_fem.mesh import whole_cell_mesh
 from shell_fem.model import FemShellModel, tweezers_model
