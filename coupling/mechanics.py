@@ -23,18 +23,30 @@ from shell_iga.newton import LoadStepError, follow_load_path
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 
 
-def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
-                 stop_after: int | None = None, resumed_with: dict | None = None) -> RunOutput:
-    """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes."""
-    t_start = time.perf_counter()
+def iga_tweezers_setup(scene: dict) -> tuple:
+    """The IGA shell of a tweezers scene: (model, results.json "mechanics", the surface writer of a RunOutput, the
+    resolution for the log line)."""
     surface, fit_error = membrane_patch(scene)
     tw = scene["tweezers"]
     build = rigid_bead_model if tw["contact"] == "rigid" else tweezers_model
     model = build(surface, parameter_set(scene["material"]), energy_terms(scene),
                   contact_diameter_um=tw["contact_diameter_um"])
+    return (model, mechanics_info(scene, model, fit_error),
+            lambda output: SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model),
+            f"p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]}")
+
+
+def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
+                 stop_after: int | None = None, resumed_with: dict | None = None,
+                 setup=iga_tweezers_setup) -> RunOutput:
+    """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes. setup(scene)
+    builds the shell (iga_tweezers_setup; coupling.mechanics_fem for discretization.method = "fem")."""
+    t_start = time.perf_counter()
+    tw = scene["tweezers"]
+    model, info, surface_writer, resolution = setup(scene)
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
-    output.results["mechanics"] = mechanics_info(scene, model, fit_error)
-    surfaces = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model)
+    output.results["mechanics"] = info
+    surfaces = surface_writer(output)
     write_rest(output, surfaces, model, newton_iterations=0)
     output.flush()
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
@@ -42,9 +54,8 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     options, max_cuts = newton_options(scene)
     clock = {"t": time.perf_counter(), "step": first, "a": a0}
     if verbose:
-        print(f"[tweezers] p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]} "
-              f"dofs={model.n_dof} terms={','.join(energy_terms(scene))} set={scene['material']['parameter_set']} "
-              f"setup {time.perf_counter() - t_start:.2f} s", flush=True)
+        print(f"[tweezers] {resolution} dofs={model.n_dof} terms={','.join(energy_terms(scene))} "
+              f"set={scene['material']['parameter_set']} setup {time.perf_counter() - t_start:.2f} s", flush=True)
 
     def on_step(load, a, info):
         clock["step"] += 1
@@ -65,7 +76,9 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     try:
         follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
     except LoadStepError as err:
-        reason = str(err) if isinstance(model, RigidBeadModel) else tip_collapse(model, err)
+        # the IGA traction contact's failure is named by the tip (the FEM shell and the rigid bead say Newton's)
+        traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
+        reason = tip_collapse(model, err) if traction_iga else str(err)
         output.set("stopped", reason)  # where and why, beside the converged steps
         raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in {output.folder}") \
             from None

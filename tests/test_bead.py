@@ -251,3 +251,10 @@ def test_a_rigid_run_reports_the_bead_and_its_reaction(tmp_path):
     contact = results["contact"]
     assert contact["rigid_control_points"] == len(contact["reaction_xyz_pN"]) == len(contact["reference_xyz_um"])
     assert 4 * sum(r[2] for r in contact["reaction_xyz_pN"]) == pytest.approx(50.0, rel=1e-6)
+
+
+def test_the_rigid_bead_is_refused_on_the_fem_shell():
+    from coupling.scene import SceneError, load_scene
+
+    with pytest.raises(SceneError, match=r"^tweezers\.contact = 'rigid': the glued bead is built on the IGA shell"):
+        load_scene(SCENE, ["tweezers.contact='rigid'", "discretization.method='fem'"])
