@@ -36,7 +36,8 @@ have no limit on the dead traction; this is what the IGA side can converge to.""
 IGA_NETS = {
     "default": ["discretization.degree=3", "discretization.ctrl_per_dir=10"],  # the scene: [32, 64] toward z_tip
     "uniform24": ["discretization.degree=3", "discretization.ctrl_per_dir=24", "discretization.grading_ratio=1"],
-    "graded16": ["discretization.degree=3", "discretization.ctrl_per_dir=19", "discretization.grading_ratio=19.5"],
+    "graded16": ["discretization.degree=3", "discretization.ctrl_per_dir=19", "discretization.grading_ratio=19.5",
+                 "discretization.grading_ctrl=0"],  # the ratio is this net's own, not held at the scene's 10 x 10
 }
 TOLERANCE = 0.01
 
