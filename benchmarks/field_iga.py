@@ -60,8 +60,8 @@ def _scene(quick: bool, scale: float = 1.0):
 
 
 def _problem(scene):
-    from coupling.field_iga_solver import media, resolution
-    from coupling.mechanics import membrane_patch
+    from coupling.fields.iga import media, resolution
+    from coupling.model import membrane_patch
     from field_iga.patches import fluid_frame
 
     reference, _ = membrane_patch(scene)

@@ -32,7 +32,7 @@ MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
 
 
 def load_scene(path: str | Path | None = None, overrides=()) -> dict:
-    """The resolved scene (every key with its default) of a TOML file and `section.key=value` overrides."""
+    """The resolved scene (every key its effects and method read, with its default) of a TOML file and overrides."""
     return _load_scene_file(path or DEFAULT_SCENE, list(overrides))
 
 
@@ -45,9 +45,13 @@ def runner(scene: dict):
     """The function that runs this scene's effects: the electric runs (field-only or coupled) or the tweezers."""
     fx = effects(scene)
     if "electric" in fx:
-        from coupling.electric import run_electric
+        from coupling.scheme import run_electric
 
         return run_electric
+    if "tweezers" in fx and scene["discretization"]["method"] == "fem":
+        from coupling.mechanics_fem import run_tweezers_fem
+
+        return run_tweezers_fem
     if "tweezers" in fx:
         from coupling.mechanics import run_tweezers
 
@@ -123,12 +127,14 @@ def run(scene: dict, out: str | Path, *, overwrite: bool = False, resume: bool =
 def launch(scene_file: str | Path, out: str | Path, overrides=(), *, ranks: int = 2, overwrite: bool = True,
            timeout_s: float | None = None, quiet: bool = True) -> subprocess.CompletedProcess:
     """`mpirun -n ranks python -m coupling.run scene_file --set ... --out out` in a subprocess of its own session
-    (so a timeout ends mpirun and every rank together). Returns the finished process (returncode, stderr); read its
-    results with Results.load(out). Raises subprocess.TimeoutExpired after ending the run on a timeout."""
+    (so a timeout ends mpirun and every rank together); ranks = 1 runs the CLI without mpirun (no MPI start-up in a
+    timed run). Returns the finished process (returncode, stderr); read its results with Results.load(out).
+    Raises subprocess.TimeoutExpired after ending the run on a timeout."""
     import signal
 
-    command = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", str(scene_file),
+    command = [sys.executable, "-m", "coupling.run", str(scene_file),
                *[arg for o in overrides for arg in ("--set", o)], "--out", str(out)]
+    command = (["mpirun", "-n", str(ranks)] if ranks > 1 else []) + command
     command += ["--overwrite"] if overwrite else []
     command += ["--quiet"] if quiet else []
     proc = subprocess.Popen(command, cwd=ROOT, env={**os.environ, **MPI_ENV}, stdout=subprocess.DEVNULL,

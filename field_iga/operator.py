@@ -28,7 +28,7 @@ import scipy.sparse as sp
 
 from field_iga.assembly import inverse_3x3
 from field_iga.patches import DegenerateParametrisation
-from field_iga.splines import gauss_rule
+from shell_iga.quadrature import gauss_rule
 
 CHUNK_CELLS = 1024  # element matrices (c, 64, 64) at p = 3 built at once: 34 MB per chunk
 

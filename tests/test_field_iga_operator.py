@@ -185,7 +185,7 @@ def test_coupled_iga_run_of_a_softer_cell_reaches_2_V(tmp_path, factor):
     from pathlib import Path
 
     from conftest import child_env
-    from coupling.fit import persistence_nm
+    from studies.fit import persistence_nm
     from coupling.scene import load_scene
 
     root = Path(__file__).resolve().parent.parent

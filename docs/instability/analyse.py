@@ -25,6 +25,13 @@ last field) the script records:
   second-best candidate); the net's wander that the noise produces through K^-1 (and (I - J_G)^-1 K^-1).
 
 Writes OUT/instability.json, OUT/eigenvalues.png, OUT/softest_mode.png, OUT/noise.png.
+
+Written for the scheme before the soft-mode spring (docs/instability.md), whose shell solve was the residual
+homotopy that Recorder wraps; not re-run on today's scheme. RUN_DIR's scene needs that scheme's settings:
+coupling.stabilisation = false, coupling.acceleration = "aitken", solver.fallback = "homotopy",
+solver.max_iterations = 80 (benchmarks/coupled.py's `unstabilised` case). Even so, today's CoupledRun.shell_solve
+tries Newton first and calls the homotopy only where Newton fails, so the Aitken history and the (a_j, G(a_j))
+pairs hold those solves only: recording every shell solve would wrap CoupledRun.shell_solve instead.
 """
 from __future__ import annotations
 
@@ -36,9 +43,9 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-import coupling.electric as electric
-from coupling.electric import FIELD_MESH_BASE, CoupledRun
-from coupling.mechanics import load_state, saved_array
+import coupling.scheme as electric
+from coupling.scheme import FIELD_MESH_BASE, CoupledRun
+from coupling.state import load_state, saved_array
 from field_fem import _dolfinx, maxwell
 from field_fem.potential import TAGS
 from field_fem.side_evaluation import N_CANDIDATES, local_side_values
@@ -51,7 +58,7 @@ N_EIG = 6
 
 
 class Recorder:
-    """Wraps coupling.electric.solve_with_homotopy to keep the fixed point's (a_j, G(a_j)) pairs."""
+    """Wraps coupling.scheme.solve_with_homotopy to keep the fixed point's (a_j, G(a_j)) pairs."""
 
     def __init__(self):
         self.pairs = []
@@ -406,7 +413,7 @@ def main(argv=None):
 
 def replot(run_dir, out, noise_at):
     from coupling.materials import parameter_set
-    from coupling.mechanics import energy_terms, membrane_patch
+    from coupling.model import energy_terms, membrane_patch
     from shell_iga.model import ShellModel
     scene = json.loads((run_dir / "results.json").read_text())["scene"]
     model = ShellModel(membrane_patch(scene)[0], parameter_set(scene["material"]), energy_terms(scene))

@@ -10,6 +10,9 @@ dimple under fixed loads, past which no nearby equilibrium exists), and K's lowe
 monotonic lambda(x_pole) means the shell alone is stable along the path, however soft.
 Writes OUT/fold.json, OUT/fold.png and OUT/mode_profile.png (the softest mode in (u, v), along the meridians,
 and the cell's meridian sections).
+
+The shell model is today's; STATES.npz comes from analyse.py, which needs the scheme before the soft-mode spring
+(its header names the settings).
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from coupling.materials import parameter_set
-from coupling.mechanics import energy_terms, membrane_patch
+from coupling.model import energy_terms, membrane_patch
 from shell_iga.model import ShellModel
 from shell_iga.nurbs import points_and_normals
 
