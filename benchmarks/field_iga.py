@@ -1,4 +1,4 @@
-"""One IGA field solve at the coupled scene's default resolution (scenes/electrodeformation.toml's [field_iga]: p = 3,
+"""One IGA field solve at the coupled scene's default resolution (scenes/electrodeformation_iga.toml: p = 3,
 3,106 unknowns, the resting cell at 2 V), the former assembly against the element one, paired in one process, and
 the linear solvers at this size and at about 4x the unknowns.
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from benchmarks import OUT, ROOT, command_line, median, mpi_env, write_report
 
-SCENE = ROOT / "scenes" / "electrodeformation.toml"
+SCENE = ROOT / "scenes" / "electrodeformation_iga.toml"  # the coupled scene with the IGA field
 VOLTAGE = 2.0
 
 
@@ -51,7 +51,8 @@ def parse_args(argv=None):
 def _scene(quick: bool, scale: float = 1.0):
     from coupling.scene import load_scene
 
-    overrides = ["field_iga.degree=2", "field_iga.elements_uv=6", "field_iga.elements_interior=2"] if quick else []
+    overrides = (["field_iga.degree=2", "field_iga.elements_uv=6",
+                 "field_iga.elements_interior=2"] if quick else [])
     scene = load_scene(SCENE, overrides)
     r = scene["field_iga"]
     for key in ("elements_uv", "elements_interior", "elements_offset", "elements_near", "elements_far"):
@@ -234,7 +235,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args.out = args.out or OUT / ("field_iga_quick.json" if args.quick else "field_iga.json")
     scene = _scene(args.quick)
-    report = {"case": {"scene": "scenes/electrodeformation.toml", "field_iga": dict(scene["field_iga"]),
+    report = {"case": {"scene": "scenes/electrodeformation_iga.toml", "field_iga": dict(scene["field_iga"]),
                        "voltage_V": VOLTAGE, "repeat": args.repeat}}
     report["solve"] = time_solves(scene, args.repeat)
     s = report["solve"]

@@ -185,13 +185,13 @@ def test_coupled_iga_run_of_a_softer_cell_reaches_2_V(tmp_path, factor):
     from pathlib import Path
 
     from conftest import child_env
-    from studies.fit import persistence_nm
     from coupling.scene import load_scene
+    from studies.fit import persistence_nm
 
     root = Path(__file__).resolve().parent.parent
-    scene = root / "scenes" / "electrodeformation.toml"
+    scene = root / "scenes" / "electrodeformation_iga.toml"
     persistence = persistence_nm(load_scene(scene), factor)
-    command = ["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", str(scene), "--set", "electric.method=iga",
+    command = ["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", str(scene),
                "--set", f"material.persistence_nm={persistence}", "--quiet", "--out", str(tmp_path)]
     out = subprocess.run(command, capture_output=True, text=True, cwd=root, env=child_env(OPENBLAS_NUM_THREADS="1"),
                          timeout=1800)
