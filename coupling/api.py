@@ -20,9 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from coupling.errors import RunFailed
+from coupling.outputs import RunOutput
 from coupling.run_folder import prepare_new
 from coupling.scene import SceneError, effects, resolve
 from coupling.scene import load_scene as _load_scene_file
+from coupling.stops import record_stop
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "scenes" / "electrodeformation.toml"
@@ -116,7 +119,15 @@ def run(scene: dict, out: str | Path, *, overwrite: bool = False, resume: bool =
             raise SceneError("overwrite with resume: a resume continues its folder, it cannot clear it")
     else:
         prepare_new(out, overwrite)
-    go(scene, out, resume=resume, verbose=verbose, stop_after=stop_after)
+    try:
+        go(scene, out, resume=resume, verbose=verbose, stop_after=stop_after)
+    except RunFailed:
+        record_stop(scene, out)
+        raise
+    except KeyboardInterrupt:
+        done = len(RunOutput.active.steps) if RunOutput.active is not None else 0
+        record_stop(scene, out, f"interrupted (KeyboardInterrupt) after step {done}")
+        raise
     return Results.load(out)
 
 

@@ -62,6 +62,7 @@ class FieldSolver:
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
         self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
         self.solve_split = ()  # dolfinx's assembly and Krylov solve are one solve_s
+        self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
@@ -117,9 +118,12 @@ class FieldSolver:
         for factor in MESH_RETRY_FACTORS:
             args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
             try:
-                return build_octant_domain(surface, **args), None
+                mesh = build_octant_domain(surface, **args)
             except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
                 error = str(err)
+                continue
+            self.membrane_sizes.append(args["membrane_size"])
+            return mesh, None
         return None, error
 
     def _anchors(self, uv):
@@ -186,4 +190,7 @@ class FieldSolver:
         m = self.scene["field_mesh"]
         return {"method": "fem", "element": m["element"], "geometry_order": m["geometry_order"],
                 "solver": m["solver"], "krylov_iterations": field.stats["krylov_iterations"],
-                "min_quality": field.stats["min_quality"]}
+                "min_quality": field.stats["min_quality"],
+                # on rank 0, which meshes (and calls this): the size of the current mesh and of every mesh made
+                "membrane_size_um_used": self.membrane_sizes[-1] if self.membrane_sizes else None,
+                "membrane_sizes_um_used": sorted(set(self.membrane_sizes))}

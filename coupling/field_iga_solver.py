@@ -93,7 +93,7 @@ class IgaFieldSolver:
         t3 = time.perf_counter()
         elements = int(sum(np.prod([len(sp.breaks) - 1 for sp in ps.spaces]) for ps in (d.interior, d.fluid)))
         stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements, "krylov_iterations": 0,
-                 "min_quality": float(min(solution.stats["det_J_ratio_interior"],
+                 "min_det_J_ratio": float(min(solution.stats["det_J_ratio_interior"],
                                           solution.stats["det_J_ratio_fluid"])),
                  **{k: solution.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid",
                                                    "scaled_jacobian_min_interior", "scaled_jacobian_min_fluid")}}
@@ -108,8 +108,11 @@ class IgaFieldSolver:
     def info(self, field: MembraneField) -> dict:
         """results.json `field`: the patch resolution in place of the FEM mesh keys, det J, the solve's split."""
         r = self.scene["field_iga"]
-        return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"],
-                "solver": "splu", "krylov_iterations": 0, "min_quality": field.stats["min_quality"],
+        # the patches take the membrane patch's (u, v) degrees and are linear across their layers (field_iga.patches);
+        # field_iga.degree is the potential's, and det J's ratio is no mesh quality
+        p = self.scene["discretization"]["degree"]
+        return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": [p, p, 1],
+                "solver": "splu", "krylov_iterations": 0, "min_det_J_ratio": field.stats["min_det_J_ratio"],
                 "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
                 **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 

@@ -230,13 +230,22 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
                   f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "
                   f"newton {info.iterations:2d}  {output.elapsed():6.2f} s", flush=True)
 
+    def on_cut(trial, cuts, info):
+        if verbose:
+            print(f"[tweezers]   F = {trial:.4g} pN not reached ({info.reason}); cut {cuts} of at most {max_cuts}: "
+                  f"half the increment", flush=True)
+
     plotter = DiametersPlotter()  # matplotlib loads beside the solve; started where nothing can fail before plot()
     try:
-        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
+        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
+                         on_cut=on_cut)
     except LoadStepError as err:
-        output.set("stopped", str(err))  # where and why, beside the converged steps
-        raise RunFailed(f"tweezers stopped: {err}; {len(output.steps)} converged steps kept in {output.folder}") \
-            from None
+        output.set("stopped", f"{err} (loads in pN)")  # where and why, beside the converged steps
+        # measured: the p = 3, 10 x 10 scene at 148.4 pN stopped with 16 steps and finished with 32
+        raise RunFailed(f"tweezers stopped: {err} (loads in pN); {len(output.steps)} converged steps kept in "
+                        f"{output.folder}; try more load steps in a new run (--set tweezers.steps="
+                        f"{2 * tw['steps']}) or more cuts (--resume {output.folder} --set solver.max_cuts="
+                        f"{max_cuts + 4})") from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}

@@ -12,6 +12,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,8 +34,12 @@ class RunOutput:
     `results["rest"]` is the unloaded state (step 0), `results["steps"]` the converged load steps; history.csv has
     one row for each, every column a per-step value (run totals are in results.json). A resumed run keeps the
     stored scene and records any setting it was allowed to change (coupling.run_folder.SAFE_ON_RESUME) under
-    `resumed_with`.
+    `resumed_with`. `RunOutput.active` is the last one constructed in this process: the run in progress, whose stop
+    coupling.stops records.
     """
+
+    active: "RunOutput | None" = None
+    lock = threading.RLock()  # flush, from the main thread or coupling.stops' recording thread
 
     def __init__(self, folder: str | Path, scene: dict, resume: bool = False, resumed_with: dict | None = None):
         self.folder = Path(folder)
@@ -45,10 +50,12 @@ class RunOutput:
             self.results = json.loads(path.read_text())
             self.t0 -= self.results.get("wall_s", 0.0)
             self.results.pop("stopped", None)
+            self.results.pop("remaining_steps", None)  # a run in progress has none (Results.complete)
             if resumed_with:
                 self.results["resumed_with"] = {**self.results.get("resumed_with", {}), **resumed_with}
         else:
             self.results = {"scene": scene, "steps": [], "wall_s": 0.0}
+        RunOutput.active = self
 
     @property
     def steps(self) -> list[dict]:
@@ -70,12 +77,13 @@ class RunOutput:
         self.flush()
 
     def flush(self) -> None:
-        self.results["wall_s"] = self.elapsed()
-        write_atomic(self.folder / "results.json", json.dumps(_plain(self.results), indent=1))
-        rows = self.rows()
-        if rows:
-            keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], (dict, list))))
-            write_csv(self.folder / "history.csv", keys, rows, other_keys="ignore")  # the lists stay in JSON
+        with self.lock:
+            self.results["wall_s"] = self.elapsed()
+            write_atomic(self.folder / "results.json", json.dumps(_plain(self.results), indent=1))
+            rows = self.rows()
+            if rows:
+                keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], (dict, list))))
+                write_csv(self.folder / "history.csv", keys, rows, other_keys="ignore")  # the lists stay in JSON
 
     def finish(self, total_steps: int, tag: str, verbose: bool) -> None:
         """Record how many load steps remain (0 for a finished run) and say so: stopping early is not finishing."""

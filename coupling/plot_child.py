@@ -2,6 +2,7 @@
 the run that started it computes, then reads one JSON request {path, steps, load_label, options} from stdin and
 draws it with plot_diameters."""
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -13,5 +14,7 @@ import matplotlib.pyplot  # noqa: E402,F401  (the import this process exists to 
 from coupling.outputs import plot_diameters  # noqa: E402
 
 if __name__ == "__main__":
+    # a Ctrl-C reaches the whole process group: the run records its stop and still has this child draw its plot
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     request = json.load(sys.stdin)
     plot_diameters(Path(request.pop("path")), **request)

@@ -3,7 +3,8 @@
 Runs one scene (the CLI of coupling.api). The effects it lists decide what is built: a scene without `electric` imports neither gmsh nor
 dolfinx. Bad input (a scene key, a folder that holds another run, a resume that would change the problem) ends with
 a one-line error naming the key and exit code 2; a run that cannot reach a load step says where it stopped, keeps
-every converged step and exits with code 1. Under mpirun only rank 0 writes (coupling.run_folder, coupling.outputs).
+every converged step and exits with code 1; an interrupted one (Ctrl-C, or the SIGTERM of mpirun's) records where it
+stopped, says how to continue and exits with code 130 (mpirun itself then exits 1). Under mpirun only rank 0 writes (coupling.run_folder, coupling.outputs).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from coupling.errors import RunFailed
 from coupling.ranks import wait_for_root
 from coupling.run_folder import check_state, prepare_new, resume_scene
 from coupling.scene import SceneError, effects, load_scene
+from coupling.stops import INTERRUPTED, on_interrupt, record_stop
 
 INPUT_ERROR, RUN_FAILED = 2, 1
 
@@ -83,12 +85,17 @@ def main(argv=None) -> int:
         go(scene, out, resume=bool(args.resume), verbose=verbose, stop_after=args.stop_after,
                resumed_with=changed)
 
+    on_interrupt(scene, out, rank)
     try:
         if "electric" in fx or comm is None:
             run()
         else:
             _on_root(comm, run)
+    except KeyboardInterrupt:  # recorded and said by the signal handler (coupling.stops)
+        return INTERRUPTED
     except (SceneError, RunFailed) as err:
+        if isinstance(err, RunFailed) and rank == 0:
+            record_stop(scene, out)
         return _fail(rank, err, INPUT_ERROR if isinstance(err, SceneError) else RUN_FAILED)
     except Exception:
         if comm is None:

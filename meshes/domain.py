@@ -84,9 +84,9 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
                 gmsh.model.mesh.optimize("HighOrderElastic")
                 gmsh.model.mesh.optimize("HighOrder")
                 mesh = _extract(volume_tags, face_tags)
-        except MeshQualityError:
-            raise
         except Exception as error:
+            if type(error) is not Exception:  # gmsh's API raises plain Exception; a programming error goes through
+                raise
             raise MeshQualityError(f"gmsh failed to mesh the domain: {error}") from error
         if msh_path is not None:
             gmsh.write(str(msh_path))

@@ -146,6 +146,19 @@ def test_an_unreachable_step_raises_naming_the_last_converged_load(locking_path)
     assert np.array_equal(caught.value.state, a)
 
 
+def test_each_cut_is_reported_as_it_happens(locking_path):
+    """follow_load_path tells its caller of every failed solve before halving (issue 22, item 2: 37 s of cuts
+    printed nothing): with max_cuts = 2 and one Newton iteration, three failures at halving loads, then the stop."""
+    model, states, _ = locking_path
+    load, a, _ = states[len(states) // 2]
+    starved = NewtonOptions(residual_rtol=1e-8, increment_rtol=1e-8, max_iterations=1)
+    cuts = []
+    with pytest.raises(LoadStepError):
+        follow_load_path(model, a, [2 * load], options=starved, load0=load, max_cuts=2,
+                         on_cut=lambda trial, n, info: cuts.append((trial, n, info.converged)))
+    assert cuts == [(2 * load, 1, False), (1.5 * load, 2, False), (1.25 * load, 3, False)]
+
+
 def test_cli_stopped_run_exits_1_with_one_line_and_keeps_converged_steps(tmp_path):
     small = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
              "--set", "discretization.grading_ratio=1",
@@ -162,8 +175,12 @@ def test_cli_stopped_run_exits_1_with_one_line_and_keeps_converged_steps(tmp_pat
     lines = stopped.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: tweezers stopped:"), stopped.stderr
     assert "last converged load 400" in lines[0] and "2 converged steps kept" in lines[0]
+    # the load's unit and what to try (issue 22, item 2)
+    assert "(loads in pN)" in lines[0] and "--set tweezers.steps=30" in lines[0]
+    assert f"--resume {tmp_path} --set solver.max_cuts=4" in lines[0]
     results = json.loads((tmp_path / "results.json").read_text())
     assert "last converged load 400" in results["stopped"]  # where and why, on disk beside the steps
+    assert results["remaining_steps"] == 13
     steps = results["steps"]
     assert [s["load"] for s in steps] == [200.0, 400.0]
     assert all(np.isfinite([s["axial_um"], s["transverse_um"], s["polar_um"]]).all() for s in steps)

@@ -1,0 +1,71 @@
+"""Interrupted runs (issue 22, item 1): Ctrl-C of one process and of mpirun ends with one line, a `stopped` record
+and `remaining_steps`, and the folder resumes."""
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import child_env
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = child_env(OPENBLAS_NUM_THREADS="1")
+
+
+def start(command):
+    return subprocess.Popen(command, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def interrupt_after(proc, marker: str, pid: int | None = None, timeout_s: float = 300):
+    """SIGINT to pid (default: proc) once stdout shows marker; (stdout, stderr) of the finished process."""
+    t0, seen = time.time(), []
+    for line in proc.stdout:
+        seen.append(line)
+        if marker in line:
+            break
+        assert time.time() - t0 < timeout_s, "".join(seen)
+    else:
+        pytest.fail("the run ended before the marker: " + "".join(seen) + proc.stderr.read())
+    time.sleep(0.3)  # into the next step's solve
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return "".join(seen) + out, err
+
+
+def test_ctrl_c_of_one_process_records_the_stop_says_how_to_continue_and_resumes(tmp_path):
+    folder = tmp_path / "tw"
+    proc = start([sys.executable, "-m", "coupling.run", "scenes/optical_tweezers.toml",
+                  "--set", "output.surface_samples_per_element=0", "--out", str(folder)])
+    _, err = interrupt_after(proc, "step  2/16")
+    assert proc.returncode == 130, err
+    results = json.loads((folder / "results.json").read_text())
+    done = len(results["steps"])
+    assert done >= 2 and "interrupted" in results["stopped"]
+    assert results["remaining_steps"] == 16 - done
+    assert err.strip().splitlines() == [f"interrupted after step {done} of 16; continue with --resume {folder}"]
+    resumed = subprocess.run([sys.executable, "-m", "coupling.run", "--resume", str(folder), "--quiet",
+                              "--stop-after", str(done + 1)], cwd=ROOT, env=ENV, capture_output=True, text=True,
+                             timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    results = json.loads((folder / "results.json").read_text())
+    assert "stopped" not in results and results["remaining_steps"] == 16 - done - 1
+    assert [s["step"] for s in results["steps"]] == list(range(1, done + 2))
+
+
+@pytest.mark.mpi
+def test_ctrl_c_of_mpirun_records_the_stop_on_rank_0_and_prints_one_line(tmp_path):
+    folder = tmp_path / "field"
+    sets = ["field_mesh.element='P1'", "field_mesh.geometry_order=1", "field_mesh.membrane_size_um=1.0",
+            "electric.steps=8", "output.surface_samples_per_element=0"]
+    proc = start(["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", "scenes/sphere_field.toml",
+                  *[a for s in sets for a in ("--set", s)], "--out", str(folder)])
+    _, err = interrupt_after(proc, "[field] step 1 ")
+    # mpirun passes the SIGINT on to its ranks as SIGTERM and then exits 1 whatever they return
+    assert proc.returncode != 0
+    results = json.loads((folder / "results.json").read_text())
+    done = len(results["steps"])
+    assert "interrupted (SIGTERM)" in results["stopped"] and results["remaining_steps"] == 8 - done
+    assert err.strip().splitlines() == [f"interrupted after step {done} of 8; continue with --resume {folder}"]
