@@ -237,15 +237,31 @@ class Evaluations:
         return ((residuals(self.curves[x1], self.data) - residuals(self.curves[x0], self.data)) / (x1 - x0))[:, None]
 
 
-def confidence_interval(jac: np.ndarray, r: np.ndarray, weighted: bool) -> tuple[float, float, float]:
-    """(half-width in log s, residual variance, quantile) of the 95 % interval from the linearised model.
+def confidence_interval(jac: np.ndarray, r: np.ndarray, weighted: bool,
+                        columns: int = 1) -> tuple[float, float, float]:
+    """(half-width in log s, residual variance, quantile) of the 95 % interval from the linearised model; r and jac
+    hold `columns` equally long columns (axial, transverse) one after the other.
 
-    Weighted by SDs: the SDs are the errors (variance 1), normal quantile. Unweighted: the residual variance
-    RSS / (m - 1) stands for the errors, Student's t quantile with m - 1 degrees of freedom."""
+    Weighted by SDs: the SDs are the errors as long as chi^2/dof <= 1, normal quantile; a larger chi^2/dof says the
+    SDs (or the model) fall short, and the variance is scaled by it (the Birge ratio squared), Student's t quantile.
+    Unweighted: each column's own residual variance RSS_c / (m_c - m_c / m) stands for its errors (a systematic
+    misfit of one column must not be pooled into the other's scatter) and enters the sandwich
+    J^T Sigma J / (J^T J)^2 of the unweighted least-squares estimate; Student's t quantile with m - 1 degrees of
+    freedom. The variance returned is J^T Sigma J / J^T J, the pooled RSS / (m - 1) for one column."""
     dof = r.size - 1
-    variance = 1.0 if weighted else float(r @ r) / dof
-    quantile = float(stats.norm.ppf(0.5 + CONFIDENCE / 2) if weighted else stats.t.ppf(0.5 + CONFIDENCE / 2, dof))
-    return quantile * float(np.sqrt(variance / (jac[:, 0] @ jac[:, 0]))), variance, quantile
+    jj = float(jac[:, 0] @ jac[:, 0])
+    if not jj > 0:
+        raise RunFailed("the residuals do not change with the network stiffness at the optimum (zero Jacobian): the "
+                        "data do not determine it (loads too small, or every run stopped early); no interval")
+    if weighted:
+        variance = max(1.0, float(r @ r) / dof)
+    else:
+        m = r.size
+        sigma = np.concatenate([np.full(len(c), c @ c / (len(c) - len(c) / m)) for c in np.split(r, columns)])
+        variance = float(jac[:, 0] ** 2 @ sigma) / jj
+    normal = weighted and variance == 1.0  # errors known: no variance estimated
+    quantile = float(stats.norm.ppf(0.5 + CONFIDENCE / 2) if normal else stats.t.ppf(0.5 + CONFIDENCE / 2, dof))
+    return quantile * float(np.sqrt(variance / jj)), variance, quantile
 
 
 def sum_of_squares(curve: dict, data: MeasuredCurve) -> float:
@@ -269,9 +285,14 @@ def summary(base: dict, data: MeasuredCurve, x: float, ends: list, r: np.ndarray
         "area_modulus_interval_uN_per_m": [moduli(stiffened(base, s))[1] for s in interval],
         "confidence": CONFIDENCE,
         "interval_method": "linearised: Jacobian of the residuals in log s, " + (
-            "SDs as the errors, normal quantile" if weighted else "residual variance RSS/(m-1), Student t quantile"),
+            ("SDs as the errors, normal quantile" if variance == 1.0 else
+             "SDs scaled by sqrt(chi^2/dof) > 1 (Birge), Student t quantile") if weighted else
+            "each column's residual variance RSS_c/(m_c - m_c/m) in the sandwich, Student t quantile"),
         "quantile": quantile, "residual_variance": variance,
         "chi_square" if weighted else "residual_sum_of_squares_um2": float(r @ r),
+        **({"chi_square_per_dof": float(r @ r) / (r.size - 1)} if weighted else
+           {"residual_variance_per_column_um2": [float(c @ c) / (len(c) - len(c) / r.size)
+                                                 for c in np.split(r, len(data.columns))]}),
         "residual_norm": float(np.linalg.norm(r)), "degrees_of_freedom": int(r.size - 1),
     }
 
@@ -289,7 +310,7 @@ def fit(scene: dict, data: MeasuredCurve, out: Path, executor, resume: bool = Fa
         raise RunFailed(f"the best fit (s = {np.exp(x):.4g}) does not reach the data's largest load "
                         f"{data.load.max():g}; see {out / 'runs'}")
     r = residuals(best, data)
-    half, variance, quantile = confidence_interval(evals.jacobian([x]), r, data.sd is not None)
+    half, variance, quantile = confidence_interval(evals.jacobian([x]), r, data.sd is not None, len(data.columns))
     ends = [x - half, x + half]
     evals.ensure(ends)  # the curves at the interval's ends: the plot, and the check of the linearisation
     result = {**summary(base, data, x, ends, r, variance, quantile),
@@ -334,13 +355,21 @@ def plot_fit(path: Path, data: MeasuredCurve, curves: dict, result: dict) -> Non
     plt.close(fig)
 
 
-def prepare_folder(out: Path) -> None:
-    """DIR may be new, empty or an earlier fit's (its runs are re-used); anything else is refused."""
+def prepare_folder(out: Path) -> int:
+    """DIR may be new, empty or an earlier fit's (its runs are re-used: their number is returned); anything else,
+    a coupling.run folder or a runs/ that holds other files included, is refused."""
     if out.exists() and not out.is_dir():
         raise SceneError(f"--out = {str(out)!r}: is a file, not a folder")
-    if out.exists() and any(out.iterdir()) and not ((out / "runs").is_dir() or (out / "fit.json").exists()):
-        raise SceneError(f"--out = {str(out)!r}: holds files that are not a fit's; choose another folder")
-    (out / "runs").mkdir(parents=True, exist_ok=True)
+    runs = out / "runs"
+    if out.exists() and any(out.iterdir()):
+        others = [p.name for p in out.iterdir() if p.name not in ("runs", "fit.json", "fit.png")]
+        if others or not runs.is_dir() or any(not (p / "results.json").exists() for p in runs.iterdir()):
+            raise SceneError(f"--out = {str(out)!r}: holds files that are not a fit's; choose another folder")
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SceneError(f"--out = {str(out)!r}: cannot be created ({err.strerror})") from None
+    return sum(1 for _ in runs.iterdir())
 
 
 def parse_args(argv=None):
@@ -365,11 +394,14 @@ def main(argv=None) -> int:
         load_of(scene)
         data = read_curve(args.data, args.columns)
         out = Path(args.out)
-        prepare_folder(out)
+        reused = prepare_folder(out)
         executor = make_executor(args.executor, args.workers)
     except SceneError as err:
         print(f"error: {err}", file=sys.stderr)
         return INPUT_ERROR
+    if reused and not args.quiet:
+        print(f"[fit] re-using the {reused} model runs cached in {out / 'runs'} (a run of the same resolved scene "
+              "is not made again)", flush=True)
     try:
         with executor:
             result = fit(scene, data, out, executor, resume=args.resume, verbose=not args.quiet)

@@ -16,7 +16,8 @@ import numpy as np
 
 from coupling.measured import read_measured_csv
 from coupling.scene import SceneError
-from coupling.run import INPUT_ERROR, _Parser
+from coupling.errors import RunFailed
+from coupling.run import INPUT_ERROR, RUN_FAILED, _Parser
 
 DIAMETERS = ("axial_um", "transverse_um")
 
@@ -59,6 +60,8 @@ def read_curve(path: str | Path, columns=None) -> MeasuredCurve:
     n = len(raw["load"])
     if n < 2:
         raise SceneError(f"{where}: a single point; a fit needs at least two")
+    if max(raw["load"]) <= 0:
+        raise SceneError(f"{where}: every load is 0; the unloaded cell says nothing of the network's stiffness")
     for c in columns or ():
         if c not in DIAMETERS or c not in raw:
             raise SceneError(f"--columns: {c!r} is not a diameter column of {where} (it has "
@@ -98,9 +101,13 @@ def noisy(values: dict, relative_sd: float, seed: int) -> tuple[dict, dict]:
 def synthetic_curve(scene: dict, factor: float, folder: Path, loads=None) -> tuple[np.ndarray, dict]:
     """The model's diameters at `factor` times the scene's network stiffness: at its converged steps' loads (no
     interpolation), or interpolated at `loads` as the fit does."""
+    from coupling.api import Results
     from coupling.fit import interpolate, model_curve, prepared, stiffened
 
     curve = model_curve(stiffened(prepared(scene), factor), folder)
+    if not curve["complete"]:
+        raise RunFailed(f"the truth run (factor {factor:g}) stopped at load {curve['load'][-1]:g}, before the "
+                        f"scene's last ({Results.load(folder).stopped}): a shortened curve is not written; see {folder}")
     if loads is None:
         return curve["load"][1:], {c: curve[c][1:] for c in DIAMETERS}  # the steps, not the rest state
     loads = np.asarray(loads, dtype=float)
@@ -120,12 +127,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="the CSV to write")
     args = p.parse_args(argv)
     try:
+        if not args.noise >= 0:
+            raise SceneError(f"--noise = {args.noise:g}: a relative SD must be >= 0 (0: no noise)")
+        if not args.factor > 0:
+            raise SceneError(f"--factor = {args.factor:g}: a stiffness factor must be > 0")
         scene = api.load_scene(args.scene, args.overrides)
         out = Path(args.out)
         loads, values = synthetic_curve(scene, args.factor, out.with_suffix(".run"), args.loads)
     except SceneError as err:
         print(f"error: {err}", file=sys.stderr)
         return INPUT_ERROR
+    except RunFailed as err:
+        print(f"error: {err}", file=sys.stderr)
+        return RUN_FAILED
     values, sd = noisy(values, args.noise, args.seed) if args.noise > 0 else (values, None)
     write_curve(out, loads, values, sd, comments=[
         f"synthetic: {args.scene} {' '.join('--set ' + o for o in args.overrides)}",

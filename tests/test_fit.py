@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 
 from coupling import api
-from coupling.fit import interpolate, main, model_curve, moduli, prepared, run_key, stiffened
-from coupling.fit_data import noisy, synthetic_curve, write_curve
+from coupling.errors import RunFailed
+from coupling.fit import (FAILED_RESIDUAL, confidence_interval, interpolate, main, model_curve, moduli, prepared,
+                          residuals, run_key, stiffened)
+from coupling.fit_data import MeasuredCurve, noisy, synthetic_curve, write_curve
+from coupling.scene import SceneError
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(ROOT / "scenes" / "optical_tweezers.toml")
@@ -99,7 +102,11 @@ def test_sds_weight_the_fit_and_the_interval_covers_the_truth(tmp_path):
     write_curve(data, loads, *noisy(values, 0.01, seed=3))
     assert _fit(tmp_path, data) == 0
     fit = json.loads((tmp_path / "fit" / "fit.json").read_text())
-    assert fit["weighted"] and fit["interval_method"].endswith("normal quantile")
+    # SDs are the errors unless chi^2/dof > 1 says they fall short (issue 22, item 25: then widened by it)
+    chi2_dof = fit["chi_square"] / fit["degrees_of_freedom"]
+    assert fit["weighted"] and fit["chi_square_per_dof"] == pytest.approx(chi2_dof, rel=1e-12)
+    assert fit["residual_variance"] == pytest.approx(max(1.0, chi2_dof), rel=1e-12)
+    assert fit["interval_method"].endswith("normal quantile" if chi2_dof <= 1 else "(Birge), Student t quantile")
     lo, hi = fit["stiffness_factor_interval"]
     assert lo < 0.8 < hi
     # the linearised interval's ends raise chi-square by about 1.96^2, as a linear model's would
@@ -128,3 +135,86 @@ def test_a_scene_without_the_network_is_refused(tmp_path, capsys):
     write_curve(data, [1.0, 2.0], {"axial_um": np.array([8.0, 9.0])})
     code = main([str(ROOT / "scenes" / "rbc_field.toml"), "--data", str(data), "--out", str(tmp_path / "fit")])
     assert code == 2 and "no membrane, so no network stiffness to fit" in capsys.readouterr().err
+
+
+# ---- issue 22: the interval by hand, the loads a run does not reach, bad data and truth runs -----------------------
+
+T_975_3 = 3.182446305  # Student's t, 97.5 % quantile, 3 degrees of freedom (tables)
+Z_975 = 1.959963985
+
+
+def test_the_unweighted_interval_is_the_student_t_width_by_hand():
+    # m = 4 residuals +-1, dJ/dlog s = 2 each: RSS = 4, s^2 = 4/3, J^T J = 16, half = t_3 sqrt(s^2 / 16)
+    half, variance, quantile = confidence_interval(np.full((4, 1), 2.0), np.array([1.0, -1.0, 1.0, -1.0]), False)
+    assert quantile == pytest.approx(T_975_3, rel=1e-9) and variance == pytest.approx(4 / 3, rel=1e-12)
+    assert half == pytest.approx(T_975_3 * np.sqrt(4 / 3 / 16), rel=1e-9)
+
+
+def test_two_unweighted_columns_keep_their_own_scatter():
+    # axial residuals +-0.1 with dJ = 1, transverse +-1 (a systematic misfit) with dJ = 0.1: pooled, the transverse
+    # misfit would set the axial errors (s^2 = 4.04 / 7); each column's own variance (4 c.c / 3.5) in the
+    # sandwich: Var = (4 * 0.04 / 3.5 * 1 + 4 * 4 / 3.5 * 0.01) / 4.04^2
+    r = np.array([0.1, -0.1, 0.1, -0.1, 1.0, -1.0, 1.0, -1.0])
+    jac = np.array([[1.0]] * 4 + [[0.1]] * 4)
+    half, _, quantile = confidence_interval(jac, r, False, columns=2)
+    var = (4 * 0.04 / 3.5 + 4 * 4 / 3.5 * 0.01) / 4.04 ** 2
+    assert half == pytest.approx(quantile * np.sqrt(var), rel=1e-12)
+    assert half < confidence_interval(jac, r, False, columns=1)[0] / 3  # the pooled one
+
+
+def test_weighted_interval_widens_by_the_birge_ratio_when_chi2_per_dof_exceeds_1():
+    jac = np.full((4, 1), 2.0)
+    small = confidence_interval(jac, np.array([0.5, -0.5, 0.5, -0.5]), True)  # chi^2/dof = 1/3: SDs are the errors
+    assert small == pytest.approx((Z_975 * np.sqrt(1 / 16), 1.0, Z_975), rel=1e-9)
+    large = confidence_interval(jac, np.array([3.0, -3.0, 3.0, -3.0]), True)  # chi^2/dof = 36/3 = 12
+    assert large == pytest.approx((T_975_3 * np.sqrt(12 / 16), 12.0, T_975_3), rel=1e-9)
+
+
+def test_a_zero_jacobian_is_refused_with_the_reason():
+    with pytest.raises(RunFailed, match="zero Jacobian"):
+        confidence_interval(np.zeros((3, 1)), np.ones(3), False)
+
+
+def test_loads_beyond_the_run_get_the_failed_residual_and_load_0_is_the_rest_state():
+    curve = {"load": np.array([0.0, 10.0, 20.0, 30.0]), "axial_um": np.array([7.8, 8.4, 9.0, 9.6])}
+    data = MeasuredCurve(np.array([0.0, 15.0, 40.0]), {"axial_um": np.array([7.8, 8.0, 10.0])}, None, "test")
+    r = residuals(curve, data)
+    # 0: the rest state itself; 15: the spline through the (linear) curve, 8.7 - 8.0; 40: beyond the last step
+    assert r[0] == 0.0 and r[1] == pytest.approx(0.7, abs=1e-12) and r[2] == FAILED_RESIDUAL
+    assert np.isnan(interpolate(curve, "axial_um", np.array([30.0 * (1 + 1e-9)])))[0]
+
+
+def test_data_whose_loads_are_all_0_is_refused(tmp_path, capsys):
+    data = tmp_path / "zero.csv"
+    data.write_text("load,axial_um\n0,8\n0,8.1\n")
+    assert _fit(tmp_path, data) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "every load is 0" in err
+
+
+def test_fit_data_refuses_negative_noise_and_a_truth_run_that_stops(tmp_path, capsys):
+    from coupling.fit_data import main as fit_data
+
+    assert fit_data([SCENE, *SETS, "--factor", "1", "--noise", "-0.1", "--out", str(tmp_path / "c.csv")]) == 2
+    assert "--noise = -0.1" in capsys.readouterr().err
+    # one Newton iteration and no cut: the truth run stops at its first step
+    code = fit_data([SCENE, *SETS, "--set", "solver.max_iterations=1", "--set", "solver.max_cuts=0",
+                     "--factor", "1", "--out", str(tmp_path / "c.csv")])
+    assert code == 1 and "the truth run (factor 1) stopped at load 0" in capsys.readouterr().err
+    assert not (tmp_path / "c.csv").exists()
+
+
+def test_a_fit_says_when_it_reuses_its_folder_and_refuses_a_run_folder(tmp_path, capsys):
+    data = tmp_path / "d.csv"
+    write_curve(data, [50.0, 100.0], {"axial_um": np.array([10.0, 12.0])})
+    (tmp_path / "fit" / "runs" / "abc").mkdir(parents=True)
+    (tmp_path / "fit" / "runs" / "abc" / "results.json").write_text("{}")
+    (tmp_path / "fit" / "fit.json").write_text("{}")
+    from coupling.fit import prepare_folder  # noqa: PLC0415
+
+    assert prepare_folder(tmp_path / "fit") == 1
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "results.json").write_text("{}")
+    with pytest.raises(SceneError, match="not a fit's"):
+        prepare_folder(tmp_path / "run")
+
