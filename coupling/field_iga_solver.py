@@ -12,6 +12,7 @@ from coupling.errors import RunFailed
 from coupling.field_methods import MembraneField, cell_media, exact_sphere
 from coupling.mechanics import membrane_patch
 from coupling.ranks import wait_for_root
+from coupling.scene import SceneError
 from field_fem import units
 from field_iga.output import write_potential
 from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
@@ -48,8 +49,14 @@ class IgaFieldSolver:
         self.resolution = resolution(scene)
         reference, _ = membrane_patch(scene)
         r = scene["field_iga"]
-        self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), r.get("intermediate_radius_um"),
-                                 r.get("offset_um"))
+        try:
+            self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), r.get("intermediate_radius_um"),
+                                     r.get("offset_um"))
+        except DegenerateParametrisation as err:  # bad input, not a failed run: name the key that sets it
+            key, value = (("field_iga.intermediate_radius_um", r["intermediate_radius_um"])
+                          if r.get("intermediate_radius_um") is not None
+                          else ("field_mesh.box_um", scene["field_mesh"]["box_um"]))
+            raise SceneError(f"{key} = {value!r}: {err}") from None
         self.base = None  # the FEM solver's moving-mesh state; nothing to keep here
         self.counts = {}
         self.generation = 0  # the map from membrane to loads never changes discontinuously: no mesh to replace

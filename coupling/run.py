@@ -23,7 +23,8 @@ from coupling.api import DEFAULT_SCENE, runner
 from coupling.errors import RunFailed
 from coupling.ranks import wait_for_root
 from coupling.run_folder import check_state, prepare_new, resume_scene
-from coupling.scene import SceneError, effects, load_scene
+from coupling.budget import check_shell_budget
+from coupling.scene import MECHANICS, SceneError, effects, load_scene, scene_warnings
 from coupling.stops import INTERRUPTED, on_interrupt, record_stop
 
 INPUT_ERROR, RUN_FAILED = 2, 1
@@ -73,6 +74,7 @@ def main(argv=None) -> int:
         go = runner(scene)
         if args.stop_after is not None and args.stop_after < 1:
             raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
+        budget = check_shell_budget(scene) if set(MECHANICS) & fx else ""
         _on_root(comm, lambda: _prepare(args, out))
     except SceneError as err:
         return _fail(rank, err, INPUT_ERROR)
@@ -81,6 +83,11 @@ def main(argv=None) -> int:
         print(f"[run] {size} ranks: " + ("the field solve is distributed over all of them, the shell is solved on "
                                          "rank 0" if "electric" in fx else "a mechanics scene has nothing to "
                                          f"distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
+    if verbose and budget:
+        print(budget, flush=True)
+    for line in scene_warnings(scene) if rank == 0 else ():
+        print(f"warning: {line}", file=sys.stderr, flush=True)
+
     def run():
         go(scene, out, resume=bool(args.resume), verbose=verbose, stop_after=args.stop_after,
                resumed_with=changed)
@@ -117,6 +124,9 @@ def _scene(args) -> tuple[dict, dict]:
 def _prepare(args, out: Path) -> None:
     if args.resume and args.overwrite:
         raise SceneError("--overwrite with --resume: a resume continues its folder, it cannot clear it")
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise SceneError(f"--out = {args.out!r} with --resume = {args.resume!r}: a resume writes into the folder it "
+                         "continues (copy that folder first to keep the stopped run)")
     if args.resume:
         check_state(out)
     else:

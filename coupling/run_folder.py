@@ -26,6 +26,7 @@ def prepare_new(folder: Path, overwrite: bool) -> None:
     if folder.exists() and not folder.is_dir():
         raise SceneError(f"--out = {str(folder)!r}: is a file, not a folder")
     if not folder.exists() or not any(folder.iterdir()):
+        writable(folder)
         return
     if not (folder / "results.json").exists():
         raise SceneError(f"--out = {str(folder)!r}: holds files that are not a run's output; choose another folder")
@@ -33,6 +34,18 @@ def prepare_new(folder: Path, overwrite: bool) -> None:
         raise SceneError(f"--out = {str(folder)!r}: holds an earlier run; give --overwrite to clear it first, "
                          "or --resume to continue it")
     shutil.rmtree(folder)
+
+
+def writable(folder: Path) -> None:
+    """Create folder (and its parents) and write a file in it, or refuse it by name (/proc/x, /dev/null/x, a
+    read-only disk) before anything is computed."""
+    probe = folder / ".write_probe"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise SceneError(f"--out = {str(folder)!r}: cannot write there ({err.strerror})") from None
 
 
 def stored_results(folder: Path) -> dict:

@@ -298,6 +298,45 @@ def _check_relations(s: dict) -> None:
         box = m["box_um"]
         if s["geometry"]["shape"] == "rbc" and box[2] <= s["geometry"]["radius_um"]:
             raise _complain("field_mesh.box_um", box, "the top electrode must lie beyond the cell (Lz > radius)")
+        _check_membrane_voltage(s)
+
+
+ELECTROPORATION_V = 1.0
+"""Transmembrane voltage at which a cell membrane electroporates (about 1 V); the model's membrane is a fixed
+admittance, without pores. Rule: the Schwan bound 1.5 E R on the membrane voltage of a sphere of the cell's radius
+in the applied field E (electrodes: E = V / (2 Lz), the top electrode at V and the mid-plane at V/2, Lz away) above
+1 V is a warning, above 10 V an error (the paper's 2 V scene: 0.59 V)."""
+BREAKDOWN_FACTOR = 10.0
+
+
+def membrane_voltage_bound(s: dict) -> tuple[str, float, float]:
+    """(key, value, 1.5 E R in V) of an electric scene: the largest membrane voltage its load can induce."""
+    e, R = s["electric"], s["geometry"]["radius_um"] * 1e-6
+    if e["applied"] == "electrodes":
+        key, value, field = "electric.voltage_V", e["voltage_V"], e["voltage_V"] / (2e-6 * s["field_mesh"]["box_um"][2])
+    else:
+        key, value, field = "electric.field_V_per_m", e["field_V_per_m"], e["field_V_per_m"]
+    return key, value, 1.5 * field * R
+
+
+def _check_membrane_voltage(s: dict) -> None:
+    key, value, bound = membrane_voltage_bound(s)
+    if bound > BREAKDOWN_FACTOR * ELECTROPORATION_V:
+        raise _complain(key, value, f"induces up to {bound:.3g} V across the membrane (1.5 E R), over "
+                                    f"{BREAKDOWN_FACTOR:g} times the ~{ELECTROPORATION_V:g} V at which a membrane "
+                                    "electroporates; the model has no pores")
+
+
+def scene_warnings(s: dict) -> list[str]:
+    """Values inside the model's range but outside the physical one, each with its reason (coupling.run prints
+    them)."""
+    if "electric" not in s:
+        return []
+    key, value, bound = membrane_voltage_bound(s)
+    if bound > ELECTROPORATION_V:
+        return [f"{key} = {value!r} induces up to {bound:.3g} V across the membrane (1.5 E R), over the "
+                f"~{ELECTROPORATION_V:g} V at which a real membrane electroporates; the model has no pores"]
+    return []
 
 
 def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:

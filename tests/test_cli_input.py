@@ -1,0 +1,70 @@
+"""Input coupling.run must refuse or warn about before it computes (issue 22, items 3, 4, 6, 7, 8, 18): one line
+naming the key or the option, exit 2."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import child_env
+
+from coupling.scene import SceneError, load_scene, scene_warnings
+
+ROOT = Path(__file__).resolve().parent.parent
+TWEEZERS = "scenes/optical_tweezers.toml"
+SMALL = ["--set", "discretization.degree=2", "--set", "discretization.ctrl_per_dir=8",
+         "--set", "discretization.grading_ratio=1", "--set", "tweezers.steps=2", "--set", "tweezers.force_pN=40"]
+
+
+def run(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "coupling.run", *args], capture_output=True, text=True, cwd=ROOT,
+                          env=child_env(OPENBLAS_NUM_THREADS="1"), timeout=timeout)
+
+
+def one_line_exit_2(out, *words):
+    assert out.returncode == 2, out.stdout + out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("folder, why", [("/proc/x", "No such file or directory"), ("/dev/null/x", "Not a directory")])
+def test_an_out_folder_that_cannot_be_written_is_refused(folder, why):
+    one_line_exit_2(run(TWEEZERS, *SMALL, "--out", folder, "--quiet"), f"--out = '{folder}'", why)
+
+
+def test_resume_with_another_out_is_refused(tmp_path):
+    assert run(TWEEZERS, *SMALL, "--out", str(tmp_path / "a"), "--stop-after", "1", "--quiet").returncode == 0
+    one_line_exit_2(run("--resume", str(tmp_path / "a"), "--out", str(tmp_path / "b")), "--out =", "--resume =")
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_voltage_far_beyond_electroporation_is_refused_and_a_high_one_warned_about():
+    with pytest.raises(SceneError, match=r"electric.voltage_V = 2000: induces up to 587 V across the membrane"):
+        load_scene(ROOT / "scenes" / "electrodeformation.toml", ["electric.voltage_V=2000"])
+    # 1.5 E R with E = 5 V / 20 um and R = 3.91 um: 1.47 V, over the ~1 V of electroporation
+    (line,) = scene_warnings(load_scene(ROOT / "scenes" / "electrodeformation.toml", ["electric.voltage_V=5"]))
+    assert line.startswith("electric.voltage_V = 5 induces up to 1.47 V")
+    assert scene_warnings(load_scene(ROOT / "scenes" / "electrodeformation.toml")) == []  # the paper's 2 V: 0.59 V
+    with pytest.raises(SceneError, match=r"electric.field_V_per_m = 3000000.0: induces up to 17.6 V"):
+        load_scene(ROOT / "scenes" / "sphere_field.toml", ["electric.field_V_per_m=3e6"])
+
+
+def test_a_shell_too_big_for_the_memory_is_refused_before_it_is_built_and_the_size_is_said():
+    one_line_exit_2(run(TWEEZERS, "--set", "discretization.ctrl_per_dir=3000", "--out", "/tmp/never_22", timeout=60),
+                    "discretization.ctrl_per_dir = 3000", "27000000 shell unknowns", "GB available")
+    assert not Path("/tmp/never_22").exists()
+
+
+def test_the_unknowns_and_estimates_are_printed_before_the_first_solve(tmp_path):
+    out = run(TWEEZERS, *SMALL, "--out", str(tmp_path / "tw"))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("[run] shell: up to 192 unknowns; estimated ~") and "s per load step" in lines[0]
+    assert lines[1].startswith("[tweezers] p=2 n=8x8 dofs=93")  # the bound 3 n^2 over the reduced count
+
+
+def test_an_iga_intermediate_radius_inside_the_cell_is_an_input_error():
+    one_line_exit_2(run("scenes/rbc_field.toml", "--set", "electric.method='iga'",
+                        "--set", "field_iga.intermediate_radius_um=3", "--out", "/tmp/never_22b", timeout=300),
+                    "field_iga.intermediate_radius_um = 3:", "must lie between the membrane")
