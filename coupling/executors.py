@@ -56,7 +56,8 @@ def make_executor(spec: str = "process", workers: int | None = None) -> Executor
 
 def run_all(executor: Executor, fn, jobs: list, on_done=None) -> list:
     """fn(job) for every job through the executor; results in the jobs' order. `on_done(index, result)` is called
-    as each finishes (progress lines, a table row written at once); a job's exception is raised after all finish.
+    as each finishes (progress lines, a table row written at once); after all finish, the failed job of lowest index
+    raises its exception, with every other failure as a note on it.
     A job already done when submitted (the serial engine runs it inside submit) is reported before the next one is
     submitted, so a serial sweep prints its progress as it goes, not all at the end."""
     results, errors, pending = [None] * len(jobs), [], {}
@@ -65,7 +66,7 @@ def run_all(executor: Executor, fn, jobs: list, on_done=None) -> list:
         try:
             results[i] = future.result()
         except Exception as err:
-            errors.append(err)
+            errors.append((i, err))
             return
         if on_done is not None:
             on_done(i, results[i])
@@ -79,5 +80,10 @@ def run_all(executor: Executor, fn, jobs: list, on_done=None) -> list:
     for future in as_completed(pending):
         collect(future, pending[future])
     if errors:
-        raise errors[0]
+        (first, error), others = min(errors, key=lambda e: e[0]), sorted(errors, key=lambda e: e[0])[1:]
+        for i, err in others:  # none dropped: each other failure is a note on the one raised
+            error.add_note(f"job {i} also failed: {type(err).__name__}: {err}")
+        if others:
+            error.add_note(f"{len(errors)} of {len(jobs)} jobs failed (the first, job {first}, is raised)")
+        raise error
     return results

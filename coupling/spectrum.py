@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from coupling import api  # noqa: E402
 from coupling.executors import make_executor, run_all  # noqa: E402
 from coupling.outputs import write_table  # noqa: E402
+from coupling.errors import RunFailed  # noqa: E402
 from coupling.scene import SceneError, parse_override  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 
@@ -112,7 +113,7 @@ def check_jobs(jobs: list[Job]) -> None:
 
 
 def run_job(job: Job) -> dict:
-    """One run, in this process on one rank (api.run) or under mpirun (api.launch); any failure becomes a row."""
+    """One run, in this process on one rank (api.run) or under mpirun (api.launch); a failed run becomes a row."""
     scene = api.load_scene(SCENE_FILES[job.part], job.overrides)
     t0, message = time.perf_counter(), ""
     try:
@@ -123,7 +124,8 @@ def run_job(job: Job) -> dict:
                                                     ranks=job.ranks, timeout_s=job.timeout_s))
     except subprocess.TimeoutExpired:
         message = f"timeout after {job.timeout_s:g} s"
-    except Exception as err:  # RunFailed, a meshing error...: the spectrum goes on without this point
+    except (RunFailed, SceneError) as err:  # the model's failures (a step, a mesh, a refused row): the spectrum
+        # goes on without this point; a programming error is raised
         message = f"{type(err).__name__}: {err}".splitlines()[0]
     wall = time.perf_counter() - t0
     return row(job, scene, wall, message)

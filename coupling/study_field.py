@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from coupling.errors import RunFailed
 from coupling.membrane_norms import relative_l2
-from coupling.scene import load_scene
+from coupling.scene import SceneError, load_scene
 from coupling.study_runs import NAN, SCENES, RunSpec
 
 SPHERE, RBC = "sphere_field.toml", "rbc_field.toml"
@@ -97,7 +98,8 @@ def run_field_spec(spec: RunSpec, folder: Path) -> dict:
     field, message, t0, cpu0 = None, "", time.perf_counter(), time.process_time()
     try:
         field = make_field_solver(scene, quad, MPI.COMM_SELF).solve(surface, load)
-    except Exception as err:  # RunFailed (degenerate patches, meshing), and anything else: the study goes on
+    except (RunFailed, SceneError) as err:  # the model's failures (degenerate patches, meshing): the study goes
+        # on; a programming error is raised
         message = f"{type(err).__name__}: {err}".splitlines()[0]
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     row = _row(spec, scene, field, wall, cpu, folder, message)

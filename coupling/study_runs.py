@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from coupling import api
-from coupling.scene import effects
+from coupling.errors import RunFailed
+from coupling.scene import SceneError, effects
 
 SCENES = api.ROOT / "scenes"
 COLUMNS = ("study", "label", "status", "message", "degree", "ctrl_per_dir", "grading_ratio", "n_ctrl", "shell_n_dof",
@@ -85,12 +86,13 @@ def _read_results(folder: Path) -> dict | None:
 
 
 def run_mechanics(spec: RunSpec, folder: Path) -> dict:
-    """A tweezers run in this process; any exception becomes a failed row."""
+    """A tweezers run in this process; a failed run (RunFailed, SceneError) becomes a failed row."""
     scene = api.load_scene(SCENES / spec.scene, spec.overrides)
     wall0, cpu0, message = time.perf_counter(), time.process_time(), ""
     try:
         api.run(scene, folder, overwrite=True)  # a rerun row starts from an empty folder
-    except Exception as err:  # LoadStepError -> RunFailed, and anything else: the study goes on
+    except (RunFailed, SceneError) as err:  # the model's failures (LoadStepError -> RunFailed, a refused row): the
+        # study goes on; a programming error is raised
         message = f"{type(err).__name__}: {err}".splitlines()[0]
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     return table_row(spec, scene, _read_results(folder), wall, cpu, folder, message)

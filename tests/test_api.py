@@ -98,3 +98,43 @@ def test_launch_failure_names_coupling_runs_own_error_line_before_mpiruns_banner
     assert failed("Traceback ...\nZeroDivisionError: a bug\n---\n") == "exit 1: ZeroDivisionError: a bug"
     assert failed("", 3) == "exit 3: no message"
     assert failed("error: ignored when the run succeeded", 0) == ""
+
+
+def test_run_all_keeps_every_failure_as_a_note_on_the_first():
+    def job(x):
+        if x:
+            raise ValueError(f"bad job {x}")
+        return x
+
+    with pytest.raises(ValueError, match="bad job 1") as caught:
+        run_all(SerialExecutor(), job, [0, 1, 2, 3])
+    assert caught.value.__notes__ == ["job 2 also failed: ValueError: bad job 2",
+                                      "job 3 also failed: ValueError: bad job 3",
+                                      "3 of 4 jobs failed (the first, job 1, is raised)"]
+
+
+@pytest.mark.parametrize("module, call", [
+    ("coupling.study_runs", lambda m, tmp: m.run_mechanics(
+        m.RunSpec("study", "tw", "optical_tweezers.toml", ("tweezers.steps=1",)), tmp)),
+    ("coupling.spectrum", lambda m, tmp: m.run_job(m.Job("sphere", 1e5, (), str(tmp)))),
+])
+def test_a_programming_error_in_a_study_run_is_raised_and_a_failed_run_is_a_row(module, call, tmp_path, monkeypatch):
+    import importlib
+
+    from coupling.errors import RunFailed
+
+    m = importlib.import_module(module)
+
+    def broken(*args, **kwargs):
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(m.api, "run", broken)
+    with pytest.raises(TypeError, match="a bug"):
+        call(m, tmp_path)
+
+    def failed(*args, **kwargs):
+        raise RunFailed("step 1 failed")
+
+    monkeypatch.setattr(m.api, "run", failed)
+    row = call(m, tmp_path)
+    assert "RunFailed: step 1 failed" in str(row)
