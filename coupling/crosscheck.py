@@ -48,12 +48,15 @@ def read_membrane(path: str | Path) -> dict:
     if table.shape[0] < N_NEIGHBOURS:
         raise CrosscheckError(f"{path}: {table.shape[0]} rows, need at least {N_NEIGHBOURS}")
     data = {c: table[:, header.index(c)] for c in COLUMNS}
+    results = path.parent / "results.json"
     bad = [c for c in COLUMNS if not np.isfinite(data[c]).all()]
     if bad:
         raise CrosscheckError(f"{path}: NaN or infinite values in {', '.join(bad)}")
     x = np.stack([data[c] for c in COLUMNS[:3]], axis=1)
     n = np.stack([data[c] for c in COLUMNS[3:6]], axis=1)
-    return {"path": str(path), "points": x, "normals": n / np.linalg.norm(n, axis=1)[:, None],
+    method = json.loads(results.read_text())["scene"].get("electric", {}).get("method") if results.exists() else None
+    return {"path": str(path), "label": f"{path} ({method.upper() if method else 'a membrane file'})",
+            "points": x, "normals": n / np.linalg.norm(n, axis=1)[:, None],
             "jump": data["jump_re_V"] + 1j * data["jump_im_V"], "traction": np.stack([data[c] for c in COLUMNS[8:]], 1)}
 
 
@@ -104,7 +107,8 @@ def compare(a: dict, b: dict, tolerance: float) -> dict:
     w = sample_areas(a["points"], a["normals"])
     wb = sample_areas(b["points"], b["normals"])
     dj, df = a["jump"] - jump_b, a["traction"] - traction_b
-    return {"A": a["path"], "B": b["path"], "n_points": [len(a["points"]), len(b["points"])],
+    return {"A": a["path"], "B": b["path"], "labels": [a["label"], b["label"]],
+            "n_points": [len(a["points"]), len(b["points"])],
             "jump_rel_l2": relative_l2(w, jump_b, a["jump"]),
             "jump_max_V": float(np.abs(dj).max()),
             "traction_rel_l2": relative_l2(w, traction_b, a["traction"]),
@@ -113,7 +117,7 @@ def compare(a: dict, b: dict, tolerance: float) -> dict:
             "_difference": np.linalg.norm(df, axis=1)}
 
 
-def plot_difference(path: Path, a: dict, difference) -> None:
+def plot_difference(path: Path, a: dict, difference, labels=("A", "B")) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -128,6 +132,7 @@ def plot_difference(path: Path, a: dict, difference) -> None:
         ax.set_ylabel("xyz"[j] + " [um]")
         ax.set_title(title)
     fig.colorbar(sc, ax=axes, label="|f_A - f_B| [Pa]")
+    fig.suptitle(f"A: {labels[0]}\nB: {labels[1]}", fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -147,9 +152,10 @@ def main(argv=None) -> int:
         return INPUT_ERROR
     out = Path(args.out) if args.out else Path(a["path"]).parent
     out.mkdir(parents=True, exist_ok=True)
-    plot_difference(out / "crosscheck.png", a, result.pop("_difference"))
+    plot_difference(out / "crosscheck.png", a, result.pop("_difference"), result["labels"])
     (out / "crosscheck.json").write_text(json.dumps(result, indent=2) + "\n")
-    print(f"jump: relative L2 {result['jump_rel_l2']:.3e}, max {result['jump_max_V']:.3e} V\n"
+    print(f"A: {a['label']}\nB: {b['label']}\n"
+          f"jump: relative L2 {result['jump_rel_l2']:.3e}, max {result['jump_max_V']:.3e} V\n"
           f"traction: relative L2 {result['traction_rel_l2']:.3e}, max {result['traction_max_Pa']:.3e} Pa\n"
           f"half-cell F_z: A {result['force_z_half_pN'][0]:.5g} pN, B {result['force_z_half_pN'][1]:.5g} pN\n"
           f"-> {out / 'crosscheck.json'}, {out / 'crosscheck.png'}")

@@ -44,7 +44,7 @@ class RunOutput:
     def __init__(self, folder: str | Path, scene: dict, resume: bool = False, resumed_with: dict | None = None):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.t0 = time.perf_counter()
+        self.t0 = self.t_process = time.perf_counter()
         path = self.folder / "results.json"
         if resume and path.exists():
             self.results = json.loads(path.read_text())
@@ -93,7 +93,10 @@ class RunOutput:
             print(f"[{tag}] stopped after step {len(self.steps)} of {total_steps} as asked: {remaining} steps remain "
                   f"(continue with --resume {self.folder}); {self.elapsed():.1f} s", flush=True)
         elif verbose:
-            print(f"[{tag}] done in {self.elapsed():.2f} s -> {self.folder}", flush=True)
+            this = time.perf_counter() - self.t_process
+            earlier = (f" ({self.elapsed():.2f} s with the earlier sessions of this run)"
+                       if self.t0 != self.t_process else "")
+            print(f"[{tag}] done in {this:.2f} s{earlier} -> {self.folder}", flush=True)
 
 
 def _plain(obj):

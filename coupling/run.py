@@ -22,10 +22,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from coupling.api import DEFAULT_SCENE, runner
 from coupling.errors import RunFailed
 from coupling.ranks import wait_for_root
-from coupling.run_folder import check_state, prepare_new, resume_scene
+from coupling.run_folder import check_state, prepare_new, resume_scene, stored_results
 from coupling.budget import check_shell_budget
 from coupling.scene import MECHANICS, SceneError, effects, load_scene, scene_warnings
-from coupling.stops import INTERRUPTED, on_interrupt, record_stop
+from coupling.stops import INTERRUPTED, on_interrupt, record_stop, total_steps
 
 INPUT_ERROR, RUN_FAILED = 2, 1
 
@@ -80,9 +80,13 @@ def main(argv=None) -> int:
         return _fail(rank, err, INPUT_ERROR)
     verbose = not args.quiet and rank == 0
     if verbose and size > 1:
-        print(f"[run] {size} ranks: " + ("the field solve is distributed over all of them, the shell is solved on "
-                                         "rank 0" if "electric" in fx else "a mechanics scene has nothing to "
-                                         f"distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
+        shell = set(MECHANICS) & fx
+        print(f"[run] {size} ranks: " + (("the field solve is distributed over all of them, " + (
+            "the shell is solved on rank 0" if shell else "and there is no shell")) if "electric" in fx else
+            f"a mechanics scene has nothing to distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
+    if verbose and args.resume:
+        done = len(stored_results(out).get("steps", []))
+        print(f"[run] resuming {out} after step {done} of {total_steps(scene)}", flush=True)
     if verbose and budget:
         print(budget, flush=True)
     for line in scene_warnings(scene) if rank == 0 else ():

@@ -68,3 +68,17 @@ def test_an_iga_intermediate_radius_inside_the_cell_is_an_input_error():
     one_line_exit_2(run("scenes/rbc_field.toml", "--set", "electric.method='iga'",
                         "--set", "field_iga.intermediate_radius_um=3", "--out", "/tmp/never_22b", timeout=300),
                     "field_iga.intermediate_radius_um = 3:", "must lie between the membrane")
+
+
+def test_a_resume_says_where_it_resumes_and_times_its_own_process(tmp_path):
+    import re
+    import time
+
+    assert run(TWEEZERS, *SMALL, "--out", str(tmp_path / "a"), "--stop-after", "1", "--quiet").returncode == 0
+    t0 = time.perf_counter()
+    out = run("--resume", str(tmp_path / "a"))
+    wall = time.perf_counter() - t0
+    assert out.returncode == 0, out.stderr
+    assert f"[run] resuming {tmp_path / 'a'} after step 1 of 2" in out.stdout
+    this, total = map(float, re.search(r"done in ([\d.]+) s \(([\d.]+) s with the earlier", out.stdout).groups())
+    assert this < wall < total + wall and this < total  # this process's time, not the sum over both sessions

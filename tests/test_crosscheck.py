@@ -49,6 +49,31 @@ def test_cli_writes_json_and_png(tmp_path):
     assert result["traction_rel_l2"] < 1e-12 and (tmp_path / "cc" / "crosscheck.png").stat().st_size > 1000
 
 
+def test_cli_measures_a_known_difference_and_names_both_files(tmp_path):
+    """f_A = e_z and f_B = (1 + 0.3 cos^2 theta) e_z on the sphere octant of radius R: by the integrals over the
+    octant (dA = R^2 dOmega, mu = cos theta), |f_B - f_A| / |f_A| = 0.3 sqrt(int mu^4 / int 1) = 0.3 / sqrt 5 and
+    the half-cell forces are 4 R^2 pi/2 and 4 R^2 (pi/2) (1 + 0.3 / 3). The area weights must be right for both."""
+    surface = sphere_octant(2.0, 2, 10)
+    a = _write(tmp_path / "a.csv", surface, traction=lambda x: np.stack([0 * x[:, 0], 0 * x[:, 0], 1 + 0 * x[:, 0]], 1))
+    b = _write(tmp_path / "b.csv", surface,
+               traction=lambda x: np.stack([0 * x[:, 0], 0 * x[:, 0], 1 + 0.3 * (x[:, 2] / 2.0) ** 2], 1))
+    out = _cli(a, b, "--out", tmp_path / "cc")
+    assert out.returncode == 0, out.stderr
+    result = json.loads((tmp_path / "cc" / "crosscheck.json").read_text())
+    assert result["traction_rel_l2"] == pytest.approx(0.3 / np.sqrt(5), rel=5e-4)  # measured 8e-5 off
+    assert result["force_z_half_pN"] == pytest.approx([2 * np.pi * 4, 2 * np.pi * 4 * 1.1], rel=5e-4)
+    assert result["jump_rel_l2"] < 1e-12  # the same jump column in both
+    assert out.stdout.splitlines()[:2] == [f"A: {a} (a membrane file)", f"B: {b} (a membrane file)"]
+
+
+def test_a_run_folder_is_labelled_with_its_field_method(tmp_path):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    _write(folder / "membrane_001.csv", sphere_octant(2.0, 2, 8))
+    (folder / "results.json").write_text(json.dumps({"scene": {"electric": {"method": "iga"}}}))
+    assert read_membrane(folder)["label"] == f"{folder / 'membrane_001.csv'} (IGA)"
+
+
 @pytest.mark.parametrize("damage, message", [
     (lambda t: t.replace("fz_Pa", "fq_Pa"), "missing columns fz_Pa"),
     (lambda t: "\n".join(line if i != 3 else ",".join(line.split(",")[:8] + ["nan"] + line.split(",")[9:])
@@ -77,3 +102,15 @@ def test_relative_l2_of_a_uniform_relative_change_is_that_change_for_scalars_vec
     for sample in (rng.normal(size=50), rng.normal(size=(50, 3)), rng.normal(size=50) + 1j * rng.normal(size=50)):
         assert relative_l2(area, 1.1 * sample, sample) == pytest.approx(0.1, rel=1e-12)
         assert relative_l2(area, sample, sample) == 0.0
+
+
+def test_relative_l2_weights_each_sample_by_its_area():
+    """Two unit samples, the first doubled: the difference (1, 0) over the reference (1, 1) is sqrt(w1 / (w1 + w2))
+    (unweighted it would be sqrt(1/2) whatever the areas)."""
+    from coupling.membrane_norms import relative_l2
+
+    ref, other = np.array([1.0, 1.0]), np.array([2.0, 1.0])
+    assert relative_l2(np.array([1.0, 3.0]), other, ref) == pytest.approx(0.5, rel=1e-14)
+    assert relative_l2(np.array([3.0, 1.0]), other, ref) == pytest.approx(np.sqrt(0.75), rel=1e-14)
+    vectors = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    assert relative_l2(np.array([1.0, 3.0]), vectors * [[2.0], [1.0]], vectors) == pytest.approx(0.5, rel=1e-14)

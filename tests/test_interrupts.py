@@ -62,7 +62,8 @@ def test_ctrl_c_of_mpirun_records_the_stop_on_rank_0_and_prints_one_line(tmp_pat
             "electric.steps=8", "output.surface_samples_per_element=0"]
     proc = start(["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", "scenes/sphere_field.toml",
                   *[a for s in sets for a in ("--set", s)], "--out", str(folder)])
-    _, err = interrupt_after(proc, "[field] step 1 ")
+    out, err = interrupt_after(proc, "[field] step 1 ")
+    assert "[run] 2 ranks: the field solve is distributed over all of them, and there is no shell" in out  # item 15
     # mpirun passes the SIGINT on to its ranks as SIGTERM and then exits 1 whatever they return
     assert proc.returncode != 0
     results = json.loads((folder / "results.json").read_text())
