@@ -5,6 +5,9 @@ PY := .venv/bin/python
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 export OMPI_MCA_rmaps_base_oversubscribe := 1
+# Without it mpirun follows a rank's one-line error (exit 2) by ~10 lines of its own banner; the exit code stays.
+# The ranks cannot silence mpirun themselves (Open MPI 4.1: only this MCA parameter or mpirun -q does).
+export OMPI_MCA_orte_execute_quiet := 1
 NP ?= 2
 
 .PHONY: setup demo test test-slow bench study

@@ -29,9 +29,10 @@ from coupling.stops import record_stop
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "scenes" / "electrodeformation.toml"
-# OpenMPI refuses root without the first two; the third lets 2 ranks share fewer cores (CI machines).
+# OpenMPI refuses root without the first two; the third lets 2 ranks share fewer cores (CI machines); the fourth
+# keeps mpirun's banner from following a rank's one-line error (the exit code stays; as the Makefile).
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
-           "OMPI_MCA_rmaps_base_oversubscribe": "1", "OPENBLAS_NUM_THREADS": "1"}
+           "OMPI_MCA_rmaps_base_oversubscribe": "1", "OMPI_MCA_orte_execute_quiet": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def load_scene(path: str | Path | None = None, overrides=()) -> dict:

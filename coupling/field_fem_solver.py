@@ -4,6 +4,7 @@ and the Maxwell-stress tractions at the shell's quadrature points (eq. 45), samp
 """
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -19,6 +20,14 @@ from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.nurbs import closest_parameters, points_and_normals
+
+def _not_the_compiler(record: logging.LogRecord) -> bool:
+    """Drop distutils' INFO lines (`running build_ext`, the gcc command lines: eight a form compiled by the JIT,
+    measured on a cold cache), which reach the root logger's stderr handler that importing dolfinx installs."""
+    return record.levelno >= logging.WARNING or "distutils" not in record.pathname
+
+
+logging.getLogger().addFilter(_not_the_compiler)
 
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3

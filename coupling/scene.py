@@ -185,6 +185,7 @@ def _complain(key: str, value: Any, why: str) -> SceneError:
 
 
 _BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_.+-]*")
+_NUMBER_WITH_UNIT = re.compile(r"(?P<number>[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?)\s*[A-Za-zµ/%][A-Za-z0-9µ/%^*.]*")
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -197,6 +198,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError as err:
+        if number := _NUMBER_WITH_UNIT.fullmatch(raw.strip()):
+            raise SceneError(f"--set {text!r}: a number takes no unit here, the key's name gives it: "
+                             f"{path.strip()}={number['number']}") from None
         if not _BARE_WORD.fullmatch(raw.strip()):
             raise SceneError(f"--set {text!r}: the value is not valid TOML ({err}); quote strings, "
                              "e.g. ['membrane', 'tweezers']") from None
@@ -213,6 +217,11 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
 
     head = raw.get("scene", {})
     effects = head.get("effects")
+    if not raw:
+        raise SceneError("the scene is empty: it needs a [scene] table with a name and its effects, e.g. "
+                         "name = \"mine\", effects = [\"membrane\", \"tweezers\"] (see scenes/)")
+    if effects is None:
+        raise _complain("scene.effects", "(missing)", f"a scene lists its effects, some of {', '.join(EFFECTS)}")
     if not isinstance(effects, list) or not effects:
         raise _complain("scene.effects", effects, "must list at least one effect")
     for e in effects:

@@ -82,3 +82,45 @@ def test_a_resume_says_where_it_resumes_and_times_its_own_process(tmp_path):
     assert f"[run] resuming {tmp_path / 'a'} after step 1 of 2" in out.stdout
     this, total = map(float, re.search(r"done in ([\d.]+) s \(([\d.]+) s with the earlier", out.stdout).groups())
     assert this < wall < total + wall and this < total  # this process's time, not the sum over both sessions
+
+
+@pytest.mark.parametrize("override, says", [
+    ("tweezers.force_pN=200pN", "a number takes no unit here, the key's name gives it: tweezers.force_pN=200"),
+    ("electric.frequency_Hz=5e5Hz", "electric.frequency_Hz=5e5"),
+])
+def test_a_number_with_a_unit_is_told_to_drop_the_unit(override, says):
+    from coupling.scene import parse_override
+
+    with pytest.raises(SceneError, match="no unit") as caught:
+        parse_override(override)
+    assert says in str(caught.value) and "quote" not in str(caught.value)
+
+
+def test_an_empty_scene_file_says_what_a_scene_needs(tmp_path):
+    (tmp_path / "empty.toml").write_text("")
+    one_line_exit_2(run(str(tmp_path / "empty.toml")), "the scene is empty", "[scene]")
+    (tmp_path / "nameonly.toml").write_text('[scene]\nname = "x"\n')
+    one_line_exit_2(run(str(tmp_path / "nameonly.toml")), "scene.effects = '(missing)'")
+
+
+def test_the_jit_compiler_prints_nothing(tmp_path):
+    """A cold form cache (its own XDG_CACHE_HOME): dolfinx compiles the forms, and distutils' INFO lines stay off
+    stderr (they were eight per run: `running build_ext`, the gcc lines)."""
+    out = subprocess.run([sys.executable, "-m", "coupling.run", "scenes/sphere_field.toml", "--set",
+                          "field_mesh.element='P1'", "--set", "field_mesh.geometry_order=1", "--set",
+                          "field_mesh.membrane_size_um=1.0", "--set", "output.surface_samples_per_element=0",
+                          "--out", str(tmp_path / "f"), "--quiet"], capture_output=True, text=True, cwd=ROOT,
+                         env=child_env(XDG_CACHE_HOME=str(tmp_path / "cache")), timeout=300)
+    assert out.returncode == 0 and out.stderr == "", out.stderr[-2000:]
+    assert list((tmp_path / "cache").rglob("*.so"))  # it did compile
+
+
+@pytest.mark.mpi
+def test_bad_input_under_mpirun_with_the_package_environment_is_one_line_and_exit_2(tmp_path):
+    from coupling.api import MPI_ENV
+
+    out = subprocess.run(["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", TWEEZERS, "--set",
+                          "tweezers.force_pN=-1", "--out", str(tmp_path / "x")], capture_output=True, text=True,
+                         cwd=ROOT, env=child_env(**MPI_ENV), timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == ["error: tweezers.force_pN = -1: must be >= 0"]
