@@ -6,13 +6,14 @@ cd "$(dirname "$0")/.."
 
 PETSC_COMPLEX=/usr/lib/petscdir/petsc-complex
 DEBS="python3-dolfinx-complex python3-gmsh python3-meshio python3-scipy python3-mpi4py python3-pytest \
-python3-matplotlib python3-venv python3-setuptools libopenblas0-pthread"
+python3-matplotlib python3-venv python3-setuptools libopenblas0-pthread python3-cairo"
+# python3-cairo: Debian's python3-gi (installed with the stack) requires pycairo, and `pip check` fails without it
 
 have_stack() {
     PETSC_DIR=$PETSC_COMPLEX /usr/bin/python3 -c \
         "import dolfinx, gmsh, meshio, scipy, mpi4py, pytest, matplotlib; import numpy as np; from petsc4py import PETSc; \
 assert np.dtype(PETSc.ScalarType).kind == 'c'" >/dev/null 2>&1 \
-    && dpkg -s libopenblas0-pthread >/dev/null 2>&1
+    && dpkg -s libopenblas0-pthread python3-cairo >/dev/null 2>&1
 }
 
 if ! have_stack; then
@@ -37,6 +38,7 @@ if ! (cd / && "$OLDPWD/.venv/bin/python" -c "import shell_iga, field_iga") >/dev
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 fi
 
+.venv/bin/python -m pip check >/dev/null || { .venv/bin/python -m pip check >&2; exit 1; }
 .venv/bin/python -c "import numpy as np; from petsc4py import PETSc; import dolfinx; \
 assert np.dtype(PETSc.ScalarType).kind == 'c', 'PETSc is not complex'" \
     || { echo "[setup] error: .venv/bin/python does not see complex dolfinx" >&2; exit 1; }
