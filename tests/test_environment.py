@@ -21,7 +21,8 @@ def test_pyproject_declares_every_third_party_import_and_pip_check_passes():
     import ast
     import re
     import tomllib
-    from importlib.metadata import version
+    import importlib
+    from importlib.metadata import PackageNotFoundError, version
     from pathlib import Path
 
     from packaging.version import Version
@@ -45,6 +46,10 @@ def test_pyproject_declares_every_third_party_import_and_pip_check_passes():
     third_party = {n for n in imported - ours - set(sys.stdlib_module_names)}
     assert third_party <= declared, f"imported but not declared: {sorted(third_party - declared)}"
     for name, lower in bounds.items():
-        assert Version(version(name)) >= Version(lower), (name, version(name), lower)
+        try:
+            installed = version(name)
+        except PackageNotFoundError:  # Debian's gmsh.py has no pip metadata: the module's own version
+            installed = importlib.import_module(module.get(name, name)).__version__
+        assert Version(installed) >= Version(lower), (name, installed, lower)
     out = subprocess.run([sys.executable, "-m", "pip", "check"], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
