@@ -3,7 +3,9 @@ tags, conformity across the membrane, node placement on the CAD surface, quality
 helpers the measurements rest on."""
 
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 from math import factorial
+from pathlib import Path
 
 import gmsh
 import numpy as np
@@ -15,6 +17,8 @@ from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
 from meshes.simplex import (collapsed_gauss, map_to_cells, shape_functions, tetrahedron_volumes, triangle_areas)
 from meshes.traces import polyline_self_intersects
+
+ROOT_SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
 R = 4.0
 BOX = (25.0, 25.0, 10.0)
@@ -419,3 +423,70 @@ def test_moving_refuses_a_membrane_stretched_beyond_the_limit(sphere_mover):
         mover.move(flattened, min_jacobian=0.5)
     with pytest.raises(ValueError, match="targets"):
         mover.move(mesh.points[nodes][:-1])
+
+
+def test_a_gmsh_error_is_a_mesh_quality_error_and_a_programming_error_goes_through(monkeypatch):
+    """Issue 22, item 12: only gmsh's own failures (its API raises plain Exception) are retried as bad meshes."""
+    import meshes.domain as domain
+
+    def gmsh_fails(dim=3):
+        raise Exception("gmsh: could not recover the boundary mesh")
+
+    monkeypatch.setattr(domain.gmsh.model.mesh, "generate", gmsh_fails)
+    with pytest.raises(MeshQualityError, match="could not recover"):
+        build_octant_domain(sphere_patch(), BOX, membrane_size=0.8, order=1)
+
+    def bug(dim=3):
+        raise TypeError("a bug in the caller")
+
+    monkeypatch.setattr(domain.gmsh.model.mesh, "generate", bug)
+    with pytest.raises(TypeError, match="a bug"):
+        build_octant_domain(sphere_patch(), BOX, membrane_size=0.8, order=1)
+
+
+def test_the_field_solver_records_the_membrane_size_a_retry_used(monkeypatch):
+    from mpi4py import MPI
+
+    import coupling.field_fem_solver as ffs
+    from coupling.scene import load_scene
+    from shell_iga.geometry import sphere_octant
+    from shell_iga.quadrature import gauss_quadrature
+
+    scene = load_scene(ROOT_SCENES / "sphere_field.toml", ["field_mesh.membrane_size_um=1.0"])
+    surface = sphere_octant(3.91, 2, 6)
+    solver = ffs.FieldSolver(scene, gauss_quadrature(surface), MPI.COMM_SELF)
+    sizes = []
+
+    def first_fails(patch, **args):
+        sizes.append(args["membrane_size"])
+        if len(sizes) == 1:
+            raise MeshQualityError("untangling gave up")
+        return "mesh"
+
+    monkeypatch.setattr(ffs, "build_octant_domain", first_fails)
+    assert solver._gmsh(surface) == ("mesh", None)
+    assert sizes == [1.0, 0.8] and solver.membrane_sizes == [0.8]
+    info = solver.info(SimpleNamespace(stats={"krylov_iterations": 3, "min_quality": 0.2}))
+    assert info["membrane_size_um_used"] == 0.8 and info["membrane_sizes_um_used"] == [0.8]  # in results.json
+
+
+def test_the_iga_field_reports_its_geometry_degrees_and_det_j_under_its_own_name():
+    """Issue 22, item 14: the patches take the membrane's degree (here 2) in u, v and are linear across layers,
+    whatever field_iga.degree (3) is; their det J ratio is not called a mesh quality."""
+    from mpi4py import MPI
+
+    from coupling.field_iga_solver import IgaFieldSolver
+    from coupling.scene import load_scene
+    from shell_iga.quadrature import gauss_quadrature
+
+    scene = load_scene(ROOT_SCENES / "sphere_field.toml", ["electric.method='iga'"])
+    assert scene["discretization"]["degree"] == 2 and scene["field_iga"]["degree"] == 3
+    solver = IgaFieldSolver(scene, gauss_quadrature(sphere_octant_of(scene)), MPI.COMM_SELF)
+    info = solver.info(SimpleNamespace(stats={"min_det_J_ratio": 0.3}, timings={"assembly_s": 0, "linear_solve_s": 0}))
+    assert info["geometry_order"] == [2, 2, 1] and info["min_det_J_ratio"] == 0.3 and "min_quality" not in info
+
+
+def sphere_octant_of(scene):
+    from coupling.mechanics import membrane_patch
+
+    return membrane_patch(scene)[0]
