@@ -115,7 +115,9 @@ def test_degenerate_parametrisation_is_refused():
 # Measured (2-core machine): relative L2 errors (interior, fluid, jump) at 2 f elements per direction and family;
 # p = 2: f = 2 -> 4 rates 3.3, 3.2, 3.2; p = 3: f = 2 -> 4 rates 4.5, 3.1, 3.5 and f = 4 -> 6 (slow test)
 # 4.2, 3.9, 3.8; p = 4: f = 2 -> 4 rates 5.6, 3.3, 4.2 (still pre-asymptotic in the fluid's far layer).
-@pytest.mark.parametrize("p, factors, minimum", [(2, (2, 4), (3.0, 3.0, 3.0)), (3, (2, 4), (4.0, 2.9, 3.3))])
+# The fluid's p + 1 = 4 for p = 3 is asserted where it is reached, f = 4 -> 6 (slow: 34 s at load 7.8; measured
+# 4.15, 3.92, 3.82); at f = 2 -> 4 the fluid's 3.14 is pre-asymptotic, held to that, not to 2.9.
+@pytest.mark.parametrize("p, factors, minimum", [(2, (2, 4), (3.0, 3.0, 3.0)), (3, (2, 4), (4.0, 3.1, 3.3))])
 def test_sphere_convergence_rates(p, factors, minimum):
     (n0, e0), (n1, e1) = (_sphere_errors(p, f) for f in factors)
     rates = np.log(e0 / e1) / np.log(factors[1] / factors[0])
@@ -123,7 +125,7 @@ def test_sphere_convergence_rates(p, factors, minimum):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("p, factors, minimum", [(3, (4, 6), (3.8, 3.7, 3.6)), (4, (2, 4), (5.0, 3.0, 4.0))])
+@pytest.mark.parametrize("p, factors, minimum", [(3, (4, 6), (4.0, 3.85, 3.75)), (4, (2, 4), (5.0, 3.0, 4.0))])
 def test_sphere_convergence_rates_fine(p, factors, minimum):
     test_sphere_convergence_rates(p, factors, minimum)
 
@@ -241,3 +243,20 @@ def test_coupled_scene_runs_with_the_iga_field(tmp_path):
     assert 0 < timings["assembly_s"] and 0 < timings["linear_solve_s"]
     assert timings["assembly_s"] + timings["linear_solve_s"] <= timings["solve_s"]
     assert sum(s["assembly_s"] for s in steps) == pytest.approx(timings["assembly_s"])
+    # what makes it a coupled solution (issue 22, item 20): the final shell state is in equilibrium under the
+    # tractions of the field on that very state, to the fixed point's tolerance (1e-3 on the net's change);
+    # measured |r| / |q| = 4.3e-4, where the unloaded cell under the same loads has |r| = |q|
+    from mpi4py import MPI
+
+    from coupling.electric import CoupledRun
+
+    run = CoupledRun(results["scene"], MPI.COMM_SELF)
+    with np.load(tmp_path / "state.npz") as state:
+        a = state["a"]
+    field = run.field.solve(run.model.current_surface(a), 1.2)
+    loads = run.shell_loads(a, field)
+    r = run.model.with_load_pattern(loads).residual(a, 1.0)
+    ratio = np.linalg.norm(r) / np.linalg.norm(run.model.T_t @ loads)
+    assert ratio < 2e-3
+    # the force reported is the last iterate's field, the state's own to the same tolerance (measured 1.1e-4)
+    assert field.force_z_half() == pytest.approx(steps[-1]["force_z_half_pN"], rel=1e-3)
