@@ -114,8 +114,10 @@ def test_quick_spectrum_is_physical(quick_spectrum):
     high, low = by["coupled", 1e7], by["coupled", 1e5]
     assert high["deformation_index"] > low["deformation_index"] > 0
     assert high["force_z_half_pN"] > 0 and high["tip_jump_V"] < low["tip_jump_V"]
-    for f in (1e5, 1e7):  # the coarse sphere agrees in sign and order of magnitude; the default scene to 1 %
-        assert 0.5 < by["sphere", f]["force_z_half_pN"] / by["sphere", f]["exact_force_z_half_pN"] < 1.5
+    # the quick spectrum's coarse P1 sphere (h = 1 um, straight cells) is off the exact force by -4.5 % at 0.1 MHz
+    # and +12.9 % at 10 MHz (measured); test_the_sphere_force_converges_to_the_exact_one holds the FEM to the truth
+    for f in (1e5, 1e7):
+        assert abs(by["sphere", f]["force_z_half_pN"] / by["sphere", f]["exact_force_z_half_pN"] - 1) < 0.2
 
 
 def test_bad_frequency_is_a_one_line_error_and_exit_2(tmp_path):
@@ -140,3 +142,19 @@ def test_a_swept_key_cannot_be_set(tmp_path, override, option):
     with pytest.raises(SceneError, match=f"{option} sets"):
         spectrum.run_spectrum(tmp_path / "out", overrides=(override,), executor="serial")
     assert not (tmp_path / "out").exists()
+
+
+def test_the_sphere_force_converges_to_the_exact_one(tmp_path):
+    """The spectrum's sphere job at 10 MHz, P2 on curved cells, h = 1.0 and 0.7 um: the half-cell force is the
+    exact single-shell one to 0.26 % and 0.13 % (measured), and the error falls at about second order (measured 2.0;
+    (1/0.7)^1.5 asserted), as it must for a converging method (issue 22, item 23: (0.5, 1.5) was asserted)."""
+    errors = []
+    for h in (1.0, 0.7):
+        job = spectrum.Job("sphere", 1e7, ("electric.frequency_Hz=10000000.0", "field_mesh.element='P2'",
+                                           "field_mesh.geometry_order=2", f"field_mesh.membrane_size_um={h}",
+                                           "output.surface_samples_per_element=0"), str(tmp_path / str(h)))
+        r = spectrum.run_job(job)
+        assert r["status"] == "ok", r
+        errors.append(abs(r["force_z_half_pN"] / r["exact_force_z_half_pN"] - 1))
+    assert errors[0] < 5e-3 and errors[1] < 2.5e-3
+    assert errors[0] / errors[1] > (1 / 0.7) ** 1.5
