@@ -424,10 +424,13 @@ def field_sweep():
 
 
 def test_field_converges_at_every_frequency(field_sweep):
-    sweep, _ = field_sweep
+    sweep, a = field_sweep
     for s in sweep:
         assert np.isfinite(s["jump"]).all() and np.isfinite(s["traction"]).all(), s["f"]
         assert np.abs(s["jump"]).max() < 2.0  # never more than the applied voltage
+        # nor, anywhere on the membrane, more than a sphere of the cell's extent a along the field takes at low
+        # frequency: 1/(1 - n) E a with n <= 1/3 (measured max 1.23 E a at 1 kHz, at the pole; 0.031 at 100 MHz)
+        assert np.abs(s["jump"]).max() <= 1.5 * s["E"] * 1e-6 * a, s["f"]
 
 
 def test_transmembrane_potential_follows_the_single_shell_trend(field_sweep):
@@ -512,15 +515,23 @@ def coupled_step(folder, ranks):
 def test_one_and_two_ranks_agree_on_a_coupled_step(tmp_path):
     serial, a1 = coupled_step(tmp_path / "one", 1)
     parallel, a2 = coupled_step(tmp_path / "two", 2)
+    # two 2-rank runs are bit-identical (issue 22, item 5: PT-SCOTCH on one thread partitions alike every time;
+    # with its threads the states of two runs were 2.3e-9 um apart)
+    again, a3 = coupled_step(tmp_path / "two_again", 2)
+    assert np.array_equal(a3, a2) and again["force_z_half_pN"] == parallel["force_z_half_pN"]
     # the field on the reference membrane is rank-independent to the Krylov tolerance (test_field_mpi)
     assert parallel["fixed_point_changes"][0] == pytest.approx(serial["fixed_point_changes"][0], rel=1e-6)
-    # After that each iteration remeshes, which is discontinuous in its input (the mesher gets the net rounded to
-    # 1e-7 um, so the runs usually stay identical). What the scheme guarantees is that both stop at the 1e-3
-    # tolerance on meshes whose coarse P1 fields differ by ~1e-3 in the force: agreement to a few times that. The
-    # polar diameter is left out, as in test_coupled: the soft mode at the collapsed pole amplifies that noise.
+    # After that each iteration remeshes, which is discontinuous in its input: the mesher gets the net rounded to
+    # 1e-3 um (coupling.field_fem_solver.MESH_INPUT_DECIMALS), so runs whose nets differ by the Krylov solve's
+    # round-off share every mesh, but for a chance of ~1e-6 per control point and remesh that one lies on a
+    # rounding boundary. Measured (issue 22, item 24): the two runs differ by 1.2e-9 um axial, 8.6e-10 um
+    # transverse, 7.4e-8 pN (1.6e-9 relative) and 1.6e-9 in |a2 - a1| / |a1|, in 3 fixed-point iterations each;
+    # 1e-7 relative is asserted. The polar diameter is left out, as in test_coupled: the soft mode at the
+    # collapsed pole amplifies that noise.
+    assert parallel["fixed_point_iterations"] == serial["fixed_point_iterations"]
     for key in ("axial_um", "transverse_um", "force_z_half_pN"):
-        assert parallel[key] == pytest.approx(serial[key], rel=5e-3)
-    assert np.linalg.norm(a2 - a1) <= 5e-2 * np.linalg.norm(a1)
+        assert parallel[key] == pytest.approx(serial[key], rel=1e-7)
+    assert np.linalg.norm(a2 - a1) <= 1e-7 * np.linalg.norm(a1)
 
 
 # ---- 9. a Krylov failure stops the run with a record (issue 11, item 6) -------------------------------------------
