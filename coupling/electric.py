@@ -370,7 +370,8 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                            extra=("force_z_half_pN", "half-cell z-force [pN]"),
                            reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
                                                                  ("axial_um", "transverse_um", "polar_um")])},
-                           measured=measured_diameters(scene))
+                           measured=measured_diameters(scene),
+                           extra_reference={"paper, 2 V: 140.8 pN": ([2.0], [PAPER_2V["force_z_half_pN"]])})
             output.flush()
     if root:
         output.finish(len(targets), "coupled", verbose)

@@ -227,9 +227,12 @@ class DiametersPlotter:
 
 
 def plot_diameters(path: Path, steps: list[dict], load_label: str, extra: tuple[str, str] | None = None,
-                   reference: dict | None = None, measured: dict | None = None) -> None:
+                   reference: dict | None = None, measured: dict | None = None,
+                   extra_reference: dict | None = None) -> None:
     """Axial, transverse and polar diameters (and optionally one more quantity on a second axis) against load,
-    with measured diameters (coupling.measured columns) as points with their error bars when given."""
+    with measured diameters (coupling.measured columns) as points with their error bars when given. `reference`
+    {label: (loads, diameters)} is drawn as black stars on the diameters' axis, `extra_reference` {label: (loads,
+    values)} as red diamonds on the second axis, so that a paper's force is not read off a diameter's star."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -255,9 +258,16 @@ def plot_diameters(path: Path, steps: list[dict], load_label: str, extra: tuple[
         key, label = extra
         ax2 = ax.twinx()
         h = ax2.plot(load, [s[key] for s in steps], "d--", color="tab:red", ms=3, label=label)
+        for ref_label, (x, y) in (extra_reference or {}).items():
+            h += ax2.plot(x, y, "D", mfc="none", mec="tab:red", mew=1.5, ms=9, label=ref_label)
+        # headroom: with autoscaling both curves end at the top right, and the force's end sat on the paper's
+        # axial star; the force axis from 0 to 1.6 times its largest value ends the force curve lower
+        values = [s[key] for s in steps] + [v for _, ys in (extra_reference or {}).values() for v in ys]
+        top = max([abs(v) for v in values if np.isfinite(v)] or [1.0])
+        ax2.set_ylim(min(0.0, min(values)), 1.6 * top)
         ax2.set_ylabel(label)
         handles += h
-        labels += [label]
+        labels += [line.get_label() for line in h]
     ax.legend(handles, labels, loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)

@@ -30,3 +30,29 @@ def test_plot_from_the_child_process_is_the_in_process_plot(tmp_path):
     assert (tmp_path / "child.png").read_bytes() == (tmp_path / "here.png").read_bytes()
     with pytest.raises(RuntimeError, match="the plotting process failed"):
         DiametersPlotter().plot(tmp_path / "missing" / "x.png", steps, "F [pN]")
+
+
+def test_the_coupled_plot_marks_the_papers_force_on_the_force_axis(tmp_path, monkeypatch):
+    """Issue 22, item 17: the paper's 140.8 pN is a marker on the force's own axis, and the diameters' stars stay
+    on the diameters' axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    from coupling.outputs import plot_diameters
+
+    figures = []
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: figures.append(self))
+    steps = [{"load": v, "axial_um": 8 + v, "transverse_um": 7.6 - v / 4, "polar_um": 2.5 - v / 4,
+              "force_z_half_pN": 35 * v ** 2} for v in (0.0, 1.0, 2.0)]
+    plot_diameters(tmp_path / "d.png", steps, "V", extra=("force_z_half_pN", "F"),
+                   reference={"paper, 2 V": ([2.0] * 3, [12.05, 5.56, 1.90])},
+                   extra_reference={"paper, 2 V: 140.8 pN": ([2.0], [140.8])})
+    diameters, force = figures[0].axes
+    marks = {line.get_label(): line.get_xydata().tolist() for line in force.lines}
+    assert marks["paper, 2 V: 140.8 pN"] == [[2.0, 140.8]]
+    stars = [line for line in diameters.lines if line.get_label() == "paper, 2 V"]
+    assert len(stars) == 1 and stars[0].get_xydata().tolist() == [[2.0, 12.05], [2.0, 5.56], [2.0, 1.9]]
+    assert "paper, 2 V: 140.8 pN" in [t.get_text() for t in diameters.get_legend().get_texts()]
+    assert force.get_ylim() == (0.0, pytest.approx(1.6 * 140.8))  # the force's end well below the axial star
