@@ -348,12 +348,27 @@ def scene_warnings(s: dict) -> list[str]:
     return []
 
 
-def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def find_scene(path: str | Path) -> Path:
+    """path itself when it exists; else, for a relative path, the project's own scene of that name: "scenes/x.toml",
+    "x.toml" and "x" find scenes/x.toml from any working directory (the README's commands and API example)."""
     path = Path(path)
+    if path.exists() or path.is_absolute():
+        return path
+    for candidate in (SCENES.parent / path, SCENES / path, SCENES / f"{path}.toml"):
+        if candidate.is_file():
+            return candidate
+    return path
+
+
+def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
+    path = find_scene(path)
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise SceneError(f"scene = {str(path)!r}: no such file") from None
+        raise SceneError(f"scene = {str(path)!r}: no such file (nor a scene of that name in {SCENES})") from None
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"scene = {str(path)!r}: not valid TOML ({err})") from None
     return resolve(raw, overrides)

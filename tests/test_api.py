@@ -17,8 +17,7 @@ COARSE = ["discretization.degree=2", "discretization.ctrl_per_dir=7", "discretiz
 def test_readme_api_example_runs(tmp_path, monkeypatch):
     text = (ROOT / "README.md").read_text()
     block = re.search(r"<!-- api-example.*?-->\n```python\n(.*?)```", text, re.S).group(1)
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "scenes").symlink_to(ROOT / "scenes")
+    monkeypatch.chdir(tmp_path)  # another directory, with no scenes/ of its own (issue 22, item 19)
     namespace = {}
     exec(compile(block, "README.md", "exec"), namespace)
     res = namespace["res"]

@@ -124,3 +124,12 @@ def test_bad_input_under_mpirun_with_the_package_environment_is_one_line_and_exi
                          cwd=ROOT, env=child_env(**MPI_ENV), timeout=120)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == ["error: tweezers.force_pN = -1: must be >= 0"]
+
+
+def test_a_scene_is_found_by_name_from_any_directory(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "coupling.run", "optical_tweezers", *SMALL, "--out", "tw", "--quiet"],
+                         capture_output=True, text=True, cwd=tmp_path, env=child_env(OPENBLAS_NUM_THREADS="1"),
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "tw" / "results.json").exists()
+    one_line_exit_2(run("no_such_scene"), "scene = 'no_such_scene': no such file (nor a scene of that name in")
