@@ -88,6 +88,14 @@ def test_a_noise_free_synthetic_curve_is_recovered_and_a_refit_runs_no_model(tmp
     assert first["shear_modulus_uN_per_m"] == pytest.approx(1.37 * 6.253774, rel=6e-5)
     lo, hi = first["interval_uN_per_m"]
     assert lo <= first["shear_modulus_uN_per_m"] <= hi and hi - lo < 1e-3  # exact data: a vanishing interval
+    # and why it is that wide (issue 22, item 22): the data are the model's own steps, so the residuals are the
+    # grid's offset delta = log s_fit - log 1.37 times the Jacobian, r_c = J_c delta per column; each column's
+    # variance J_c.J_c delta^2 / (n (1 - 1/m)) in the sandwich gives a half-width in log s of
+    # t_7 |delta| sqrt(sum_c (J_c.J_c)^2) / (J.J sqrt(n (1 - 1/m))) <= t_7 |delta| / sqrt(n (1 - 1/m)), n = 4, m = 8
+    delta = abs(np.log(first["stiffness_factor"] / 1.37))
+    half = np.log(first["stiffness_factor_interval"][1] / first["stiffness_factor"])
+    assert first["degrees_of_freedom"] == 7 and first["quantile"] == pytest.approx(2.364624252, rel=1e-9)
+    assert 0 < half <= 1.01 * 2.364624252 * delta / np.sqrt(4 * (1 - 1 / 8))
     assert first["model_runs_new"] >= 4 and (tmp_path / "fit" / "fit.png").exists()
     assert _fit(tmp_path, data) == 0
     again = json.loads((tmp_path / "fit" / "fit.json").read_text())
