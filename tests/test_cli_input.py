@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import child_env
+from conftest import assert_input_error, child_env
 
 from coupling.scene import SceneError, load_scene, scene_warnings
 
@@ -20,22 +20,14 @@ def run(*args, timeout=120):
                           env=child_env(OPENBLAS_NUM_THREADS="1"), timeout=timeout)
 
 
-def one_line_exit_2(out, *words):
-    assert out.returncode == 2, out.stdout + out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
-
-
 @pytest.mark.parametrize("folder, why", [("/proc/x", "No such file or directory"), ("/dev/null/x", "Not a directory")])
 def test_an_out_folder_that_cannot_be_written_is_refused(folder, why):
-    one_line_exit_2(run(TWEEZERS, *SMALL, "--out", folder, "--quiet"), f"--out = '{folder}'", why)
+    assert_input_error(run(TWEEZERS, *SMALL, "--out", folder, "--quiet"), f"--out = '{folder}'", why)
 
 
 def test_resume_with_another_out_is_refused(tmp_path):
     assert run(TWEEZERS, *SMALL, "--out", str(tmp_path / "a"), "--stop-after", "1", "--quiet").returncode == 0
-    one_line_exit_2(run("--resume", str(tmp_path / "a"), "--out", str(tmp_path / "b")), "--out =", "--resume =")
+    assert_input_error(run("--resume", str(tmp_path / "a"), "--out", str(tmp_path / "b")), "--out =", "--resume =")
     assert not (tmp_path / "b").exists()
 
 
@@ -51,7 +43,7 @@ def test_a_voltage_far_beyond_electroporation_is_refused_and_a_high_one_warned_a
 
 
 def test_a_shell_too_big_for_the_memory_is_refused_before_it_is_built_and_the_size_is_said():
-    one_line_exit_2(run(TWEEZERS, "--set", "discretization.ctrl_per_dir=3000", "--out", "/tmp/never_22", timeout=60),
+    assert_input_error(run(TWEEZERS, "--set", "discretization.ctrl_per_dir=3000", "--out", "/tmp/never_22", timeout=60),
                     "discretization.ctrl_per_dir = 3000", "27000000 shell unknowns", "GB available")
     assert not Path("/tmp/never_22").exists()
 
@@ -65,7 +57,7 @@ def test_the_unknowns_and_estimates_are_printed_before_the_first_solve(tmp_path)
 
 
 def test_an_iga_intermediate_radius_inside_the_cell_is_an_input_error():
-    one_line_exit_2(run("scenes/rbc_field.toml", "--set", "electric.method='iga'",
+    assert_input_error(run("scenes/rbc_field.toml", "--set", "electric.method='iga'",
                         "--set", "field_iga.intermediate_radius_um=3", "--out", "/tmp/never_22b", timeout=300),
                     "field_iga.intermediate_radius_um = 3:", "must lie between the membrane")
 
@@ -98,9 +90,9 @@ def test_a_number_with_a_unit_is_told_to_drop_the_unit(override, says):
 
 def test_an_empty_scene_file_says_what_a_scene_needs(tmp_path):
     (tmp_path / "empty.toml").write_text("")
-    one_line_exit_2(run(str(tmp_path / "empty.toml")), "the scene is empty", "[scene]")
+    assert_input_error(run(str(tmp_path / "empty.toml")), "the scene is empty", "[scene]")
     (tmp_path / "nameonly.toml").write_text('[scene]\nname = "x"\n')
-    one_line_exit_2(run(str(tmp_path / "nameonly.toml")), "scene.effects = '(missing)'")
+    assert_input_error(run(str(tmp_path / "nameonly.toml")), "scene.effects = '(missing)'")
 
 
 def test_the_jit_compiler_prints_nothing(tmp_path):
@@ -132,4 +124,4 @@ def test_a_scene_is_found_by_name_from_any_directory(tmp_path):
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "tw" / "results.json").exists()
-    one_line_exit_2(run("no_such_scene"), "scene = 'no_such_scene': no such file (nor a scene of that name in")
+    assert_input_error(run("no_such_scene"), "scene = 'no_such_scene': no such file (nor a scene of that name in")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import child_env
+from conftest import assert_input_error, child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
@@ -29,14 +29,6 @@ def run(*args, ranks=1):
 
 def results(folder):
     return json.loads((Path(folder) / "results.json").read_text())
-
-
-def assert_input_error(out, *words):
-    assert out.returncode == 2, out.stdout + out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")
