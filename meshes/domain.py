@@ -2,11 +2,19 @@
 Omega_1 and the suspending fluid Omega_2, meshed conformingly across the membrane with gmsh's OCC kernel.
 """
 
+import signal
+import threading
 import time
 from dataclasses import dataclass
 
 import gmsh
 import numpy as np
+
+# gmsh 4.8 sets SIGINT to the default action when imported (a Ctrl-C then kills the process, with no record of
+# where the run stopped) and gives the old handler back only at its first finalize: give it back now, so that
+# coupling.stops records the interruption (a Ctrl-C inside gmsh is handled as soon as gmsh returns).
+if getattr(gmsh, "oldsig", None) is not None and threading.current_thread() is threading.main_thread():
+    signal.signal(signal.SIGINT, gmsh.oldsig)
 
 from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
 from meshes.simplex import simplex_order

@@ -70,3 +70,27 @@ def test_ctrl_c_of_mpirun_records_the_stop_on_rank_0_and_prints_one_line(tmp_pat
     done = len(results["steps"])
     assert "interrupted (SIGTERM)" in results["stopped"] and results["remaining_steps"] == 8 - done
     assert err.strip().splitlines() == [f"interrupted after step {done} of 8; continue with --resume {folder}"]
+
+
+def test_importing_the_mesher_keeps_the_runs_sigint_handler():
+    """gmsh 4.8 sets SIGINT to the default action on import, until its first finalize: a Ctrl-C during a run's
+    first mesh killed the process unrecorded."""
+    code = ("import signal; mine = lambda *a: None; signal.signal(signal.SIGINT, mine); import meshes.domain; "
+            "print(signal.getsignal(signal.SIGINT) is mine)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=ENV)
+    assert out.stdout.strip() == "True", out.stderr
+
+
+def test_ctrl_c_of_one_process_field_run_while_it_meshes_is_recorded(tmp_path):
+    """A one-process field run, interrupted while gmsh meshes its second level (about 4 s of the step)."""
+    folder = tmp_path / "field"
+    sets = ["field_mesh.element='P1'", "field_mesh.geometry_order=1", "field_mesh.membrane_size_um=1.0",
+            "electric.steps=4", "output.surface_samples_per_element=0"]
+    proc = start([sys.executable, "-m", "coupling.run", "scenes/sphere_field.toml",
+                  *[a for s in sets for a in ("--set", s)], "--out", str(folder)])
+    _, err = interrupt_after(proc, "[field] step 1 ")
+    assert proc.returncode == 130, err
+    results = json.loads((folder / "results.json").read_text())
+    assert "interrupted (SIGINT)" in results["stopped"] and results["remaining_steps"] == 4 - len(results["steps"])
+    assert err.strip().splitlines() == [f"interrupted after step {len(results['steps'])} of 4; continue with "
+                                        f"--resume {folder}"]
