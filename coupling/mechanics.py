@@ -241,7 +241,8 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
                          on_cut=on_cut)
     except LoadStepError as err:
         output.set("stopped", f"{err} (loads in pN)")  # where and why, beside the converged steps
-        # measured: the p = 3, 10 x 10 scene at 148.4 pN stopped with 16 steps and finished with 32
+        # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
+        # more halvings of this one (solver.max_cuts may change on --resume)
         raise RunFailed(f"tweezers stopped: {err} (loads in pN); {len(output.steps)} converged steps kept in "
                         f"{output.folder}; try more load steps in a new run (--set tweezers.steps="
                         f"{2 * tw['steps']}) or more cuts (--resume {output.folder} --set solver.max_cuts="
