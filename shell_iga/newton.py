@@ -210,7 +210,7 @@ def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), 
     again, up to the distance between targets. Each solve starts from the secant predictor through the last two
     converged states when that lowers the energy at the new load, else from the last converged state.
     on_step(load, a, info) is called at every converged target, so the caller can write it at once; on_cut(trial_load,
-    cuts, info) at every failed solve before its increment is halved (cuts minutes can pass without a step).
+    cuts, info) at every failed solve whose increment is then halved (minutes of cuts can pass without a step).
     Returns the list of (load, a, info) at the targets; raises LoadStepError when a target cannot be reached.
     """
     if max_cuts < 0:
@@ -246,11 +246,11 @@ def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), 
             a_new, info = _newton(problem, guess, (e_guess, r_guess), trial_load, options)
             if not info.converged:
                 cuts += 1
-                if on_cut is not None:
-                    on_cut(trial_load, cuts, info)
                 if cuts > max_cuts:
                     raise LoadStepError(f"load step to {target:g} failed after {max_cuts} cuts; last converged "
                                         f"load {load:g} ({info.reason})", load, a)
+                if on_cut is not None:
+                    on_cut(trial_load, cuts, info)
                 step = (trial_load - load) / 2
                 continue
             previous, a, load = (load, a), a_new, trial_load

@@ -147,8 +147,8 @@ def test_an_unreachable_step_raises_naming_the_last_converged_load(locking_path)
 
 
 def test_each_cut_is_reported_as_it_happens(locking_path):
-    """follow_load_path tells its caller of every failed solve before halving (issue 22, item 2: 37 s of cuts
-    printed nothing): with max_cuts = 2 and one Newton iteration, three failures at halving loads, then the stop."""
+    """follow_load_path tells its caller of every cut as it makes it (issue 22, item 2: 37 s of cuts printed
+    nothing): with max_cuts = 2 and one Newton iteration, failures at 2L and 1.5L are cut, the third stops."""
     model, states, _ = locking_path
     load, a, _ = states[len(states) // 2]
     starved = NewtonOptions(residual_rtol=1e-8, increment_rtol=1e-8, max_iterations=1)
@@ -156,7 +156,7 @@ def test_each_cut_is_reported_as_it_happens(locking_path):
     with pytest.raises(LoadStepError):
         follow_load_path(model, a, [2 * load], options=starved, load0=load, max_cuts=2,
                          on_cut=lambda trial, n, info: cuts.append((trial, n, info.converged)))
-    assert cuts == [(2 * load, 1, False), (1.5 * load, 2, False), (1.25 * load, 3, False)]
+    assert cuts == [(2 * load, 1, False), (1.5 * load, 2, False)]
 
 
 def test_cli_stopped_run_exits_1_with_one_line_and_keeps_converged_steps(tmp_path):
