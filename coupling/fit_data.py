@@ -107,7 +107,8 @@ def synthetic_curve(scene: dict, factor: float, folder: Path, loads=None) -> tup
     curve = model_curve(stiffened(prepared(scene), factor), folder)
     if not curve["complete"]:
         raise RunFailed(f"the truth run (factor {factor:g}) stopped at load {curve['load'][-1]:g}, before the "
-                        f"scene's last ({Results.load(folder).stopped}): a shortened curve is not written; see {folder}")
+                        f"scene's last ({Results.load(folder).stopped}): a shortened curve is not written; "
+                        f"see {folder}")
     if loads is None:
         return curve["load"][1:], {c: curve[c][1:] for c in DIAMETERS}  # the steps, not the rest state
     loads = np.asarray(loads, dtype=float)

@@ -4,7 +4,8 @@ Runs one scene (the CLI of coupling.api). The effects it lists decide what is bu
 dolfinx. Bad input (a scene key, a folder that holds another run, a resume that would change the problem) ends with
 a one-line error naming the key and exit code 2; a run that cannot reach a load step says where it stopped, keeps
 every converged step and exits with code 1; an interrupted one (Ctrl-C, or the SIGTERM of mpirun's) records where it
-stopped, says how to continue and exits with code 130 (mpirun itself then exits 1). Under mpirun only rank 0 writes (coupling.run_folder, coupling.outputs).
+stopped, says how to continue and exits with code 130 (mpirun itself then exits 1). Under mpirun only rank 0 writes
+(coupling.run_folder, coupling.outputs).
 """
 from __future__ import annotations
 
