@@ -6,11 +6,11 @@ direction (m = ctrl_per_dir - p; m0 = BASE_SPANS[p]), each level's knots the pre
 in two geometrically (grading_ratio = nested_ratio(m)): the spline spaces are nested, the grading (the map from
 uniform to graded knots) is fixed and h is halved everywhere. Each run is its own `python -m coupling.run`
 process (no surfaces written), with a time limit. Writes benchmarks/out/tweezers_convergence.json: every run, and
-per degree the Richardson fit of each three consecutive levels (coupling.study_fit.extrapolate, h = 1/m), the
+per degree the Richardson fit of each three consecutive levels (studies.extrapolation.extrapolate, h = 1/m), the
 measured rate against the degree's optimal one, and the value combined over the degrees.
 
 `--fixed-ratio` keeps RATIO itself at every level instead (graded_breaks(2m, r) does not contain the breaks of
-graded_breaks(m, r): the spaces are not nested); the study's graded paths (coupling.study GRADED) refine
+graded_breaks(m, r): the spaces are not nested); the study's graded paths (studies.refinement GRADED) refine
 ctrl_per_dir 7, 10, 14, 20, 28 that way, h shrinking by a different factor at each step.
 """
 from __future__ import annotations
@@ -33,11 +33,12 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import OUT, ROOT, command_line, write_report  # noqa: E402
-from coupling.study_fit import extrapolate  # noqa: E402
+from coupling import api  # noqa: E402
+from studies.extrapolation import extrapolate  # noqa: E402
 
 SCENE = ROOT / "scenes" / "optical_tweezers.toml"
 # The coarsest level's ratio, for every degree: the study's graded paths use 16 at p = 3 and 4 (32 at p = 2, which
-# coarse nets cannot carry: the Evans-Fung fit check of coupling.mechanics refuses p = 2 below 16 spans at ratio 32).
+# coarse nets cannot carry: the Evans-Fung fit check of coupling.model refuses p = 2 below 16 spans at ratio 32).
 RATIO = 16.0
 # The coarsest level per degree: the fewest spans whose patch passes that fit check at RATIO (p = 2 needs 12).
 BASE_SPANS = {2: 12, 3: 8, 4: 8, 5: 8}
@@ -63,6 +64,26 @@ def optimal_rate(p: int) -> dict:
     return {"point_value": p + 1, "energy_functional": 2 * p}
 
 
+def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_") -> dict:
+    """The tweezers scene with these overrides in its own `coupling.run` process, with a time limit: its
+    results.json ({} when none), the last line of its error output ("" on success), wall and CPU time."""
+    row = {}
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        try:  # python -m coupling.run in a process of its own (api.launch, one rank: no mpirun)
+            row["message"] = api.launch_failure(api.launch(SCENE, Path(tmp) / "run", overrides, ranks=1,
+                                                           timeout_s=timeout_s))
+        except subprocess.TimeoutExpired:
+            row["message"] = f"timeout after {timeout_s:g} s"
+        row["wall_s"] = time.perf_counter() - t0
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        row["cpu_s"] = usage.ru_utime + usage.ru_stime - usage0.ru_utime - usage0.ru_stime
+        path = Path(tmp) / "run" / "results.json"
+        row["results"] = json.loads(path.read_text()) if path.exists() else {}
+    return row
+
+
 def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
     """One graded run in its own process; the row records status, diameters, unknowns, Newton iterations, times."""
     n = p + m
@@ -70,22 +91,9 @@ def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float) -> dict:
                  f"discretization.grading_ratio={ratio!r}", f"tweezers.steps={steps}",
                  "output.surface_samples_per_element=0"]
     row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
-    with tempfile.TemporaryDirectory(prefix="tw_conv_") as tmp:
-        command = [sys.executable, "-m", "coupling.run", str(SCENE), *[a for o in overrides for a in ("--set", o)],
-                   "--quiet", "--out", str(Path(tmp) / "run")]
-        usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        try:
-            done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
-            lines = done.stderr.strip().splitlines() or [f"exit code {done.returncode}"]
-            row["message"] = lines[-1] if done.returncode else ""
-        except subprocess.TimeoutExpired:
-            row["message"] = f"timeout after {timeout_s:g} s"
-        row["wall_s"] = time.perf_counter() - t0
-        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-        row["cpu_s"] = usage.ru_utime + usage.ru_stime - usage0.ru_utime - usage0.ru_stime
-        path = Path(tmp) / "run" / "results.json"
-        results = json.loads(path.read_text()) if path.exists() else {}
+    run = run_scene(overrides, timeout_s)
+    results = run.pop("results")
+    row.update(run)
     steps_done = results.get("steps", [])
     row.update({"n_dof": results.get("mechanics", {}).get("n_dof"), "steps_done": len(steps_done),
                 "newton_iterations": sum(s["newton_iterations"] for s in steps_done),

@@ -80,7 +80,9 @@ def main(argv=None) -> int:
         go = runner(scene)
         if args.stop_after is not None and args.stop_after < 1:
             raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
-        budget = check_shell_budget(scene) if set(MECHANICS) & fx else ""
+        # the laws are the IGA shell's (coupling.budget); the triangle shell's cost is another's
+        iga_shell = set(MECHANICS) & fx and scene["discretization"].get("method", "iga") == "iga"
+        budget = check_shell_budget(scene) if iga_shell else ""
         _on_root(comm, lambda: _prepare(args, out))
     except SceneError as err:
         return _fail(rank, err, INPUT_ERROR)

@@ -113,9 +113,9 @@ def test_run_all_keeps_every_failure_as_a_note_on_the_first():
 
 
 @pytest.mark.parametrize("module, call", [
-    ("coupling.study_runs", lambda m, tmp: m.run_mechanics(
+    ("studies.refinement_runs", lambda m, tmp: m.run_mechanics(
         m.RunSpec("study", "tw", "optical_tweezers.toml", ("tweezers.steps=1",)), tmp)),
-    ("coupling.spectrum", lambda m, tmp: m.run_job(m.Job("sphere", 1e5, (), str(tmp)))),
+    ("studies.spectrum", lambda m, tmp: m.run_job(m.Job("sphere", 1e5, (), str(tmp)))),
 ])
 def test_a_programming_error_in_a_study_run_is_raised_and_a_failed_run_is_a_row(module, call, tmp_path, monkeypatch):
     import importlib

@@ -1,4 +1,4 @@
-"""coupling.fit: bad data refused by name (exit 2), the run cache (a refit runs no model), the scaling of the
+"""studies.fit: bad data refused by name (exit 2), the run cache (a refit runs no model), the scaling of the
 network, and a noise-free synthetic curve recovered on a coarse tweezers scene."""
 import json
 from pathlib import Path
@@ -8,10 +8,11 @@ import pytest
 
 from coupling import api
 from coupling.errors import RunFailed
-from coupling.fit import (FAILED_RESIDUAL, confidence_interval, interpolate, main, model_curve, moduli, prepared,
-                          residuals, run_key, stiffened)
-from coupling.fit_data import MeasuredCurve, noisy, synthetic_curve, write_curve
 from coupling.scene import SceneError
+from studies.fit import (FAILED_RESIDUAL, confidence_interval, interpolate, main, model_curve, moduli, prepared,
+                         residuals, run_key, stiffened)
+from studies.fit_data import MeasuredCurve, write_curve
+from studies.synthetic import noisy, synthetic_curve
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = str(ROOT / "scenes" / "optical_tweezers.toml")
@@ -53,7 +54,7 @@ def test_a_fit_refuses_a_folder_that_holds_other_files(tmp_path, capsys):
 def test_the_stiffness_factor_scales_the_shear_modulus_exactly():
     scene = api.load_scene(SCENE, COARSE)
     mu, k = moduli(scene)
-    assert mu == pytest.approx(6.2538, abs=1e-4)  # set 1, 3/2 links per triangle (README: 6.25 uN/m)
+    assert mu == pytest.approx(6.2538, abs=1e-4)  # set 1, 3/2 links per triangle (docs/model.md: 6.25 uN/m)
     mu2, k2 = moduli(stiffened(scene, 1.25))
     assert mu2 / mu == pytest.approx(1.25, rel=1e-12)
     # only the network's part of the area modulus K = k_s + 2 mu scales; the area penalty k_s stays
@@ -67,7 +68,7 @@ def test_the_cache_key_is_the_resolved_scene():
 
 
 def test_the_spline_through_16_steps_is_a_64_step_run_to_1e_2_um(tmp_path):
-    # the fit interpolates the model curve at the data's loads (coupling.fit.interpolate); Mills' loads to 193 pN
+    # the fit interpolates the model curve at the data's loads (studies.fit.interpolate); Mills' loads to 193 pN
     loads = np.array([16.0, 19.4, 30.5, 38.0, 46.7, 67.5, 87.6, 108.8, 130.0, 151.0, 173.0, 193.0])
     runs = [model_curve(prepared(api.load_scene(SCENE, COARSE + [f"tweezers.steps={n}", "tweezers.force_pN=193"])),
                         tmp_path / str(n)) for n in (16, 64)]
@@ -83,7 +84,7 @@ def test_a_noise_free_synthetic_curve_is_recovered_and_a_refit_runs_no_model(tmp
     write_curve(data, loads, values)
     assert _fit(tmp_path, data) == 0
     first = json.loads((tmp_path / "fit" / "fit.json").read_text())
-    # to the run grid's 1e-4 in log s (coupling.fit.LOG_FACTOR_RESOLUTION)
+    # to the run grid's 1e-4 in log s (studies.fit.LOG_FACTOR_RESOLUTION)
     assert first["stiffness_factor"] == pytest.approx(1.37, rel=6e-5)
     assert first["shear_modulus_uN_per_m"] == pytest.approx(1.37 * 6.253774, rel=6e-5)
     lo, hi = first["interval_uN_per_m"]
@@ -201,7 +202,7 @@ def test_data_whose_loads_are_all_0_is_refused(tmp_path, capsys):
 
 
 def test_fit_data_refuses_negative_noise_and_a_truth_run_that_stops(tmp_path, capsys):
-    from coupling.fit_data import main as fit_data
+    from studies.synthetic import main as fit_data
 
     assert fit_data([SCENE, *SETS, "--factor", "1", "--noise", "-0.1", "--out", str(tmp_path / "c.csv")]) == 2
     assert "--noise = -0.1" in capsys.readouterr().err
@@ -218,7 +219,7 @@ def test_a_fit_says_when_it_reuses_its_folder_and_refuses_a_run_folder(tmp_path,
     (tmp_path / "fit" / "runs" / "abc").mkdir(parents=True)
     (tmp_path / "fit" / "runs" / "abc" / "results.json").write_text("{}")
     (tmp_path / "fit" / "fit.json").write_text("{}")
-    from coupling.fit import prepare_folder  # noqa: PLC0415
+    from studies.fit import prepare_folder  # noqa: PLC0415
 
     assert prepare_folder(tmp_path / "fit") == 1
     (tmp_path / "run").mkdir()

@@ -447,7 +447,7 @@ def test_a_gmsh_error_is_a_mesh_quality_error_and_a_programming_error_goes_throu
 def test_the_field_solver_records_the_membrane_size_a_retry_used(monkeypatch):
     from mpi4py import MPI
 
-    import coupling.field_fem_solver as ffs
+    import coupling.fields.fem as ffs
     from coupling.scene import load_scene
     from shell_iga.geometry import sphere_octant
     from shell_iga.quadrature import gauss_quadrature
@@ -475,7 +475,7 @@ def test_the_iga_field_reports_its_geometry_degrees_and_det_j_under_its_own_name
     whatever field_iga.degree (3) is; their det J ratio is not called a mesh quality."""
     from mpi4py import MPI
 
-    from coupling.field_iga_solver import IgaFieldSolver
+    from coupling.fields.iga import IgaFieldSolver
     from coupling.scene import load_scene
     from shell_iga.quadrature import gauss_quadrature
 

@@ -1,6 +1,6 @@
-"""`python -m coupling.fit SCENE --data FILE.csv --out DIR [--set ...] [--resume] [--executor E --workers N]`.
+"""`python -m studies.fit SCENE --data FILE.csv --out DIR [--set ...] [--resume] [--executor E --workers N]`.
 
-Fits the spectrin network's stiffness to a measured curve (diameters against load, coupling.fit_data) by least
+Fits the spectrin network's stiffness to a measured curve (diameters against load, studies.fit_data) by least
 squares through full model runs of the scene, and reports the small-strain shear modulus mu_0 with a 95 % interval.
 
 The parameter is the stiffness factor s of the network: the WLC persistence length p = p_scene / s at fixed L_max and
@@ -8,7 +8,7 @@ L_0 (eqs. 16-18; `stiffened`). Each model run is the scene with its final load s
 model curve (the rest state and every step) is interpolated in load at the data's loads by a cubic spline
 (`interpolate`). Runs are cached in DIR/runs/<hash of the resolved scene>/, so a refit costs no run it has made;
 independent runs (a point and its finite-difference neighbour, the interval's ends) go through one executor
-(coupling.executors). A coupled scene should take the IGA field (electric.method = "iga"): the FEM field's
+(coupling.executors). A coupled scene should take the IGA field (scenes/electrodeformation_iga.toml): the FEM field's
 gmsh meshes change with the membrane by discrete steps, and measured on the coarse electro-deformation scene (p = 2,
 8 x 8, P1, h = 0.8 um) a 0.1 % stiffer network moved the 2 V axial diameter by +0.064 um (against -0.004 um
 expected), where the IGA field's finite differences at 0.1 % and 1 % agree to 0.3 %. Bad data or options: a
@@ -34,7 +34,7 @@ from scipy.interpolate import CubicSpline
 from coupling import api
 from coupling.errors import RunFailed
 from coupling.executors import make_executor, run_all
-from coupling.fit_data import DIAMETERS, MeasuredCurve, read_curve
+from studies.fit_data import DIAMETERS, MeasuredCurve, read_curve
 from coupling.materials import parameter_set
 from coupling.outputs import write_atomic
 from coupling.run import INPUT_ERROR, RUN_FAILED, _Parser
@@ -373,7 +373,7 @@ def prepare_folder(out: Path) -> int:
 
 
 def parse_args(argv=None):
-    p = _Parser(prog="python -m coupling.fit", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.fit", description=__doc__.splitlines()[0])
     p.add_argument("scene", help="scene TOML (a tweezers or an electric scene with a shell)")
     p.add_argument("--data", required=True, help="measured curve: CSV with load, axial_um [, transverse_um, SDs]")
     p.add_argument("--out", required=True, help="fit folder: fit.json, fit.png, runs/ (an earlier fit's is re-used)")

@@ -1,10 +1,10 @@
-"""`python -m coupling.study [--quick] [--out DIR] [--only tweezers|electro|sets|field|spectrum] [--run LABEL]
+"""`python -m studies.refinement [--quick] [--out DIR] [--only tweezers|electro|sets|field|spectrum] [--run LABEL]
 [--executor E --workers N]`: what accuracy costs in time.
 
 Refinement studies of the IGA shell (tweezers, Fig. 4; parameter sets, Fig. 6), of the coupled IGA shell + FEM
-field (electro-deformation, Fig. 8, Table 4) and of the field alone, IGA against FEM (coupling.study_field). Each
+field (electro-deformation, Fig. 8, Table 4) and of the field alone, IGA against FEM (studies.refinement_field). Each
 run is timed and added to `study.csv` / `study.json` as it completes (a failed run is a row with its message); then
-come the PNG plots and `report.md`. `--only spectrum` runs coupling.spectrum into DIR/spectrum (its options:
+come the PNG plots and `report.md`. `--only spectrum` runs studies.spectrum into DIR/spectrum (its options:
 --voltage, --frequencies, --set, --parts, --ranks, and the same --executor, --workers); it is not part of the
 default set of studies.
 """
@@ -20,13 +20,13 @@ from pathlib import Path
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from coupling.executors import SerialExecutor, make_executor, run_all  # noqa: E402
-from coupling.mechanics import membrane_patch  # noqa: E402
-from coupling.outputs import write_table  # noqa: E402
+from coupling.model import membrane_patch  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 from coupling.scene import SceneError, load_scene  # noqa: E402
-from coupling.study_field import assign_reference, field_specs, run_field_spec  # noqa: E402
-from coupling.study_runs import COLUMNS, SCENES, RunSpec, run_coupled, run_mechanics  # noqa: E402
-from coupling.study_summary import ratio_text  # noqa: E402
+from studies.refinement_field import assign_reference, field_specs, run_field_spec  # noqa: E402
+from studies.refinement_runs import COLUMNS, SCENES, RunSpec, run_coupled, run_mechanics  # noqa: E402
+from studies.refinement_summary import ratio_text  # noqa: E402
+from studies.table import RunTable  # noqa: E402
 
 STUDIES = ("tweezers", "sets", "electro", "field")
 TWEEZERS = "optical_tweezers.toml"
@@ -63,7 +63,7 @@ def tweezers_specs(quick: bool) -> list[RunSpec]:
     degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
     uniform = [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
                for n in sizes for p in degrees]
-    # a graded path starts at the first net that carries its grading (coupling.mechanics.FIT_TOLERANCE)
+    # a graded path starts at the first net that carries its grading (coupling.model.FIT_TOLERANCE)
     grading = {p: (QUICK_RATIO, max(sizes)) for p in degrees} if quick else GRADED
     graded = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{grading[p][0]:g}", TWEEZERS,
                       _shell(p, n, grading[p][0]) + (f"tweezers.steps={steps}",))
@@ -97,27 +97,17 @@ def electro_specs(quick: bool) -> list[RunSpec]:
             spec(3, 24, "P1", 0.4), spec(2, 24, "P2", 0.4), spec(3, 24, "P2", 0.4)]
 
 
-class StudyTable:
+def study_table(folder: Path, quick: bool, rerun: tuple[str, ...], labels: tuple[str, ...] = ()) -> RunTable:
     """study.csv and study.json, rewritten after every run; rows not rerun (same mode) are kept: those of other
     studies, and with `labels` those of the rerun studies with other labels."""
-
-    def __init__(self, folder: Path, quick: bool, rerun: tuple[str, ...], labels: tuple[str, ...] = ()):
-        self.folder, self.quick = folder, quick
-        self.rows: list[dict] = []
-        path = folder / "study.json"
-        if path.exists():
-            old = json.loads(path.read_text())
-            if old.get("quick") == quick:
-                self.rows = [_from_json(r) for r in old["runs"]
-                             if r["study"] not in rerun or (labels and r["label"] not in labels)]
-
-    def add(self, row: dict) -> None:
-        self.rows.append(row)
-        self.write()
-
-    def write(self, summary: dict | None = None) -> None:
-        write_table(self.folder, "study", {"quick": self.quick, "runs": self.rows, "summary": summary}, self.rows,
-                    COLUMNS)
+    rows = []
+    path = folder / "study.json"
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("quick") == quick:
+            rows = [_from_json(r) for r in old["runs"]
+                    if r["study"] not in rerun or (labels and r["label"] not in labels)]
+    return RunTable(folder, "study", COLUMNS, {"quick": quick}, "runs", "summary", rows)
 
 
 def _from_json(row: dict) -> dict:
@@ -140,8 +130,8 @@ def run_study(out: Path, quick: bool = False, only: tuple[str, ...] = STUDIES, t
     """Run the chosen studies into `out` (with `labels`, only those runs of them); returns the summary (also in
     study.json and report.md). The runs go through `executor` (default serial: the study times them, and two runs
     sharing a core would each take longer), each row written as its run completes."""
-    from coupling.study_report import write_report
-    from coupling.study_summary import summarise
+    from studies.refinement_report import write_report
+    from studies.refinement_summary import summarise
 
     executor = executor or SerialExecutor()
     for name in only:
@@ -153,7 +143,7 @@ def run_study(out: Path, quick: bool = False, only: tuple[str, ...] = STUDIES, t
         if label not in known:
             raise ValueError(f"run = {label!r}: not a run of {', '.join(only)} (known: {', '.join(sorted(known))})")
     out.mkdir(parents=True, exist_ok=True)
-    table = StudyTable(out, quick, only, labels)
+    table = study_table(out, quick, only, labels)
 
     def done(_, row):
         table.add(row)
@@ -183,14 +173,14 @@ def _log_line(row: dict) -> str:
 
 def rebuild_report(out: Path) -> dict:
     """Summary, plots and report.md again from the runs already in `out`/study.json (no run is repeated)."""
-    from coupling.study_report import write_report
-    from coupling.study_summary import summarise
+    from studies.refinement_report import write_report
+    from studies.refinement_summary import summarise
 
     path = out / "study.json"
     if not path.exists():
         raise ValueError(f"--out = {str(out)!r}: no study.json in that folder")
     data = json.loads(path.read_text())
-    table = StudyTable(out, data["quick"], ())
+    table = study_table(out, data["quick"], ())
     summary = summarise(table.rows)
     table.write(summary)
     write_report(out, table.rows, summary, data["quick"])
@@ -198,7 +188,7 @@ def rebuild_report(out: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    p = _Parser(prog="python -m coupling.study", description=__doc__.splitlines()[0])
+    p = _Parser(prog="python -m studies.refinement", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="small meshes, few load steps (minutes)")
     p.add_argument("--out", default="results/study", help="output folder (default results/study)")
     p.add_argument("--only", action="append", choices=STUDIES + ("spectrum",), help="run only this study "
@@ -210,7 +200,7 @@ def main(argv=None) -> int:
     p.add_argument("--executor", default=None, help="engine of the runs (coupling.executors; default serial for "
                    "the refinement studies, so that the timed runs do not share cores, process for the spectrum)")
     p.add_argument("--workers", type=int, default=None, help="worker count of the executor")
-    from coupling import spectrum
+    from studies import spectrum
 
     spectrum.add_options(p.add_argument_group("--only spectrum"), engine=False)
     args = p.parse_args(argv)

@@ -1,7 +1,7 @@
 """Scenes with the electric effect: the field around a fixed membrane, or the staggered electro-mechanical scheme.
 
 Algorithm 1 (Sec. 4): for each voltage step, repeat {the field on the current membrane and its Maxwell-stress
-tractions at the shell's quadrature points (either method behind coupling.field_methods: FEM, a gmsh mesh and
+tractions at the shell's quadrature points (either method behind coupling.fields.interface: FEM, a gmsh mesh and
 dolfinx on all ranks; IGA, NURBS patches on rank 0), consistent control-point loads (eq. 34), shell equilibrium
 under those loads from the last iterate (rank 0, broadcast)} until ||gamma^{j+1} - gamma^j|| / ||gamma^j|| < tol. A step whose fixed point or Newton solve fails is
 cut in half (adaptive substepping), at most `solver.max_cuts` times in a row.
@@ -18,12 +18,14 @@ from mpi4py import MPI
 from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
 from coupling.stabilisation import NoSpring, SoftModeSpring
-from coupling.field_methods import MembraneField, exact_sphere, field_info, make_field_solver
+from coupling.fields.factory import make_field_solver
+from coupling.fields.interface import MembraneField, exact_sphere, field_info
 from coupling.materials import parameter_set
 from coupling.membrane_norms import relative_l2
-from coupling.mechanics import (SurfaceWriter, energy_terms, load_state, mechanics_info, membrane_patch,
-                                measured_diameters, newton_options, save_state, saved_array, saved_arrays,
-                                state_record, write_rest)
+from coupling.measured import measured_diameters
+from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
+from coupling.state import load_state, save_state, saved_array, saved_arrays
+from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import RunOutput, plot_diameters
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
@@ -114,7 +116,7 @@ class SchemeSettings:
     tolerance: float  # on the control net's relative change
     max_iterations: int  # fixed-point iterations per voltage
     acceleration: str  # coupling.acceleration: iqn-ils, aitken or none
-    reuse: int  # converged steps whose secants IQN-ILS keeps
+    reuse: int | None  # converged steps whose secants IQN-ILS keeps (None: another acceleration)
     stabilisation: bool  # the soft-mode spring (coupling.stabilisation)
     fallback: str  # where Newton fails: pseudo-transient or homotopy
     newton: NewtonOptions
@@ -124,7 +126,7 @@ class SchemeSettings:
     def from_scene(cls, scene: dict) -> "SchemeSettings":
         c = scene["coupling"]
         newton, max_cuts = newton_options(scene)
-        return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c["reuse"], c["stabilisation"],
+        return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c.get("reuse"), c["stabilisation"],
                    scene["solver"]["fallback"], newton, max_cuts)
 
 
@@ -321,9 +323,11 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
         output.flush()
         if verbose:
             run.log = lambda line: print(line, flush=True)
-            m = scene["field_mesh"]
+            m, r = scene.get("field_mesh"), scene.get("field_iga")
+            field = (f"IGA p={r['degree']}, {r['elements_uv']} elements per direction" if r else
+                     f"{m['element']} membrane size {m['membrane_size_um']} um")
             print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
-                  f"dofs={model.n_dof}; field {m['element']} membrane size {m['membrane_size_um']} um; "
+                  f"dofs={model.n_dof}; field {field}; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank
         saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE) if root else None)
