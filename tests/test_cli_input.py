@@ -57,8 +57,8 @@ def test_the_unknowns_and_estimates_are_printed_before_the_first_solve(tmp_path)
 
 
 def test_an_iga_intermediate_radius_inside_the_cell_is_an_input_error():
-    assert_input_error(run("scenes/rbc_field.toml", "--set", "electric.method='iga'",
-                        "--set", "field_iga.intermediate_radius_um=3", "--out", "/tmp/never_22b", timeout=300),
+    assert_input_error(run("scenes/rbc_field_iga.toml", "--set", "field_iga.intermediate_radius_um=3",
+                           "--out", "/tmp/never_22b", timeout=300),
                     "field_iga.intermediate_radius_um = 3:", "must lie between the membrane")
 
 

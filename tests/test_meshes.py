@@ -479,7 +479,7 @@ def test_the_iga_field_reports_its_geometry_degrees_and_det_j_under_its_own_name
     from coupling.scene import load_scene
     from shell_iga.quadrature import gauss_quadrature
 
-    scene = load_scene(ROOT_SCENES / "sphere_field.toml", ["electric.method='iga'"])
+    scene = load_scene(ROOT_SCENES / "sphere_field_iga.toml")
     assert scene["discretization"]["degree"] == 2 and scene["field_iga"]["degree"] == 3
     solver = IgaFieldSolver(scene, gauss_quadrature(sphere_octant_of(scene)), MPI.COMM_SELF)
     info = solver.info(SimpleNamespace(stats={"min_det_J_ratio": 0.3}, timings={"assembly_s": 0, "linear_solve_s": 0}))
