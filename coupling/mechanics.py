@@ -72,16 +72,26 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
                   f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "
                   f"newton {info.iterations:2d}  {output.elapsed():6.2f} s", flush=True)
 
+    def on_cut(trial, cuts, info):
+        if verbose:
+            print(f"[tweezers]   F = {trial:.4g} pN not reached ({info.reason}); cut {cuts} of at most {max_cuts}: "
+                  f"half the increment", flush=True)
+
     plotter = DiametersPlotter()  # matplotlib loads beside the solve; started where nothing can fail before plot()
     try:
-        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
+        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
+                         on_cut=on_cut)
     except LoadStepError as err:
         # the IGA traction contact's failure is named by the tip (the FEM shell and the rigid bead say Newton's)
         traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
-        reason = tip_collapse(model, err) if traction_iga else str(err)
+        reason = f"{tip_collapse(model, err) if traction_iga else err} (loads in pN)"
         output.set("stopped", reason)  # where and why, beside the converged steps
-        raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in {output.folder}") \
-            from None
+        # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
+        # more halvings of this one (solver.max_cuts may change on --resume)
+        raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
+                        f"{output.folder}; try more load steps in a new run (--set tweezers.steps="
+                        f"{2 * tw['steps']}) or more cuts (--resume {output.folder} --set solver.max_cuts="
+                        f"{max_cuts + 4})") from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}

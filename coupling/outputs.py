@@ -12,6 +12,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,22 +34,28 @@ class RunOutput:
     `results["rest"]` is the unloaded state (step 0), `results["steps"]` the converged load steps; history.csv has
     one row for each, every column a per-step value (run totals are in results.json). A resumed run keeps the
     stored scene and records any setting it was allowed to change (coupling.run_folder.SAFE_ON_RESUME) under
-    `resumed_with`.
+    `resumed_with`. `RunOutput.active` is the last one constructed in this process: the run in progress, whose stop
+    coupling.stops records.
     """
+
+    active: "RunOutput | None" = None
+    lock = threading.RLock()  # flush, from the main thread or coupling.stops' recording thread
 
     def __init__(self, folder: str | Path, scene: dict, resume: bool = False, resumed_with: dict | None = None):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.t0 = time.perf_counter()
+        self.t0 = self.t_process = time.perf_counter()
         path = self.folder / "results.json"
         if resume and path.exists():
             self.results = json.loads(path.read_text())
             self.t0 -= self.results.get("wall_s", 0.0)
             self.results.pop("stopped", None)
+            self.results.pop("remaining_steps", None)  # a run in progress has none (Results.complete)
             if resumed_with:
                 self.results["resumed_with"] = {**self.results.get("resumed_with", {}), **resumed_with}
         else:
             self.results = {"scene": scene, "steps": [], "wall_s": 0.0}
+        RunOutput.active = self
 
     @property
     def steps(self) -> list[dict]:
@@ -70,12 +77,13 @@ class RunOutput:
         self.flush()
 
     def flush(self) -> None:
-        self.results["wall_s"] = self.elapsed()
-        write_atomic(self.folder / "results.json", json.dumps(_plain(self.results), indent=1))
-        rows = self.rows()
-        if rows:
-            keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], (dict, list))))
-            write_csv(self.folder / "history.csv", keys, rows, other_keys="ignore")  # the lists stay in JSON
+        with self.lock:
+            self.results["wall_s"] = self.elapsed()
+            write_atomic(self.folder / "results.json", json.dumps(_plain(self.results), indent=1))
+            rows = self.rows()
+            if rows:
+                keys = list(dict.fromkeys(k for r in rows for k in r if not isinstance(r[k], (dict, list))))
+                write_csv(self.folder / "history.csv", keys, rows, other_keys="ignore")  # the lists stay in JSON
 
     def finish(self, total_steps: int, tag: str, verbose: bool) -> None:
         """Record how many load steps remain (0 for a finished run) and say so: stopping early is not finishing."""
@@ -85,7 +93,10 @@ class RunOutput:
             print(f"[{tag}] stopped after step {len(self.steps)} of {total_steps} as asked: {remaining} steps remain "
                   f"(continue with --resume {self.folder}); {self.elapsed():.1f} s", flush=True)
         elif verbose:
-            print(f"[{tag}] done in {self.elapsed():.2f} s -> {self.folder}", flush=True)
+            this = time.perf_counter() - self.t_process
+            earlier = (f" ({self.elapsed():.2f} s with the earlier sessions of this run)"
+                       if self.t0 != self.t_process else "")
+            print(f"[{tag}] done in {this:.2f} s{earlier} -> {self.folder}", flush=True)
 
 
 def _plain(obj):
@@ -216,9 +227,12 @@ class DiametersPlotter:
 
 
 def plot_diameters(path: Path, steps: list[dict], load_label: str, extra: tuple[str, str] | None = None,
-                   reference: dict | None = None, measured: dict | None = None) -> None:
+                   reference: dict | None = None, measured: dict | None = None,
+                   extra_reference: dict | None = None) -> None:
     """Axial, transverse and polar diameters (and optionally one more quantity on a second axis) against load,
-    with measured diameters (coupling.measured columns) as points with their error bars when given."""
+    with measured diameters (coupling.measured columns) as points with their error bars when given. `reference`
+    {label: (loads, diameters)} is drawn as black stars on the diameters' axis, `extra_reference` {label: (loads,
+    values)} as red diamonds on the second axis, so that a paper's force is not read off a diameter's star."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -244,9 +258,16 @@ def plot_diameters(path: Path, steps: list[dict], load_label: str, extra: tuple[
         key, label = extra
         ax2 = ax.twinx()
         h = ax2.plot(load, [s[key] for s in steps], "d--", color="tab:red", ms=3, label=label)
+        for ref_label, (x, y) in (extra_reference or {}).items():
+            h += ax2.plot(x, y, "D", mfc="none", mec="tab:red", mew=1.5, ms=9, label=ref_label)
+        # headroom: with autoscaling both curves end at the top right, and the force's end sat on the paper's
+        # axial star; the force axis from 0 to 1.6 times its largest value ends the force curve lower
+        values = [s[key] for s in steps] + [v for _, ys in (extra_reference or {}).values() for v in ys]
+        top = max([abs(v) for v in values if np.isfinite(v)] or [1.0])
+        ax2.set_ylim(min(0.0, min(values)), 1.6 * top)
         ax2.set_ylabel(label)
         handles += h
-        labels += [label]
+        labels += [line.get_label() for line in h]
     ax.legend(handles, labels, loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)

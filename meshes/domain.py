@@ -2,11 +2,19 @@
 Omega_1 and the suspending fluid Omega_2, meshed conformingly across the membrane with gmsh's OCC kernel.
 """
 
+import signal
+import threading
 import time
 from dataclasses import dataclass
 
 import gmsh
 import numpy as np
+
+# gmsh 4.8 sets SIGINT to the default action when imported (a Ctrl-C then kills the process, with no record of
+# where the run stopped) and gives the old handler back only at its first finalize: give it back now, so that
+# coupling.stops records the interruption (a Ctrl-C inside gmsh is handled as soon as gmsh returns).
+if getattr(gmsh, "oldsig", None) is not None and threading.current_thread() is threading.main_thread():
+    signal.signal(signal.SIGINT, gmsh.oldsig)
 
 from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
 from meshes.simplex import simplex_order
@@ -84,9 +92,9 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
                 gmsh.model.mesh.optimize("HighOrderElastic")
                 gmsh.model.mesh.optimize("HighOrder")
                 mesh = _extract(volume_tags, face_tags)
-        except MeshQualityError:
-            raise
         except Exception as error:
+            if type(error) is not Exception:  # gmsh's API raises plain Exception; a programming error goes through
+                raise
             raise MeshQualityError(f"gmsh failed to mesh the domain: {error}") from error
         if msh_path is not None:
             gmsh.write(str(msh_path))

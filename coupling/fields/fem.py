@@ -4,6 +4,7 @@ and the Maxwell-stress tractions at the shell's quadrature points (eq. 45), samp
 """
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -19,6 +20,14 @@ from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.nurbs import closest_parameters, points_and_normals
+
+def _not_the_compiler(record: logging.LogRecord) -> bool:
+    """Drop distutils' INFO lines (`running build_ext`, the gcc command lines: eight a form compiled by the JIT,
+    measured on a cold cache), which reach the root logger's stderr handler that importing dolfinx installs."""
+    return record.levelno >= logging.WARNING or "distutils" not in record.pathname
+
+
+logging.getLogger().addFilter(_not_the_compiler)
 
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3
@@ -62,6 +71,7 @@ class FieldSolver:
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
         self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
         self.solve_split = ()  # dolfinx's assembly and Krylov solve are one solve_s
+        self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
@@ -117,9 +127,12 @@ class FieldSolver:
         for factor in MESH_RETRY_FACTORS:
             args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
             try:
-                return build_octant_domain(surface, **args), None
+                mesh = build_octant_domain(surface, **args)
             except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
                 error = str(err)
+                continue
+            self.membrane_sizes.append(args["membrane_size"])
+            return mesh, None
         return None, error
 
     def _anchors(self, uv):
@@ -186,4 +199,7 @@ class FieldSolver:
         m = self.scene["field_mesh"]
         return {"method": "fem", "element": m["element"], "geometry_order": m["geometry_order"],
                 "solver": m["solver"], "krylov_iterations": field.stats["krylov_iterations"],
-                "min_quality": field.stats["min_quality"]}
+                "min_quality": field.stats["min_quality"],
+                # on rank 0, which meshes (and calls this): the size of the current mesh and of every mesh made
+                "membrane_size_um_used": self.membrane_sizes[-1] if self.membrane_sizes else None,
+                "membrane_sizes_um_used": sorted(set(self.membrane_sizes))}

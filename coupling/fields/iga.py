@@ -12,6 +12,7 @@ from coupling.errors import RunFailed
 from coupling.fields.interface import MembraneField, cell_media, exact_sphere
 from coupling.model import membrane_patch
 from coupling.ranks import wait_for_root
+from coupling.scene import SceneError
 from field_fem import units
 from field_iga.output import write_potential
 from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
@@ -48,8 +49,14 @@ class IgaFieldSolver:
         self.resolution = resolution(scene)
         reference, _ = membrane_patch(scene)
         r = scene["field_iga"]
-        self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), r.get("intermediate_radius_um"),
-                                 r.get("offset_um"))
+        try:
+            self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), r.get("intermediate_radius_um"),
+                                     r.get("offset_um"))
+        except DegenerateParametrisation as err:  # bad input, not a failed run: name the key that sets it
+            key, value = (("field_iga.intermediate_radius_um", r["intermediate_radius_um"])
+                          if r.get("intermediate_radius_um") is not None
+                          else ("field_mesh.box_um", scene["field_mesh"]["box_um"]))
+            raise SceneError(f"{key} = {value!r}: {err}") from None
         self.base = None  # the FEM solver's moving-mesh state; nothing to keep here
         self.counts = {}
         self.generation = 0  # the map from membrane to loads never changes discontinuously: no mesh to replace
@@ -93,7 +100,7 @@ class IgaFieldSolver:
         t3 = time.perf_counter()
         elements = int(sum(np.prod([len(sp.breaks) - 1 for sp in ps.spaces]) for ps in (d.interior, d.fluid)))
         stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements, "krylov_iterations": 0,
-                 "min_quality": float(min(solution.stats["det_J_ratio_interior"],
+                 "min_det_J_ratio": float(min(solution.stats["det_J_ratio_interior"],
                                           solution.stats["det_J_ratio_fluid"])),
                  **{k: solution.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid",
                                                    "scaled_jacobian_min_interior", "scaled_jacobian_min_fluid")}}
@@ -108,8 +115,11 @@ class IgaFieldSolver:
     def info(self, field: MembraneField) -> dict:
         """results.json `field`: the patch resolution in place of the FEM mesh keys, det J, the solve's split."""
         r = self.scene["field_iga"]
-        return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": r["degree"],
-                "solver": "splu", "krylov_iterations": 0, "min_quality": field.stats["min_quality"],
+        # the patches take the membrane patch's (u, v) degrees and are linear across their layers (field_iga.patches);
+        # field_iga.degree is the potential's, and det J's ratio is no mesh quality
+        p = self.scene["discretization"]["degree"]
+        return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": [p, p, 1],
+                "solver": "splu", "krylov_iterations": 0, "min_det_J_ratio": field.stats["min_det_J_ratio"],
                 "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
                 **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 
