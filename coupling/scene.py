@@ -207,6 +207,7 @@ def _complain(key: str, value: Any, why: str) -> SceneError:
 
 
 _BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_.+-]*")
+_NUMBER_WITH_UNIT = re.compile(r"(?P<number>[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?)\s*[A-Za-zµ/%][A-Za-z0-9µ/%^*.]*")
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -219,6 +220,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError as err:
+        if number := _NUMBER_WITH_UNIT.fullmatch(raw.strip()):
+            raise SceneError(f"--set {text!r}: a number takes no unit here, the key's name gives it: "
+                             f"{path.strip()}={number['number']}") from None
         if not _BARE_WORD.fullmatch(raw.strip()):
             raise SceneError(f"--set {text!r}: the value is not valid TOML ({err}); quote strings, "
                              "e.g. ['membrane', 'tweezers']") from None
@@ -235,6 +239,11 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
 
     head = raw.get("scene", {})
     effects = head.get("effects")
+    if not raw:
+        raise SceneError("the scene is empty: it needs a [scene] table with a name and its effects, e.g. "
+                         "name = \"mine\", effects = [\"membrane\", \"tweezers\"] (see scenes/)")
+    if effects is None:
+        raise _complain("scene.effects", "(missing)", f"a scene lists its effects, some of {', '.join(EFFECTS)}")
     if not isinstance(effects, list) or not effects:
         raise _complain("scene.effects", effects, "must list at least one effect")
     for e in effects:
@@ -367,14 +376,68 @@ def _check_relations(s: dict) -> None:
         box = m["box_um"]
         if s["geometry"]["shape"] == "rbc" and box[2] <= s["geometry"]["radius_um"]:
             raise _complain("field_mesh.box_um", box, "the top electrode must lie beyond the cell (Lz > radius)")
+        _check_membrane_voltage(s)
+
+
+ELECTROPORATION_V = 1.0
+"""Transmembrane voltage at which a cell membrane electroporates (about 1 V); the model's membrane is a fixed
+admittance, without pores. Rule: the Schwan bound 1.5 E R on the membrane voltage of a sphere of the cell's radius
+in the applied field E (electrodes: E = V / (2 Lz), the top electrode at V and the mid-plane at V/2, Lz away) above
+1 V is a warning, above 10 V an error (the paper's 2 V scene: 0.59 V)."""
+BREAKDOWN_FACTOR = 10.0
+
+
+def membrane_voltage_bound(s: dict) -> tuple[str, float, float]:
+    """(key, value, 1.5 E R in V) of an electric scene: the largest membrane voltage its load can induce."""
+    e, R = s["electric"], s["geometry"]["radius_um"] * 1e-6
+    if e["applied"] == "electrodes":
+        key, value, field = "electric.voltage_V", e["voltage_V"], e["voltage_V"] / (2e-6 * s["field_mesh"]["box_um"][2])
+    else:
+        key, value, field = "electric.field_V_per_m", e["field_V_per_m"], e["field_V_per_m"]
+    return key, value, 1.5 * field * R
+
+
+def _check_membrane_voltage(s: dict) -> None:
+    key, value, bound = membrane_voltage_bound(s)
+    if bound > BREAKDOWN_FACTOR * ELECTROPORATION_V:
+        raise _complain(key, value, f"induces up to {bound:.3g} V across the membrane (1.5 E R), over "
+                                    f"{BREAKDOWN_FACTOR:g} times the ~{ELECTROPORATION_V:g} V at which a membrane "
+                                    "electroporates; the model has no pores")
+
+
+def scene_warnings(s: dict) -> list[str]:
+    """Values inside the model's range but outside the physical one, each with its reason (coupling.run prints
+    them)."""
+    if "electric" not in s:
+        return []
+    key, value, bound = membrane_voltage_bound(s)
+    if bound > ELECTROPORATION_V:
+        return [f"{key} = {value!r} induces up to {bound:.3g} V across the membrane (1.5 E R), over the "
+                f"~{ELECTROPORATION_V:g} V at which a real membrane electroporates; the model has no pores"]
+    return []
+
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def find_scene(path: str | Path) -> Path:
+    """path itself when it exists; else, for a relative path, the project's own scene of that name: "scenes/x.toml",
+    "x.toml" and "x" find scenes/x.toml from any working directory (the README's commands and API example)."""
+    path = Path(path)
+    if path.exists() or path.is_absolute():
+        return path
+    for candidate in (SCENES.parent / path, SCENES / path, SCENES / f"{path}.toml"):
+        if candidate.is_file():
+            return candidate
+    return path
 
 
 def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
-    path = Path(path)
+    path = find_scene(path)
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise SceneError(f"scene = {str(path)!r}: no such file") from None
+        raise SceneError(f"scene = {str(path)!r}: no such file (nor a scene of that name in {SCENES})") from None
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"scene = {str(path)!r}: not valid TOML ({err})") from None
     return resolve(raw, overrides)

@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from coupling.run import INPUT_ERROR, _Parser
+from coupling.api import Results
+from coupling.errors import RunFailed
+from coupling.run import INPUT_ERROR, RUN_FAILED, _Parser
 from coupling.scene import SceneError
 from studies.fit import interpolate, model_curve, prepared, stiffened
 from studies.fit_data import DIAMETERS, write_curve
@@ -30,6 +32,10 @@ def synthetic_curve(scene: dict, factor: float, folder: Path, loads=None) -> tup
     """The model's diameters at `factor` times the scene's network stiffness: at its converged steps' loads (no
     interpolation), or interpolated at `loads` as the fit does."""
     curve = model_curve(stiffened(prepared(scene), factor), folder)
+    if not curve["complete"]:
+        raise RunFailed(f"the truth run (factor {factor:g}) stopped at load {curve['load'][-1]:g}, before the "
+                        f"scene's last ({Results.load(folder).stopped}): a shortened curve is not written; "
+                        f"see {folder}")
     if loads is None:
         return curve["load"][1:], {c: curve[c][1:] for c in DIAMETERS}  # the steps, not the rest state
     loads = np.asarray(loads, dtype=float)
@@ -49,12 +55,19 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="the CSV to write")
     args = p.parse_args(argv)
     try:
+        if not args.noise >= 0:
+            raise SceneError(f"--noise = {args.noise:g}: a relative SD must be >= 0 (0: no noise)")
+        if not args.factor > 0:
+            raise SceneError(f"--factor = {args.factor:g}: a stiffness factor must be > 0")
         scene = api.load_scene(args.scene, args.overrides)
         out = Path(args.out)
         loads, values = synthetic_curve(scene, args.factor, out.with_suffix(".run"), args.loads)
     except SceneError as err:
         print(f"error: {err}", file=sys.stderr)
         return INPUT_ERROR
+    except RunFailed as err:
+        print(f"error: {err}", file=sys.stderr)
+        return RUN_FAILED
     values, sd = noisy(values, args.noise, args.seed) if args.noise > 0 else (values, None)
     write_curve(out, loads, values, sd, comments=[
         f"synthetic: {args.scene} {' '.join('--set ' + o for o in args.overrides)}",
