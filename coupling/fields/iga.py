@@ -1,6 +1,6 @@
 """The IGA field method behind coupling.fields.interface: volumetric NURBS patches that share the membrane
-patch (field_iga), the spline potential with the admittance jump, a direct solve on rank 0, and the tractions at
-the shell's (u, v) directly (no point location).
+patch (field_iga), the spline potential with the admittance jump, a direct solve (MUMPS) on rank 0, and the tractions
+at the shell's (u, v) directly (no point location).
 """
 from __future__ import annotations
 
@@ -99,7 +99,8 @@ class IgaFieldSolver:
             raise RuntimeError("IGA traction points differ from the shell's quadrature points")
         t3 = time.perf_counter()
         elements = int(sum(np.prod([len(sp.breaks) - 1 for sp in ps.spaces]) for ps in (d.interior, d.fluid)))
-        stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements, "krylov_iterations": 0,
+        stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements,
+                 "krylov_iterations": solution.stats["krylov_iterations"],
                  "min_det_J_ratio": float(min(solution.stats["det_J_ratio_interior"],
                                           solution.stats["det_J_ratio_fluid"])),
                  **{k: solution.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid",
@@ -119,7 +120,8 @@ class IgaFieldSolver:
         # field_iga.degree is the potential's, and det J's ratio is no mesh quality
         p = self.scene["discretization"]["degree"]
         return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": [p, p, 1],
-                "solver": "splu", "krylov_iterations": 0, "min_det_J_ratio": field.stats["min_det_J_ratio"],
+                "solver": "mumps", "krylov_iterations": field.stats["krylov_iterations"],
+                "min_det_J_ratio": field.stats["min_det_J_ratio"],
                 "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
                 **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 
