@@ -1,0 +1,242 @@
+"""`python -m studies.table4 [--quick] [--out DIR] [--run LABEL] [--timeout S] [--report-only]`: the paper's Table 4
+like for like (issue 19, item 6).
+
+The coupled 2 V scene (Sec. 5.2) with each field method on `mpirun -n 2`: IGA (scenes/electrodeformation_iga.toml)
+at its default and one level finer, FEM P2 (scenes/electrodeformation.toml) at its default membrane size and
+refined. Matched accuracy: every run's 2 V state (axial, transverse, polar diameter, half-cell z force) is measured
+against one reference, the finest run of the method whose two finest runs differ least (the field study's rule,
+studies.refinement_field); the FEM row matching IGA is the cheapest FEM run whose state error is at most the IGA
+default's. The table prints shell and field unknowns, CPU time (both ranks), wall time and the 2 V state beside the
+paper's Table 4 (quoted). Output in DIR (default results/table4): table4.csv, table4.json, table4.md and runs/<label>/.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as studies.refinement: before numpy loads OpenBLAS
+
+from coupling.executors import SerialExecutor, run_all  # noqa: E402
+from coupling.run import INPUT_ERROR  # noqa: E402
+from studies.refinement_report import PAPER_TABLE4  # noqa: E402
+from studies.refinement_runs import COLUMNS, RunSpec, run_coupled  # noqa: E402
+from studies.table import RunTable  # noqa: E402
+
+FEM_SCENE, IGA_SCENE = "electrodeformation.toml", "electrodeformation_iga.toml"
+STATE = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
+# The paper's 2 V state of its NURBS run (Sec. 5.2, quoted); its FEM [13] state is only plotted (Fig. 10).
+PAPER_STATE = {"NURBS, p = 3 (paper)": (12.05, 5.56, 1.90, 140.8)}
+# IGA field elements (uv, interior, offset, near, far): the scene's defaults (coupling.scene) and 1.5x finer.
+IGA_LEVELS = {"default": (8, 3, 2, 3, 3), "fine": (12, 5, 3, 5, 5)}
+# FEM P2 membrane sizes [um]: the scene's 0.4 and two refinements (the coupled run's cost grows about as 1 / h^2 on
+# the membrane: the mesh is graded away from it).
+FEM_SIZES = (0.4, 0.3, 0.25)
+# --quick: the pipeline in a few minutes; p = 2, 8 x 8 shell, 1 V in one step, coarse fields (not a measurement).
+QUICK_SHELL = ("discretization.degree=2", "discretization.ctrl_per_dir=8", "electric.voltage_V=1.0",
+               "electric.steps=1")
+QUICK_IGA = {"default": (4, 2, 1, 2, 2), "fine": (6, 3, 2, 3, 3)}
+QUICK_FEM = (0.8, 0.6)
+
+
+def _iga(level: str, elements: tuple[int, ...], extra: tuple[str, ...] = ()) -> RunSpec:
+    keys = ("elements_uv", "elements_interior", "elements_offset", "elements_near", "elements_far")
+    return RunSpec("table4", f"t4_iga_{level}", IGA_SCENE,
+                   extra + tuple(f"field_iga.{k}={n}" for k, n in zip(keys, elements)))
+
+
+def _fem(h: float, extra: tuple[str, ...] = ()) -> RunSpec:
+    return RunSpec("table4", f"t4_fem_P2_h{h:g}", FEM_SCENE, extra + (f"field_mesh.membrane_size_um={h}",))
+
+
+def table4_specs(quick: bool) -> list[RunSpec]:
+    """IGA default and fine, then FEM coarse to fine (the default first, so an interrupted study has both methods)."""
+    if quick:
+        fem_quick = QUICK_SHELL + ("field_mesh.geometry_order=1", "field_mesh.max_size_um=5.0")
+        return [_iga(k, e, QUICK_SHELL + ("field_iga.degree=2",)) for k, e in QUICK_IGA.items()] + \
+               [_fem(h, fem_quick) for h in QUICK_FEM]
+    return [_iga(k, e) for k, e in IGA_LEVELS.items()] + [_fem(h) for h in FEM_SIZES]
+
+
+def state_error(row: dict, ref: dict) -> float:
+    """Largest relative difference of the 2 V state (three diameters and the half-cell force) from `ref`."""
+    return max(abs(row[k] - ref[k]) / abs(ref[k]) for k in STATE)
+
+
+def _method(row: dict) -> str:
+    return "iga" if row["label"].startswith("t4_iga") else "fem"
+
+
+def match(rows: list[dict]) -> dict:
+    """The reference, every ok row's state error against it, the FEM row matching the IGA default and the cost
+    ratios. The reference is the finest run (most field unknowns) of the method whose two finest runs differ least.
+    Its own error (`reference_error`) is the geometric tail of its path's last changes d1, d2: d2 q / (1 - q),
+    q = d2 / d1, with three runs on that path (else None); a match below that error is not resolved."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    paths = {m: sorted((r for r in ok if _method(r) == m), key=lambda r: r["field_n_dof"]) for m in ("iga", "fem")}
+    gaps = {m: state_error(p[-2], p[-1]) for m, p in paths.items() if len(p) >= 2}
+    if not gaps:
+        return {"reference": None, "reason": "no method has two finished runs: no reference"}
+    best = min(gaps, key=gaps.get)
+    ref = paths[best][-1]
+    errors = {r["label"]: state_error(r, ref) for r in ok}
+    path = paths[best]
+    tail = None
+    if len(path) >= 3:
+        d1, d2 = state_error(path[-3], path[-2]), gaps[best]
+        tail = d2 * (d2 / d1) / (1 - d2 / d1) if d2 < d1 else math.inf  # not contracting: no estimate holds
+    out = {"reference": ref["label"], "reference_error": tail, "gaps": gaps, "errors": errors,
+           "iga_default": None, "fem_match": None}
+    default = next((r for r in paths["iga"] if r["label"].endswith("_default")), None)
+    if default is None:
+        out["reason"] = "the IGA default run did not finish"
+        return out
+    out["iga_default"] = default["label"]
+    if default is ref:
+        out["reason"] = "the IGA default is the reference: no finer IGA run finished"
+        return out
+    target = errors[default["label"]]
+    reached = [r for r in paths["fem"] if errors[r["label"]] <= target]
+    if not reached:
+        out["reason"] = (f"no FEM run reaches the IGA default's state error {target:.2e} "
+                         f"(finest FEM: {min(errors[r['label']] for r in paths['fem']):.2e})" if paths["fem"] else
+                         "no FEM run finished")
+        return out
+    fem = reached[0]
+    out.update(fem_match=fem["label"], resolved=None if tail is None else target > tail,
+               cpu_ratio=default["cpu_s"] / fem["cpu_s"], wall_ratio=default["wall_s"] / fem["wall_s"],
+               field_dof_ratio=default["field_n_dof"] / fem["field_n_dof"])
+    return out
+
+
+def _num(value, fmt: str) -> str:
+    return "—" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, fmt)
+
+
+def table4_markdown(rows: list[dict], analysis: dict, quick: bool) -> str:
+    """The paper's Table 4 (quoted) beside our rows and the matched-accuracy verdict."""
+    head = ("| run | shell N_ctrl^(1/2) | shell N_dof | field N_dof^(1/3) | field N_dof | CPU [s] | wall, 2 ranks [s] "
+            "| 2 V axial / transverse / polar [µm] | half-cell F_z [pN] | state error | load avg |")
+    lines = ["# Table 4 like for like: the coupled 2 V run with each field method", "",
+             "Quick mode: coarse shell and fields, 1 V in one step; the pipeline only, not a measurement." if quick
+             else "Generated by `python -m studies.table4`; every time is one run on a shared machine (its load "
+             "average beside it).", "", head, "|" + "---|" * 11]
+    for name, (n_shell, shell_dof, n_field, field_dof, cpu) in PAPER_TABLE4.items():
+        state = PAPER_STATE.get(name)
+        lines.append(f"| {name} | {n_shell} | {shell_dof:,} | {n_field} (N_ctrl^(1/3)) | {field_dof:,} | {cpu:,.0f} | — | "
+                     + (" / ".join(f"{v:g}" for v in state[:3]) + f" | {state[3]:g}" if state else "— | —")
+                     + " | — | — |")
+    errors = analysis.get("errors", {})
+    for r in rows:
+        if r["status"] != "ok":
+            lines.append(f"| {r['label']} | {r['ctrl_per_dir']} | — | — | — | — | {_num(r['wall_s'], '.1f')} | "
+                         f"failed: {r['message']} | — | — | {_num(r['load_avg'], '.1f')} |")
+            continue
+        mark = " (reference)" if r["label"] == analysis.get("reference") else ""
+        lines.append(f"| {r['label']}{mark} | {r['ctrl_per_dir']} | {r['shell_n_dof']:,.0f} | "
+                     f"{r['field_n_dof'] ** (1 / 3):.1f} | {r['field_n_dof']:,.0f} | {r['cpu_s']:.1f} | "
+                     f"{r['wall_s']:.1f} | {r['axial_um']:.4f} / {r['transverse_um']:.4f} / {r['polar_um']:.4f} | "
+                     f"{r['force_z_half_pN']:.2f} | {_num(errors.get(r['label']), '.2e')} | {r['load_avg']:.1f} |")
+    paper = PAPER_TABLE4["NURBS, p = 3 (paper)"][4] / PAPER_TABLE4["FEM [13] (paper)"][4]
+    lines += ["", f"Paper: NURBS / FEM CPU time {paper:.3f} (quoted).", ""]
+    if analysis.get("fem_match"):
+        ref = analysis["reference"]
+        lines.append(f"Ours: the IGA default ({analysis['iga_default']}, state error "
+                     f"{errors[analysis['iga_default']]:.2e} against {ref}) is matched by {analysis['fem_match']} "
+                     f"(the cheapest FEM run at most that error): IGA / FEM CPU time {analysis['cpu_ratio']:.3f}, "
+                     f"wall time {analysis['wall_ratio']:.3f}, field unknowns {analysis['field_dof_ratio']:.3f}. "
+                     + ("The reference's own error is not estimated (fewer than three runs on its path)."
+                        if analysis["resolved"] is None else
+                        f"The reference's own error (geometric tail of its path) is {analysis['reference_error']:.2e}"
+                        + ("." if analysis["resolved"] else ": the IGA default's error is below it, not resolved.")))
+    else:
+        lines.append(f"Ours: no match — {analysis.get('reason', '')}.")
+    return "\n".join(lines) + "\n"
+
+
+def _rows(data: dict) -> list[dict]:
+    """The stored rows with null read back as NaN."""
+    return [{k: (math.nan if v is None and k != "message" else v) for k, v in r.items()} for r in data["runs"]]
+
+
+def _table(out: Path, quick: bool, labels: tuple[str, ...]) -> RunTable:
+    rows = []
+    path = out / "table4.json"
+    if path.exists() and labels:  # rerun some rows, keep the others of the same mode
+        old = json.loads(path.read_text())
+        if old.get("quick") == quick:
+            rows = [r for r in _rows(old) if r["label"] not in labels]
+    return RunTable(out, "table4", COLUMNS, {"quick": quick}, "runs", "match", rows)
+
+
+def write_report(table: RunTable, quick: bool) -> dict:
+    analysis = match(table.rows)
+    table.write(analysis)
+    (table.folder / "table4.md").write_text(table4_markdown(table.rows, analysis, quick))
+    return analysis
+
+
+def run_table4(out: Path, quick: bool = False, labels: tuple[str, ...] = (), timeout_s: float | None = None,
+               log=print) -> dict:
+    """Run the rows (with `labels`, only those, keeping the others) one after the other (each on 2 ranks: two
+    runs at once would share the cores and each take longer)."""
+    specs = table4_specs(quick)
+    known = {s.label for s in specs}
+    for label in labels:
+        if label not in known:
+            raise ValueError(f"run = {label!r}: not a Table 4 row (known: {', '.join(sorted(known))})")
+    out.mkdir(parents=True, exist_ok=True)
+    table = _table(out, quick, labels)
+
+    def done(_, row):
+        row["method"] = _method(row)
+        table.add(row)
+        write_report(table, quick)
+        log(f"[table4] {row['label']:20s} {row['status']:6s} axial {row['axial_um']:9.5f} um  "
+            f"wall {row['wall_s']:7.1f} s  cpu {row['cpu_s']:7.1f} s  {row['message']}")
+
+    jobs = [(s, out / "runs" / s.label, timeout_s) for s in specs if not labels or s.label in labels]
+    run_all(SerialExecutor(), _run, jobs, on_done=done)
+    return write_report(table, quick)
+
+
+def _run(job) -> dict:
+    spec, folder, timeout_s = job
+    return run_coupled(spec, folder, timeout_s=timeout_s)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m studies.table4", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="coarse meshes, 1 V in one step: the pipeline only")
+    p.add_argument("--out", default="results/table4", help="output folder (default results/table4)")
+    p.add_argument("--run", action="append", metavar="LABEL", help="run only this row, keeping the others")
+    p.add_argument("--timeout", type=float, default=None, metavar="S", help="wall-time limit per run")
+    p.add_argument("--report-only", action="store_true", help="table4.md again from table4.json")
+    a = p.parse_args(argv)
+    out = Path(a.out)
+    if a.timeout is not None and not a.timeout > 0:
+        print(f"--timeout = {a.timeout:g}: must be > 0", file=sys.stderr)
+        return INPUT_ERROR
+    if a.report_only:
+        path = out / "table4.json"
+        if not path.exists():
+            print(f"--out = {str(out)!r}: no table4.json in that folder", file=sys.stderr)
+            return INPUT_ERROR
+        data = json.loads(path.read_text())
+        table = RunTable(out, "table4", COLUMNS, {"quick": data["quick"]}, "runs", "match", _rows(data))
+        write_report(table, data["quick"])
+        return 0
+    try:
+        run_table4(out, a.quick, tuple(a.run or ()), a.timeout)
+    except ValueError as err:
+        print(err, file=sys.stderr)
+        return INPUT_ERROR
+    print(f"[table4] {out / 'table4.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""studies.table4's analysis on synthetic rows whose convergence is known by construction (issue 19, item 6)."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from coupling.scene import load_scene
+from studies.refinement_runs import SCENES
+from studies.table4 import STATE, match, state_error, table4_markdown, table4_specs
+
+EXACT = {"axial_um": 12.34, "transverse_um": 5.46, "polar_um": 2.51, "force_z_half_pN": 152.0}
+
+
+def _row(label, field_dof, error, cpu, status="ok"):
+    """A run whose every state quantity is off the exact state by the relative `error` (diameters larger, the
+    force smaller, so that the signs differ)."""
+    row = {k: v * (1 + error) for k, v in EXACT.items()}
+    row["force_z_half_pN"] = EXACT["force_z_half_pN"] * (1 - error)
+    return {**row, "label": label, "status": status, "field_n_dof": field_dof, "cpu_s": cpu, "wall_s": cpu / 2,
+            "message": "", "ctrl_per_dir": 24, "shell_n_dof": 1740, "load_avg": 3.0}
+
+
+def _rows():
+    # IGA converges as h^4 (errors 1e-3, 1e-3 / 16 after a 2x refinement), FEM as h^2 from 4e-3: FEM reaches the IGA
+    # default's 1e-3 between h = 0.4 and 0.3 (4e-3 * (0.3 / 0.4)^2 = 2.25e-3, 4e-3 * (0.2 / 0.4)^2 = 1e-3 - epsilon)
+    return [_row("t4_iga_default", 3000, 1e-3, 40.0), _row("t4_iga_fine", 10000, 1e-3 / 16, 120.0),
+            _row("t4_fem_P2_h0.4", 11000, 4e-3, 200.0), _row("t4_fem_P2_h0.3", 20000, 2.25e-3, 380.0),
+            _row("t4_fem_P2_h0.2", 45000, 0.999e-3, 900.0)]
+
+
+def test_state_error_is_the_largest_relative_difference():
+    ref = dict(EXACT)
+    row = dict(EXACT, polar_um=EXACT["polar_um"] * 1.01)
+    assert state_error(row, ref) == pytest.approx(0.01)
+    row["force_z_half_pN"] = EXACT["force_z_half_pN"] * 0.98
+    assert state_error(row, ref) == pytest.approx(0.02)
+
+
+def test_the_cheapest_fem_run_at_the_iga_default_error_is_the_match():
+    m = match(_rows())
+    # the IGA path's two finest runs differ by ~9.4e-4, FEM's by ~1.25e-3: the reference is IGA's finest
+    assert m["reference"] == "t4_iga_fine"
+    # errors against the reference, not the exact state: (1 + 1e-3) / (1 + 6.25e-5) - 1 for the IGA default
+    assert m["errors"]["t4_iga_default"] == pytest.approx((1e-3 - 1e-3 / 16) / (1 - 1e-3 / 16), rel=1e-9)
+    assert m["fem_match"] == "t4_fem_P2_h0.2"  # h = 0.3 (2.25e-3) does not reach it
+    assert m["cpu_ratio"] == pytest.approx(40.0 / 900.0)
+    assert m["wall_ratio"] == pytest.approx(40.0 / 900.0)
+    assert m["field_dof_ratio"] == pytest.approx(3000 / 45000)
+    assert m["resolved"] is None  # two runs on the reference's path: its own error is not estimated
+
+
+def test_the_reference_error_is_the_geometric_tail_of_its_path():
+    # a coarser IGA run (1.6e-2): the path's errors fall by 16x per level, so the changes d1, d2 form the geometric
+    # series whose tail beyond the finest run is the finest run's own error, 6.25e-5
+    rows = [_row("t4_iga_coarse", 1000, 1.6e-2, 10.0)] + _rows()
+    m = match(rows)
+    assert m["reference"] == "t4_iga_fine"
+    assert m["reference_error"] == pytest.approx(1e-3 / 16, rel=0.03)
+    assert m["resolved"]  # the IGA default's error (9.4e-4) is far above the reference's own
+
+
+def test_failed_rows_count_for_nothing_and_no_match_says_why():
+    rows = _rows()
+    rows[-1]["status"] = "failed"
+    m = match(rows)
+    assert m["fem_match"] is None and "no FEM run reaches" in m["reason"]
+    # the IGA default as the only IGA run finished: FEM's finest is the reference and so matches trivially; two FEM
+    # runs cannot say how far the reference itself is off
+    m = match([rows[0]] + rows[2:4])
+    assert m["reference"] == "t4_fem_P2_h0.3" and m["fem_match"] == "t4_fem_P2_h0.3" and m["resolved"] is None
+    # an IGA default that is itself the finest of the reference path cannot be measured
+    m = match([_row("t4_iga_default", 3000, 0.0, 40.0), _row("t4_iga_coarse", 1000, 1e-6, 10.0)] + rows[2:4])
+    assert m["reference"] == "t4_iga_default" and "reference" in m["reason"]
+    assert match(rows[:1])["reference"] is None
+
+
+def test_markdown_quotes_the_paper_beside_the_rows():
+    rows = _rows()
+    rows.append(dict(_row("t4_fem_P2_h0.25", math.nan, math.nan, math.nan, "failed"), message="timeout after 9 s"))
+    text = table4_markdown(rows, match(rows), quick=False)
+    assert "| NURBS, p = 3 (paper) | 24 | 1,740 | 28 (N_ctrl^(1/3)) | 22,040 | 4,959 |" in text
+    assert "48,075" in text and "0.103" in text  # 4959 / 48075
+    assert "t4_iga_fine (reference)" in text and "timeout after 9 s" in text
+    assert f"{40.0 / 900.0:.3f}" in text
+
+
+@pytest.mark.parametrize("quick", [True, False])
+def test_every_row_is_a_valid_scene_of_its_own_method(quick):
+    specs = table4_specs(quick)
+    assert {s.label for s in specs} >= {"t4_iga_default", "t4_iga_fine"}
+    for spec in specs:
+        scene = load_scene(SCENES / spec.scene, list(spec.overrides))
+        method = scene["electric"]["method"]
+        assert method == ("iga" if spec.label.startswith("t4_iga") else "fem")
+        assert scene["electric"]["voltage_V"] == (1.0 if quick else 2.0)
+    assert len(STATE) == 4
