@@ -35,11 +35,13 @@ IGA_FAR_RATIO = {SPHERE: 1.0, RBC: 3.0}  # as the scenes: the sphere's box is ne
 # FEM membrane sizes h (um) per scene, coarse first, and the scenes' own (the P2 default the goal is measured on).
 FEM_SIZES = {SPHERE: (1.0, 0.7, 0.5, 0.35), RBC: (0.8, 0.6, 0.4, 0.3)}
 FEM_DEFAULT = {"sphere": 0.5, "rbc": 0.4}
-# Levels f per degree. The quadrature cells split at the shell's knots too (21 spans per direction on the RBC's
-# 24 x 24 net), and a cell's matrix costs (p + 1)^9 products ((p + 1)^3 functions squared, (p + 1)^3 points):
-# RBC p = 4 at f = 2 took 23 s CPU, f = 3 would take minutes. RBC p = 3 goes to f = 4 so that the reference's own
-# error (its path's last change, 3.8e-3 from f = 2 to 3) falls below a third of 1 %, the level the study judges.
-IGA_LEVELS = {SPHERE: {2: (1, 2, 3, 4), 3: (1, 2, 3), 4: (1, 2, 3)}, RBC: {2: (1, 2, 3), 3: (1, 2, 3, 4), 4: (1, 2)}}
+# Levels f per degree. Each field element has one p + 2 point rule, split only across map knots of low continuity
+# (field_iga.operator), and the solve is MUMPS, so a row costs about its factorisation: RBC p = 3 at f = 4 (14,798
+# unknowns) 12.9 s CPU against 46.8 s with the former split cells and SuperLU, f = 5 (26,117) 34 s (load 8-10).
+# So p = 3 goes one level further, to f = 5: the reference's own error (its path's last change) fell from 8.3e-4 to
+# 3.3e-4 in traction, about a third of the 0.1 % level. p = 4 is split across the RBC shell's C2 knots (the measured
+# rule), so it costs most per unknown: 7.8 / 17.5 / 27.7 s CPU at f = 1 / 2 / 3; f = 3 is its finest.
+IGA_LEVELS = {SPHERE: {2: (1, 2, 3, 4), 3: (1, 2, 3), 4: (1, 2, 3)}, RBC: {2: (1, 2, 3), 3: (1, 2, 3, 4, 5), 4: (1, 2, 3)}}
 QUICK = {"iga": {2: (1, 2)}, "fem": {"P2": (1.5, 1.0)}}  # the sphere only: the pipeline, in seconds
 ERRORS = ("jump_error", "traction_error", "force_error")
 
