@@ -95,3 +95,14 @@ def test_every_row_is_a_valid_scene_of_its_own_method(quick):
         assert method == ("iga" if spec.label.startswith("t4_iga") else "fem")
         assert scene["electric"]["voltage_V"] == (1.0 if quick else 2.0)
     assert len(STATE) == 4
+
+
+def test_bad_options_end_with_exit_2_before_any_run(tmp_path, capsys):
+    from studies.table4 import main
+
+    assert main(["--timeout", "0", "--out", str(tmp_path)]) == 2
+    assert main(["--report-only", "--out", str(tmp_path)]) == 2
+    assert main(["--run", "t4_fem_P2_h9", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--timeout = 0" in err and "no table4.json" in err and "t4_fem_P2_h9" in err
+    assert not (tmp_path / "runs").exists()
