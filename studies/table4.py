@@ -104,12 +104,29 @@ def match(rows: list[dict]) -> dict:
         out["reason"] = (f"no FEM run reaches the IGA default's state error {target:.2e} "
                          f"(finest FEM: {min(errors[r['label']] for r in paths['fem']):.2e})" if paths["fem"] else
                          "no FEM run finished")
+        out["fem_size_needed"] = _size_needed(paths["fem"], errors, target)
+        if out["fem_size_needed"] is not None:
+            h, q = out["fem_size_needed"]
+            out["reason"] += f"; at its two finest runs' order {q:.2f} in h it would need h = {h:.3g} um"
         return out
     fem = reached[0]
     out.update(fem_match=fem["label"], resolved=None if tail is None else target > tail,
                cpu_ratio=default["cpu_s"] / fem["cpu_s"], wall_ratio=default["wall_s"] / fem["wall_s"],
                field_dof_ratio=default["field_n_dof"] / fem["field_n_dof"])
     return out
+
+
+def _size_needed(fem: list[dict], errors: dict, target: float) -> tuple[float, float] | None:
+    """(h, order): the membrane size at which the FEM path's error would reach `target`, e = C h^q through its two
+    finest runs; None without two runs whose error falls with h."""
+    if len(fem) < 2:
+        return None
+    coarse, fine = fem[-2], fem[-1]
+    e0, e1, h0, h1 = errors[coarse["label"]], errors[fine["label"]], coarse["membrane_size_um"], fine["membrane_size_um"]
+    if not (e1 > 0 and e0 > e1 and h0 > h1):
+        return None
+    q = math.log(e0 / e1) / math.log(h0 / h1)
+    return h1 * (target / e1) ** (1 / q), q
 
 
 def _num(value, fmt: str) -> str:

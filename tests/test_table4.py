@@ -12,21 +12,21 @@ from studies.table4 import STATE, match, state_error, table4_markdown, table4_sp
 EXACT = {"axial_um": 12.34, "transverse_um": 5.46, "polar_um": 2.51, "force_z_half_pN": 152.0}
 
 
-def _row(label, field_dof, error, cpu, status="ok"):
+def _row(label, field_dof, error, cpu, status="ok", h=math.nan):
     """A run whose every state quantity is off the exact state by the relative `error` (diameters larger, the
     force smaller, so that the signs differ)."""
     row = {k: v * (1 + error) for k, v in EXACT.items()}
     row["force_z_half_pN"] = EXACT["force_z_half_pN"] * (1 - error)
     return {**row, "label": label, "status": status, "field_n_dof": field_dof, "cpu_s": cpu, "wall_s": cpu / 2,
-            "message": "", "ctrl_per_dir": 24, "shell_n_dof": 1740, "load_avg": 3.0}
+            "message": "", "ctrl_per_dir": 24, "shell_n_dof": 1740, "load_avg": 3.0, "membrane_size_um": h}
 
 
 def _rows():
     # IGA converges as h^4 (errors 1e-3, 1e-3 / 16 after a 2x refinement), FEM as h^2 from 4e-3: FEM reaches the IGA
     # default's 1e-3 between h = 0.4 and 0.3 (4e-3 * (0.3 / 0.4)^2 = 2.25e-3, 4e-3 * (0.2 / 0.4)^2 = 1e-3 - epsilon)
     return [_row("t4_iga_default", 3000, 1e-3, 40.0), _row("t4_iga_fine", 10000, 1e-3 / 16, 120.0),
-            _row("t4_fem_P2_h0.4", 11000, 4e-3, 200.0), _row("t4_fem_P2_h0.3", 20000, 2.25e-3, 380.0),
-            _row("t4_fem_P2_h0.2", 45000, 0.999e-3, 900.0)]
+            _row("t4_fem_P2_h0.4", 11000, 4e-3, 200.0, h=0.4), _row("t4_fem_P2_h0.3", 20000, 2.25e-3, 380.0, h=0.3),
+            _row("t4_fem_P2_h0.2", 45000, 0.999e-3, 900.0, h=0.2)]
 
 
 def test_state_error_is_the_largest_relative_difference():
@@ -65,6 +65,10 @@ def test_failed_rows_count_for_nothing_and_no_match_says_why():
     rows[-1]["status"] = "failed"
     m = match(rows)
     assert m["fem_match"] is None and "no FEM run reaches" in m["reason"]
+    # FEM's errors against the IGA reference (its 6.25e-5 off the exact state) fall at order ~2 from h = 0.4 to 0.3,
+    # so the IGA default's 9.4e-4 needs h ~ 0.4 (9.4e-4 / 4e-3)^(1/2) ~ 0.19 um
+    h, q = m["fem_size_needed"]
+    assert q == pytest.approx(2.0, abs=0.1) and h == pytest.approx(0.4 * (9.4e-4 / 4e-3) ** 0.5, rel=0.05)
     # the IGA default as the only IGA run finished: FEM's finest is the reference and so matches trivially; two FEM
     # runs cannot say how far the reference itself is off
     m = match([rows[0]] + rows[2:4])
