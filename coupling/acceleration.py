@@ -1,6 +1,7 @@
 """Accelerations of the staggered fixed point x = G(x) of Algorithm 1 (x: the reduced control-net displacement,
 G: field on x, then the shell equilibrium under its loads). Each is one small object, as in preCICE: `next(x, g)`
-takes the iterate and its image and returns the next iterate; `new_step()` starts a voltage step; `map_changed()`
+takes the iterate and its image and returns the next iterate; `new_step()` starts an attempt at a voltage step,
+`step_converged()` says that the attempt converged (only then may its secants serve later steps); `map_changed()`
 says that G has jumped (a new field mesh), so no difference may be taken across that iteration.
 
 - `Plain`: x_{j+1} = G(x_j), the printed Algorithm 1.
@@ -20,6 +21,9 @@ ACCELERATIONS = ("iqn-ils", "aitken", "none")
 
 class Plain:
     def new_step(self):
+        pass
+
+    def step_converged(self):
         pass
 
     def saved(self) -> dict:
@@ -74,6 +78,11 @@ class IQNILS(Plain):
         self.last = None  # (r, g) of the previous iteration of this step
 
     def new_step(self):
+        """An attempt starts with no secants of its own: those of an attempt that failed (and was cut) are dropped,
+        they are differences of another voltage's map."""
+        self.V, self.W, self.last = [], [], None
+
+    def step_converged(self):
         if self.old is not None and self.V:
             self.old.appendleft((self.V, self.W))
         self.V, self.W, self.last = [], [], None
@@ -82,9 +91,8 @@ class IQNILS(Plain):
         self.last = None
 
     def saved(self) -> dict:
-        """The secants later steps will reuse (this step's first, as new_step would keep them)."""
-        steps = ([(self.V, self.W)] if self.V else []) + list(self.old or ())
-        steps = steps[:self.reuse]
+        """The secants later steps will reuse (those of the last `reuse` converged steps)."""
+        steps = list(self.old or ())
         if not steps:
             return {}
         return {"iqn_counts": np.array([len(V) for V, _ in steps]),

@@ -19,14 +19,17 @@ def linear_map(eigenvalues, seed=0):
     return (lambda x: A @ x + b), np.linalg.solve(np.eye(len(b)) - A, b)
 
 
-def iterate(acceleration, G, x0, n):
-    """Residual norms |G(x_j) - x_j| over n iterations."""
+def iterate(acceleration, G, x0, n, converged=True):
+    """Residual norms |G(x_j) - x_j| over n iterations of one attempt; converged: the fixed point accepts it (as
+    coupling.electric does once the change is below the tolerance), else it is an attempt that failed."""
     x, norms = x0, []
     acceleration.new_step()
     for _ in range(n):
         g = G(x)
         norms.append(np.linalg.norm(g - x))
         x = acceleration.next(x, g)
+    if converged:
+        acceleration.step_converged()
     return x, norms
 
 
@@ -64,6 +67,20 @@ def test_iqn_ils_reuses_the_secants_of_earlier_steps():
     assert norms[1] < 1e-6 * norms[0]
     _, cold = iterate(IQNILS(reuse=0), G2, np.zeros(n), 3)
     assert cold[1] > 1e-2 * cold[0]
+
+
+def test_iqn_ils_keeps_only_converged_steps_secants():
+    # a failed attempt (cut: a voltage increment too large, here another Jacobian) must neither serve later steps
+    # nor displace the converged step's secants: the next step on the converged step's Jacobian then lands at once
+    n = 5
+    G, _ = linear_map([-4.0, -2.0, 0.5, 0.2, 0.0], seed=5)
+    far, _ = linear_map([3.0, -6.0, 0.9, 0.4, -0.7], seed=8)
+    iqn = IQNILS(reuse=1, filter_eps=1e-12)
+    iterate(iqn, G, np.zeros(n), n + 2)
+    iterate(iqn, far, np.zeros(n), n + 2, converged=False)
+    shift = RNG.normal(size=n)
+    _, norms = iterate(iqn, lambda x: G(x) + shift, np.zeros(n), 3)
+    assert norms[1] < 1e-6 * norms[0]
 
 
 def test_map_changed_takes_no_difference_across_the_change():
