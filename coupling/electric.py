@@ -215,6 +215,7 @@ class CoupledRun:
             changes.append(change)
             self._log(voltage, j, field, change, iterations)
             if change < self.tol:
+                self.acceleration.step_converged()
                 return FixedPoint(True, g, field, j, newton, changes)
             x = self._feasible_toward(g, self.acceleration.next(x, g))
         return FixedPoint(False, a, None, self.max_iterations, newton, changes,
