@@ -5,6 +5,10 @@ It runs the scene once per case (`--cases`, default: the scene as it is, then Ai
 IQN-ILS, then gmsh at every fixed-point iteration instead of the moving mesh) and compares each case with the first:
 time ratios, fixed-point totals and the relative difference of the final diameters and force.
 
+`--against DIR` pairs every case with another checkout's code (DIR/.venv/bin/python in DIR, e.g. a `git worktree`
+of main): `--repeats` pairs per case, alternating (theirs, ours), so both see the same machine load; the report's
+`paired` holds each run's wall, split, iteration counts and load average, and the median wall ratio ours/theirs.
+
 `.venv/bin/python -m benchmarks.coupled [--quick] [--cases scene aitken none remesh homotopy unstabilised iga]` runs
 coupling.run as a subprocess and reads its results.json ("timings" are rank 0's seconds summed over the run; each
 step's record holds its own); it writes benchmarks/out/coupled.json and keeps each run's folder beside it
@@ -15,13 +19,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from benchmarks import OUT, ROOT, command_line, mpi_env, write_report
+from benchmarks import OUT, ROOT, command_line, median, mpi_env, write_report
 
 GOAL_WALL_S = 300.0
 # Table 4: overall CPU time of the electro-mechanical coupling (p = 3, 24^2 shell / 28^3 field control points), and
@@ -30,6 +35,11 @@ PAPER_CPU_S = {"iga_p3_quoted": 4959.0, "fem_ref13_quoted": 48075.0}
 QUICK = ["electric.steps=2", "electric.voltage_V=0.5", "discretization.degree=2", "discretization.ctrl_per_dir=8",
          "field_mesh.membrane_size_um=0.8"]
 PARTS = ("mesh_s", "solve_s", "traction_s", "shell_s")
+# finer parts where the code reports them: solve_s's assembly, GAMG set-up and Krylov solve (FEM; IGA: assembly and
+# direct solve), the spring's eigensolves (mode_s, in no other part) and its probes' field solves (probe_s, within
+# the field's parts)
+DETAIL = ("assembly_s", "pc_setup_s", "linear_solve_s", "mode_s", "probe_s")
+COUNTS = ("gmsh_meshes", "moved_meshes", "spring_probes", "krylov_iterations", "pc_setups")
 # Each case: the overrides of the default scene that make it.
 CASES = {"scene": [], "iqn-ils": ["coupling.acceleration=iqn-ils"], "aitken": ["coupling.acceleration=aitken"],
          "none": ["coupling.acceleration=none"], "remesh": ["field_mesh.motion=remesh"],
@@ -45,14 +55,16 @@ DEFAULT_CASES = ("scene", "aitken", "remesh")
 FINAL = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 
 
-def run_scene(ranks: int, overrides: list[str], folder: Path) -> tuple[float, dict, dict | None]:
-    """Wall time, results.json and, for a run that stopped, its exit code and output tails (None when it ran)."""
-    cmd = ["mpirun", "-n", str(ranks), sys.executable, "-m", "coupling.run", "--out", str(folder)]
+def run_scene(ranks: int, overrides: list[str], folder: Path, root: Path = ROOT) -> tuple[float, dict, dict | None]:
+    """Wall time, results.json and, for a run that stopped, its exit code and output tails (None when it ran).
+    root: the checkout whose code runs (its .venv's python, or this one's)."""
+    python = sys.executable if root == ROOT else str(root / ".venv" / "bin" / "python")
+    cmd = ["mpirun", "-n", str(ranks), python, "-m", "coupling.run", "--out", str(folder)]
     for item in overrides:
         cmd += ["--set", item]
     shutil.rmtree(folder, ignore_errors=True)  # no surfaces of an earlier run left beside this one's
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, cwd=ROOT, env=mpi_env(), capture_output=True, text=True)
+    done = subprocess.run(cmd, cwd=root, env=mpi_env(), capture_output=True, text=True)
     wall = time.perf_counter() - t0
     path = folder / "results.json"
     results = json.loads(path.read_text()) if path.exists() else {"steps": []}
@@ -83,7 +95,8 @@ def summarise(wall: float, results: dict) -> dict:
         "slowest_step_over_median": step_walls[-1] / step_walls[len(step_walls) // 2] if steps else None,
         "field": results.get("field", {}), "shell": results.get("mechanics", {}),
         "meshes": {k: timings.get(k, 0) for k in ("gmsh_meshes", "moved_meshes", "spring_probes")},
-        "field_split_s": {k: timings[k] for k in ("assembly_s", "linear_solve_s") if k in timings},
+        "counts": {k: timings[k] for k in COUNTS if k in timings},
+        "field_split_s": {k: timings[k] for k in DETAIL if k in timings},
         "final": {k: steps[-1][k] for k in ("load",) + FINAL} if steps else {},
     }
 
@@ -104,9 +117,15 @@ def main(argv=None) -> int:
     p.add_argument("--cases", nargs="+", choices=tuple(CASES), default=list(DEFAULT_CASES),
                    help="runs of the default scene to make and compare with the first")
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--against", type=Path, default=None, help="another checkout to pair each case with")
+    p.add_argument("--repeats", type=int, default=1, help="pairs per case with --against")
     args = p.parse_args(argv)
     if args.ranks < 1:
         raise ValueError(f"--ranks = {args.ranks}: must be >= 1")
+    if args.repeats < 1:
+        raise ValueError(f"--repeats = {args.repeats}: must be >= 1")
+    if args.against is not None:
+        return paired(args, argv)
     out = args.out or OUT / ("coupled_quick.json" if args.quick else "coupled.json")
     base = QUICK if args.quick else []
     runs, failed = {}, None
@@ -151,6 +170,38 @@ def main(argv=None) -> int:
               "versus_first": {name: compare(first, r) for name, r in runs.items()
                                if name != args.cases[0] and r["failed"] is None and first["failed"] is None}}
     write_report(out, report, command_line("benchmarks.coupled", argv))
+    print(f"[coupled] -> {out}", flush=True)
+    return 1 if failed else 0
+
+
+def paired(args, argv) -> int:
+    """Each case run by the --against checkout and by this one, alternately, --repeats times."""
+    out = args.out or OUT / ("coupled_paired_quick.json" if args.quick else "coupled_paired.json")
+    base = QUICK if args.quick else []
+    against = args.against.resolve()
+    report, failed = {}, False
+    for case in args.cases:
+        runs = []
+        for repeat in range(args.repeats):
+            for code, root in (("against", against), ("this", ROOT)):
+                folder = out.with_name(f"{out.stem}_{case}_{code}_{repeat}_run")
+                load = os.getloadavg()[0]
+                wall, results, failure = run_scene(args.ranks, base + CASES[case], folder, root)
+                summary = summarise(wall, results) if results["steps"] else {"wall_s": wall}
+                runs.append({"code": code, "root": str(root), "load_1min_before": load, "failed": failure,
+                             **{k: summary.get(k) for k in ("wall_s", "split_s", "field_split_s", "counts",
+                                                            "fixed_point_iterations_per_step",
+                                                            "newton_iterations_per_step", "final")}})
+                failed = failed or failure is not None
+                print(f"[coupled] {case} {code} #{repeat}: wall {wall:.1f} s (load {load:.1f}); "
+                      f"{summary.get('split_s')}; {summary.get('field_split_s')}; {summary.get('counts')}",
+                      flush=True)
+        walls = {code: [r["wall_s"] for r in runs if r["code"] == code] for code in ("against", "this")}
+        report[case] = {"runs": runs, "wall_ratio_this_over_against":
+                        [t / a for t, a in zip(walls["this"], walls["against"])],
+                        "median_wall_s": {code: median(w) for code, w in walls.items()}}
+    write_report(out, {"against": str(against), "ranks": args.ranks, "paired": report},
+                 command_line("benchmarks.coupled", argv))
     print(f"[coupled] -> {out}", flush=True)
     return 1 if failed else 0
 

@@ -34,6 +34,7 @@ PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z
 FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
 ACCELERATION_STATE = ("iqn_counts", "iqn_V", "iqn_W")  # state.npz entries: the secants IQN-ILS reuses
 PREVIOUS_STATE = ("previous_load", "previous_a")  # and the converged state before the last (the predictor's)
+SPRING_STATE = ("spring_measured",)  # the last probed field stiffness, from which the spring predicts the next
 JUMP_COLUMNS = ("jump_re_V", "jump_im_V")  # surface point data odd in z (coupling.outputs.mirrored_cell_surface)
 
 
@@ -158,7 +159,8 @@ class CoupledRun:
         self.spring = SoftModeSpring() if settings.stabilisation else NoSpring()
         # the field's parts summed over the run: mesh, solve, traction, and the method's own split of the solve
         self.field_parts = ("mesh_s", "solve_s", "traction_s") + self.field.solve_split
-        self.timings = {**dict.fromkeys(self.field_parts, 0.0), "shell_s": 0.0}
+        # mode_s: the spring's eigensolves; probe_s: its probes' field solves (also in the field's parts)
+        self.timings = {**dict.fromkeys(self.field_parts, 0.0), "shell_s": 0.0, "mode_s": 0.0, "probe_s": 0.0}
         self.probes = 0  # field solves that measured a spring's stiffness (beside the fixed-point iterations')
         self.previous = None  # (voltage, state) converged before the last one: the predictor's second point
         self.log = None  # callable(str) on the root when verbose
@@ -189,7 +191,9 @@ class CoupledRun:
         x = a if start is None else start
         self.acceleration.new_step()
         if self.root:
-            self.spring.new_step(self.model, x)
+            t0 = time.perf_counter()
+            self.spring.new_step(self.model, x, voltage)
+            self.timings["mode_s"] += time.perf_counter() - t0
         changes, newton, generation = [], 0, None
         for j in range(1, self.max_iterations + 1):
             field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
@@ -236,11 +240,14 @@ class CoupledRun:
 
     def _stiffen(self, x, field: MembraneField, voltage: float):
         """The step's spring stiffness from the loads at x and at x + eps phi (a collective call)."""
-        probe = self.comm.bcast(self.spring.probe(self.model) if self.root and self.spring.mode is not None else None)
+        probe = self.comm.bcast(self.spring.probe(self.model) if self.root and self.spring.mode is not None
+                                and self.spring.wants_probe() else None)
         if probe is None:
             return
         generation = self.field.generation
+        t0 = time.perf_counter()
         probed = self.field.solve(self.model.current_surface(x + probe), voltage, step_start=False, same_mesh=True)
+        self.timings["probe_s"] += time.perf_counter() - t0
         self.probes += 1
         for key in self.field_parts:
             self.timings[key] += probed.timings[key]
@@ -327,9 +334,11 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
                   f"dofs={model.n_dof}; field {m['element']} membrane size {m['membrane_size_um']} um; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank
-        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE) if root else None)
+        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE + SPRING_STATE)
+                           if root else None)
         run.acceleration.restore({k: saved[k] for k in ACCELERATION_STATE if k in saved})
         run.restore_previous(saved)
+        run.spring.restore(saved)
     targets = _loads(scene)
     try:
         for step, target in enumerate(targets[first:stop_after], start=first + 1):
@@ -355,7 +364,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             output.add_step(record)
             base = run.field.base
             save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
-                       **run.acceleration.saved(), **run.saved_previous())
+                       **run.acceleration.saved(), **run.saved_previous(), **run.spring.saved())
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  "
                       f"fixed-point {record['fixed_point_iterations']}  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "

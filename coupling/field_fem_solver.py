@@ -11,7 +11,7 @@ from mpi4py import MPI
 
 from coupling.errors import RunFailed
 from coupling.field_methods import MembraneField, exact_sphere
-from field_fem.potential import ElectricalParameters, import_mesh, solve_potential
+from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh
 from field_fem.traction import membrane_traction
 from meshes.anchors import anchor
 from meshes.domain import build_octant_domain
@@ -23,6 +23,9 @@ from shell_iga.nurbs import closest_parameters, points_and_normals
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3
 MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
+import os
+FIELD_RTOL = float(os.environ.get("R21_RTOL", "1e-10"))
+PC_REUSE_GROWTH = float(os.environ.get("R21_GROWTH", "0"))
 
 def electrical_parameters(scene: dict, voltage: float) -> ElectricalParameters:
     e = scene["electric"]
@@ -60,8 +63,10 @@ class FieldSolver:
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
         self.anchors = {}  # per parameter set (its bytes: the quadrature, output grids): anchors in the last mesh
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
-        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
-        self.solve_split = ()  # dolfinx's assembly and Krylov solve are one solve_s
+        # gmsh and moved meshes on the rank that meshes; GMRES iterations and GAMG set-ups of the field solves
+        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0, "krylov_iterations": 0, "pc_setups": 0}
+        self.solve_split = ("assembly_s", "pc_setup_s", "linear_solve_s")  # the parts of solve_s
+        self.potential, self.potential_generation = None, None  # PotentialSolver of the current gmsh mesh
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
@@ -79,14 +84,16 @@ class FieldSolver:
                 mesh = self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1]), *limits)
                 self.counts["moved_meshes"] += 1
                 return mesh, None
-            except MeshQualityError:
+            except MeshQualityError as err:
+                if os.environ.get("R21_DIAG"): print("DIAG move failed", step_start, same_mesh, err, flush=True)
                 pass  # too distorted or stretched: mesh again
         error = self._set_base(surface)
         if error is not None:
             return None, error
         try:  # onto the exact surface, from the rounded one gmsh meshed
             return self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1])), None
-        except MeshQualityError:
+        except MeshQualityError as err:
+            if os.environ.get("R21_DIAG"): print("DIAG exact move of fresh mesh failed", err, self.mover.mesh.stats, flush=True)
             # a curved cell that gmsh left nearly flat can invert under even that move (seen once at 2.9 V): the
             # mesh of the rounded net is then the one, 1e-3 um off the membrane at most
             return self.mover.mesh, None
@@ -153,16 +160,28 @@ class FieldSolver:
         if error is not None:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
         t1 = time.perf_counter()
-        field_mesh = import_mesh(mesh_data, self.comm)
         dirichlet = None
         if e["applied"] == "uniform":
             dirichlet = exact_sphere(self.scene, load).box_dirichlet()
         try:
-            solution = solve_potential(field_mesh, electrical_parameters(self.scene, load), degree=self.degree,
-                                       solver=self.solver, dirichlet=dirichlet)
+            if self.potential is not None and self.potential_generation == self.generation:
+                # a moved mesh: its topology, dof map, forms, matrix and KSP stay, only the points change
+                move_mesh(self.potential.field_mesh, None if mesh_data is None else mesh_data.points)
+            else:
+                if self.potential is not None:
+                    self.potential.destroy()
+                self.potential = PotentialSolver(import_mesh(mesh_data, self.comm), self.degree, self.solver,
+                                                 PC_REUSE_GROWTH)
+                self.potential_generation = self.generation
+            # a step's first solve is a fresh one: a resumed run starts there without the last potential
+            solution = self.potential.solve(electrical_parameters(self.scene, load), dirichlet, FIELD_RTOL,
+                                            fresh=step_start and not same_mesh)
         except RuntimeError as err:  # the Krylov solver's failure, raised on every rank together
+            self.potential = None  # its warm start and preconditioner are suspect: the next solve starts afresh
             raise RunFailed(f"field solve at load {load:g} failed: {err}") from None
         t2 = time.perf_counter()
+        self.counts["krylov_iterations"] += solution.iterations
+        self.counts["pc_setups"] += solution.fresh_preconditioner
         s = current_state(self.quad, surface.control_points.reshape(-1, 3))
         normals, a = normal_and_area(s)
         points = s[:, 0]
@@ -170,7 +189,7 @@ class FieldSolver:
         t3 = time.perf_counter()
         stats = self.comm.bcast(None if mesh_data is None else mesh_data.stats)
         return MembraneField(points, normals, a * self.quad.weight, sample["jump"], sample["traction"], solution,
-                             {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2},
+                             {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2, **solution.timings},
                              {"n_dof": int(solution.n_dofs), "n_cells": int(stats.n_cells),
                               "krylov_iterations": int(solution.iterations),
                               "min_quality": float(stats.min_quality)})

@@ -29,6 +29,12 @@ ALONG_MODE = 0.3
 """A secant is read only when |phi . dx| >= ALONG_MODE |dx|: otherwise the other modes' loads dominate it."""
 RESTIFFEN = 0.2
 """A relative change of the stiffness beyond which the accelerations forget their secants."""
+PROBE_BELOW = 20.0
+"""A step measures its stiffness (a probe) only where |mu_1| < PROBE_BELOW |l_pred|, l_pred the last measured
+field stiffness l scaled by (V / V_measured)^2 (the loads go with V^2). Elsewhere the spring changes the
+contraction along phi, G_c' = (l + c) / (mu_1 + c), by about c / mu_1 < 1 / PROBE_BELOW, so the predicted c,
+however far off, is good enough. Measured on the default scene (docs/field_reuse.md): l / V^2 changes by up to
+4x over the steps where this skips the probe."""
 
 
 class SpringProblem:
@@ -72,13 +78,31 @@ class SoftModeSpring:
     for the whole step so the fixed point iterates on one map. A load change that helps the mode (l > 0) gets no
     spring: a negative one would make the shell solve softer still."""
 
-    def __init__(self, step_um=1e-3):
-        self.step_um = step_um
+    def __init__(self, step_um=1e-3, probe_below=float(__import__("os").environ.get("R21_PB", PROBE_BELOW))):
+        self.step_um, self.probe_below = step_um, probe_below
         self.mode, self.mu, self.stiffness = None, None, 0.0
+        self.load, self.measured = None, None  # the step's load; (load, l) of the last probe
 
-    def new_step(self, model, x):
+    def new_step(self, model, x, load=None):
         self.mu, self.mode = softest_mode(model.tangent(x, 0.0))
-        self.stiffness = 0.0
+        self.load, self.stiffness = load, 0.0
+
+    def wants_probe(self) -> bool:
+        """Whether this step should measure its stiffness; if not, the stiffness is the predicted one."""
+        if self.measured is None or self.load is None or self.probe_below <= 0:
+            return True
+        v, l = self.measured
+        l_pred = l * (self.load / v) ** 2
+        self.stiffness = max(-l_pred, 0.0)  # also the stiffness where a probe's mesh broke
+        return abs(self.mu) < self.probe_below * abs(l_pred)
+
+    def saved(self) -> dict:
+        """What a resumed run needs to decide its probes as this one would (arrays for state.npz)."""
+        return {} if self.measured is None else {"spring_measured": np.array(self.measured, dtype=float)}
+
+    def restore(self, saved: dict):
+        if "spring_measured" in saved:
+            self.measured = tuple(float(v) for v in saved["spring_measured"])
 
     def probe(self, model):
         """The perturbation eps phi of the reduced dofs (control points move by at most step_um)."""
@@ -87,7 +111,10 @@ class SoftModeSpring:
     def measure(self, probe, q, q_probed) -> float:
         """Set c from the loads at x_1 and at x_1 + probe; returns c."""
         eps = float(probe @ self.mode)
-        self.stiffness = max(-float(self.mode @ (q_probed - q)) / eps, 0.0)
+        l = float(self.mode @ (q_probed - q)) / eps
+        if self.load is not None:
+            self.measured = (float(self.load), l)
+        self.stiffness = max(-l, 0.0)
         return self.stiffness
 
     def problem(self, problem, x):
@@ -104,7 +131,13 @@ class NoSpring:
 
     mode = None
 
-    def new_step(self, model, x):
+    def new_step(self, model, x, load=None):
+        pass
+
+    def saved(self) -> dict:
+        return {}
+
+    def restore(self, saved: dict):
         pass
 
     def problem(self, problem, x):

@@ -3,6 +3,7 @@
 Everything else in field_fem works on the plain arrays these functions return.
 """
 import functools
+import time
 
 import basix
 import numpy as np
@@ -100,7 +101,8 @@ def facet_dirichlet_bc(space, field, collapsed, active, facet_tags, tag, values)
 
 
 def jump_forms(space, cell_tags, facet_tags, tags, sigma_in, sigma_out, membrane_admittance, electrodes):
-    """Sesquilinear and linear forms of eq. (39) with a zero-thickness membrane.
+    """Sesquilinear and linear forms of eq. (39) with a zero-thickness membrane, and the electrodes' potential
+    Constants (set their .value to change Phi_i without compiling the forms again).
 
     electrodes: [(facet tag, Y_e, Phi_i)], each on the fluid side (field 1). u('+') of a continuous field is the
     same on both sides of the membrane facet, so the restriction only satisfies UFL and needs no orientation.
@@ -120,10 +122,12 @@ def jump_forms(space, cell_tags, facet_tags, tags, sigma_in, sigma_out, membrane
          + constant(membrane_admittance) * ufl.inner(u_out("+") - u_in("+"), v_out("+") - v_in("+"))
          * dS(tags["membrane"]))
     L = ufl.inner(constant(0.0), v_out) * ds
+    potentials = []
     for tag, admittance, potential in electrodes:  # eq. (38) as a Robin term
+        potentials.append(constant(potential))
         a += constant(admittance) * ufl.inner(u_out, v_out) * ds(tag)
-        L += constant(admittance * potential) * ufl.conj(v_out) * ds(tag)
-    return fem.form(a), fem.form(L)
+        L += constant(admittance) * potentials[-1] * ufl.conj(v_out) * ds(tag)
+    return fem.form(a), fem.form(L), potentials
 
 
 def near_nullspace(space, collapsed, actives):
@@ -138,38 +142,101 @@ def near_nullspace(space, collapsed, actives):
     return PETSc.NullSpace().create(vectors=vectors, comm=space.mesh.comm)
 
 
-def solve_linear(space, a, L, bcs, nullspace, solver, rtol):
-    """Assemble and solve A w = b; solver 'gamg' (GMRES + smoothed aggregation) or 'mumps' (direct LU)."""
-    A = fem_petsc.assemble_matrix(a, bcs=bcs)
-    A.assemble()
-    A.setNearNullSpace(nullspace)
-    b = fem_petsc.assemble_vector(L)
-    fem_petsc.apply_lifting(b, [a], [bcs])
-    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    fem_petsc.set_bc(b, bcs)
-    ksp = PETSc.KSP().create(space.mesh.comm)
-    ksp.setOperators(A)
-    if solver == "mumps":
-        ksp.setType("preonly")
-        ksp.getPC().setType("lu")
-        ksp.getPC().setFactorSolverType("mumps")
-    else:
-        ksp.setType("gmres")
-        ksp.setGMRESRestart(200)
-        ksp.setTolerances(rtol=rtol, atol=0.0, max_it=1000)
-        ksp.getPC().setType("gamg")
-    ksp.setOptionsPrefix("field_")  # PETSc options -field_... may override, e.g. for a solver study
-    ksp.setFromOptions()
-    w = fem.Function(space)
-    ksp.solve(b, w.vector)
-    if ksp.getConvergedReason() <= 0:
-        raise RuntimeError(f"linear solver {solver} did not converge (reason {ksp.getConvergedReason()})")
-    w.x.scatter_forward()
-    iterations = ksp.getIterationNumber()
-    n_dofs = A.getSize()[0]
-    for petsc_object in (ksp, A, b):
-        petsc_object.destroy()
-    return [w.sub(k).collapse() for k in range(2)], iterations, n_dofs
+def set_points(msh, points):
+    """Move the mesh's geometry nodes to rank 0's points (n, 3), in the order the mesh was made from (a
+    collective call; the topology, the dof maps and everything built on them stay)."""
+    points = msh.comm.bcast(np.asarray(points, dtype=np.float64) if msh.comm.rank == 0 else None)
+    msh.geometry.x[:, :points.shape[1]] = points[np.asarray(msh.geometry.input_global_indices, dtype=np.int64)]
+
+
+def local_points(msh):
+    """A copy of this rank's geometry nodes: with restore_points, what a solution on a moved mesh was computed on."""
+    return msh.geometry.x.copy()
+
+
+def restore_points(msh, x):
+    if not np.array_equal(msh.geometry.x, x):
+        msh.geometry.x[:] = x
+
+
+class LinearSystem:
+    """A w = b of one mesh topology and one pair of forms, reused while the mesh's points move: the matrix and its
+    sparsity, the vector, the KSP and (GMRES + GAMG) the preconditioner, and w, the last solution, the next warm
+    start. solver 'gamg' (GMRES + smoothed aggregation) or 'mumps' (direct LU, refactorised at every solve)."""
+
+    def __init__(self, space, a, L, nullspace, solver):
+        self.space, self.a, self.L, self.solver = space, a, L, solver
+        self.A = fem_petsc.create_matrix(a)
+        self.A.setNearNullSpace(nullspace)
+        self.b = fem_petsc.create_vector(L)
+        self.b_last = self.b.duplicate()
+        self.w = fem.Function(space)
+        self.solved = False  # w holds a solution (else the zero start)
+        ksp = self.ksp = PETSc.KSP().create(space.mesh.comm)
+        ksp.setOperators(self.A)
+        if solver == "mumps":
+            ksp.setType("preonly")
+            ksp.getPC().setType("lu")
+            ksp.getPC().setFactorSolverType("mumps")
+        else:
+            ksp.setType("gmres")
+            ksp.setGMRESRestart(200)
+            ksp.getPC().setType("gamg")
+        ksp.setOptionsPrefix("field_")  # PETSc options -field_... may override, e.g. for a solver study
+        ksp.setFromOptions()
+        ksp.setConvergenceHistory()
+
+    def solve(self, bcs, rtol, reuse_preconditioner=False, warm=True):
+        """Assemble on the current points and solve; (w's two fields, iterations, size, timings).
+
+        warm: start from the last solution scaled by the least-squares ratio of the right-hand sides (eq. 39 is
+        linear in the applied potential, so across a voltage step the scaled guess is as close as within one).
+        """
+        t0 = time.perf_counter()
+        A, b = self.A, self.b
+        A.zeroEntries()
+        fem_petsc.assemble_matrix(A, self.a, bcs=bcs)
+        A.assemble()
+        b.copy(self.b_last)
+        with b.localForm() as local:
+            local.set(0.0)
+        fem_petsc.assemble_vector(b, self.L)
+        fem_petsc.apply_lifting(b, [self.a], [bcs])
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        fem_petsc.set_bc(b, bcs)
+        t1 = time.perf_counter()
+        ksp, w = self.ksp, self.w.vector
+        ksp.setOperators(A)
+        iterative = self.solver != "mumps"
+        if iterative:
+            ksp.setTolerances(rtol=rtol, atol=0.0, max_it=1000)
+            ksp.getPC().setReusePreconditioner(bool(reuse_preconditioner and self.solved))
+        start = warm and iterative and self.solved
+        if start:
+            last = self.b_last.norm() ** 2
+            w.scale(b.dot(self.b_last) / last if last > 0 else 0.0)  # b_last^H b / |b_last|^2
+        else:
+            w.set(0.0)
+        ksp.setInitialGuessNonzero(start)
+        ksp.setUp()
+        t2 = time.perf_counter()
+        ksp.solve(b, w)
+        t3 = time.perf_counter()
+        if ksp.getConvergedReason() <= 0:
+            self.solved = False
+            raise RuntimeError(f"linear solver {self.solver} did not converge (reason {ksp.getConvergedReason()})")
+        self.w.x.scatter_forward()
+        self.solved = True
+        history = ksp.getConvergenceHistory()
+        # decades of the (preconditioned) residual per iteration: what a reused preconditioner keeps or loses
+        rate = float(np.log10(history[0] / history[-1]) / (len(history) - 1)) if len(history) > 1 and history[-1] > 0 \
+            else np.inf
+        return ([self.w.sub(k).collapse() for k in range(2)], ksp.getIterationNumber(), A.getSize()[0], rate,
+                {"assembly_s": t1 - t0, "pc_setup_s": t2 - t1, "linear_solve_s": t3 - t2})
+
+    def destroy(self):
+        for petsc_object in (self.ksp, self.A, self.b, self.b_last):
+            petsc_object.destroy()
 
 
 def owned_cells_near(cell_tags, facet_tags, region_tag, facet_tag):

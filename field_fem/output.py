@@ -17,7 +17,7 @@ def write_potential(solution, path):
     path = Path(path)
     if path.suffix != ".vtu":
         raise ValueError(f"path must end in .vtu, got {path}")
-    field_mesh = solution.field_mesh
+    field_mesh = solution.placed()
     gathered = _dolfinx.cell_vertex_values([solution.phi_in, solution.phi_out], field_mesh.cell_tags)
     if gathered is not None:
         import meshio

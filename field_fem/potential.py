@@ -77,6 +77,16 @@ class PotentialSolution:
     degree: int
     iterations: int  # Krylov iterations (1 for MUMPS)
     n_dofs: int  # size of the two-field system, pinned dofs included
+    points: np.ndarray = None  # this rank's mesh nodes it was solved on (the mesh may have moved on since)
+    timings: dict = None  # assembly_s, pc_setup_s, linear_solve_s
+    fresh_preconditioner: bool = True  # built for this matrix (else kept from an earlier one)
+
+    def placed(self):
+        """The field mesh, put back where this solution was computed if it has moved since (call on every rank
+        before evaluating the solution)."""
+        if self.points is not None:
+            _dolfinx.restore_points(self.field_mesh.mesh, self.points)
+        return self.field_mesh
 
 
 def import_mesh(mesh_data, comm=MPI.COMM_WORLD):
@@ -103,43 +113,101 @@ def _mesh_data_error(mesh_data):
 
 
 def solve_potential(field_mesh, params, degree=1, solver=DEFAULT_SOLVER, dirichlet=None, rtol=1e-10):
-    """Solve eq. (39) for Phi.
+    """Solve eq. (39) for Phi, once (PotentialSolver for a sequence of solves on one moving mesh).
 
     Top electrode (TOP): Robin eq. (38) with Y_e and the potential params.voltage. z = 0: Phi = V/2, the
     antisymmetry of a grounded bottom electrode. Every other face is insulating (37), the natural condition.
     dirichlet: {facet tag: g(points (n, 3)) -> values (n,)} replaces these conditions on the named tags.
     """
-    if degree not in (1, 2):
-        raise ValueError(f"degree must be 1 or 2, got {degree}")
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
-    dirichlet = dict(dirichlet or {})
-    for tag, values in dirichlet.items():
-        if tag not in TAGS.values() or tag == TAGS["membrane"] or not callable(values):
-            raise ValueError(f"dirichlet: key {tag!r} must be a boundary facet tag with a callable, got {values!r}")
-    if TAGS["sym_z"] not in dirichlet:
-        dirichlet[TAGS["sym_z"]] = lambda x, v=0.5 * params.voltage: np.full(len(x), v)
-    f = params.frequency
-    sigma_in = units.complex_conductivity(params.sigma_in, params.eps_in, f)
-    sigma_out = units.complex_conductivity(params.sigma_out, params.eps_out, f)
-    membrane_y = units.admittance(params.membrane_conductance, params.membrane_capacitance, f)
-    electrode_y = units.admittance(params.electrode_conductance, params.electrode_capacitance, f)
-    electrodes = [] if TAGS["top"] in dirichlet else [(TAGS["top"], electrode_y, params.voltage)]
+    potential = PotentialSolver(field_mesh, degree, solver)
+    try:
+        return potential.solve(params, dirichlet, rtol)
+    finally:
+        potential.destroy()
 
-    msh, cell_tags, facet_tags = field_mesh.mesh, field_mesh.cell_tags, field_mesh.facet_tags
-    space, collapsed = _dolfinx.two_field_space(msh, degree)
-    actives = [_dolfinx.region_indicator(collapsed[k], cell_tags, TAGS[r]) for k, r in enumerate(("cell", "fluid"))]
-    bcs = [_dolfinx.pinned_dofs_bc(space, k, collapsed[k], actives[k]) for k in range(2)]
-    for tag, values in sorted(dirichlet.items()):
-        bcs += [_dolfinx.facet_dirichlet_bc(space, k, collapsed[k], actives[k], facet_tags, tag, values)
-                for k in range(2)]
-    # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged and brings the
-    # rows from 1e-7 (S/um) to the unit diagonal of the Dirichlet rows, so the Krylov residual weighs both alike
-    s = abs(sigma_in)
-    scaled = [(tag, y / s, potential) for tag, y, potential in electrodes]
-    a, L = _dolfinx.jump_forms(space, cell_tags, facet_tags, TAGS, sigma_in / s, sigma_out / s, membrane_y / s, scaled)
-    nullspace = _dolfinx.near_nullspace(space, collapsed, actives)
-    (phi_in, phi_out), iterations, n_dofs = _dolfinx.solve_linear(space, a, L, bcs, nullspace, solver, rtol)
-    return PotentialSolution(field_mesh, phi_in, phi_out, sigma_in, sigma_out, membrane_y,
-                             units.permittivity(params.eps_in), units.permittivity(params.eps_out),
-                             degree, iterations, n_dofs)
+
+class PotentialSolver:
+    """solve_potential on one mesh topology, for solve after solve while its points move (move_mesh): the space,
+    the pinned dofs, the compiled forms, the matrix, the KSP and the last potential (the warm start) are made once.
+
+    reuse_preconditioner: keep the GAMG hierarchy of an earlier matrix until the residual's decades per GMRES
+    iteration fall below 1 / reuse_growth of those right after its set-up; 0 builds it at every solve.
+    """
+
+    def __init__(self, field_mesh, degree=1, solver=DEFAULT_SOLVER, reuse_growth=0.0):
+        if degree not in (1, 2):
+            raise ValueError(f"degree must be 1 or 2, got {degree}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        self.field_mesh, self.degree, self.solver, self.reuse_growth = field_mesh, degree, solver, reuse_growth
+        msh, cell_tags = field_mesh.mesh, field_mesh.cell_tags
+        self.space, self.collapsed = _dolfinx.two_field_space(msh, degree)
+        self.actives = [_dolfinx.region_indicator(self.collapsed[k], cell_tags, TAGS[r])
+                        for k, r in enumerate(("cell", "fluid"))]
+        self.pinned = [_dolfinx.pinned_dofs_bc(self.space, k, self.collapsed[k], self.actives[k]) for k in range(2)]
+        self.nullspace = _dolfinx.near_nullspace(self.space, self.collapsed, self.actives)
+        self.key, self.system = None, None  # the forms' coefficients and (forms, potentials, LinearSystem)
+        self.fresh_rate = None  # decades per iteration of the first solve with the current preconditioner
+        self.setups = 0  # preconditioner set-ups
+
+    def solve(self, params, dirichlet=None, rtol=1e-10, fresh=False) -> "PotentialSolution":
+        """Phi for params on the mesh's current points (see solve_potential). fresh: from a zero start with a
+        preconditioner built for this matrix, a solve that depends on no earlier one (so that a resumed run, which
+        has none, repeats the uninterrupted one bit for bit)."""
+        dirichlet = dict(dirichlet or {})
+        for tag, values in dirichlet.items():
+            if tag not in TAGS.values() or tag == TAGS["membrane"] or not callable(values):
+                raise ValueError(f"dirichlet: key {tag!r} must be a boundary facet tag with a callable, "
+                                 f"got {values!r}")
+        if TAGS["sym_z"] not in dirichlet:
+            dirichlet[TAGS["sym_z"]] = lambda x, v=0.5 * params.voltage: np.full(len(x), v)
+        f = params.frequency
+        sigma_in = units.complex_conductivity(params.sigma_in, params.eps_in, f)
+        sigma_out = units.complex_conductivity(params.sigma_out, params.eps_out, f)
+        membrane_y = units.admittance(params.membrane_conductance, params.membrane_capacitance, f)
+        electrode_y = units.admittance(params.electrode_conductance, params.electrode_capacitance, f)
+        electrodes = [] if TAGS["top"] in dirichlet else [(TAGS["top"], electrode_y, params.voltage)]
+        fm, space, collapsed = self.field_mesh, self.space, self.collapsed
+        bcs = list(self.pinned)
+        for tag, values in sorted(dirichlet.items()):  # their data may depend on the points: made per solve
+            bcs += [_dolfinx.facet_dirichlet_bc(space, k, collapsed[k], self.actives[k], fm.facet_tags, tag, values)
+                    for k in range(2)]
+        # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged and brings
+        # the rows from 1e-7 (S/um) to the unit diagonal of the Dirichlet rows, so the Krylov residual weighs both
+        # alike
+        s = abs(sigma_in)
+        key = (sigma_in, sigma_out, membrane_y, electrode_y, tuple(sorted(dirichlet)))
+        if key != self.key:
+            if self.system is not None:
+                self.system[3].destroy()
+            a, L, potentials = _dolfinx.jump_forms(space, fm.cell_tags, fm.facet_tags, TAGS, sigma_in / s,
+                                                   sigma_out / s, membrane_y / s,
+                                                   [(tag, y / s, 0.0) for tag, y, _ in electrodes])
+            self.key, self.system = key, (a, L, potentials, _dolfinx.LinearSystem(space, a, L, self.nullspace,
+                                                                                  self.solver))
+            self.fresh_rate = None
+        _, _, potentials, system = self.system
+        for constant, (_, _, potential) in zip(potentials, electrodes):
+            constant.value = potential
+        reuse = self.reuse_growth > 0 and self.fresh_rate is not None and not fresh
+        (phi_in, phi_out), iterations, n_dofs, rate, timings = system.solve(bcs, rtol, reuse_preconditioner=reuse,
+                                                                            warm=not fresh)
+        if not reuse:
+            self.fresh_rate, self.setups = rate, self.setups + 1
+        elif rate < self.fresh_rate / self.reuse_growth:
+            self.fresh_rate = None  # it has aged: build it again at the next solve
+        return PotentialSolution(fm, phi_in, phi_out, sigma_in, sigma_out, membrane_y,
+                                 units.permittivity(params.eps_in), units.permittivity(params.eps_out),
+                                 self.degree, iterations, n_dofs, _dolfinx.local_points(fm.mesh), timings,
+                                 not reuse)
+
+    def destroy(self):
+        if self.system is not None:
+            self.system[3].destroy()
+        self.system, self.key = None, None
+
+
+def move_mesh(field_mesh, points):
+    """Put the mesh's nodes at rank 0's points (n, 3), in the order of the MeshData it was imported from: a moved
+    MeshData (meshes.moving) keeps the topology, so the PotentialSolver of this FieldMesh stays valid."""
+    _dolfinx.set_points(field_mesh.mesh, points if field_mesh.mesh.comm.rank == 0 else None)

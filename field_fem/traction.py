@@ -16,7 +16,7 @@ def membrane_traction(solution, points, normals, anchors=None):
     jump = Phi_out - Phi_in (n,) complex V; phi_in, phi_out (n,) V; e_in, e_out (n, 3) complex V/um;
     traction f_gamma (n, 3) Pa.
     """
-    field_mesh = solution.field_mesh
+    field_mesh = solution.placed()
     comm = field_mesh.mesh.comm
     points, normals, anchors = comm.bcast((np.asarray(points, float), np.asarray(normals, float), anchors)
                                           if comm.rank == 0 else None)

@@ -1,0 +1,58 @@
+"""A PotentialSolver kept across moves of its mesh (field_fem.potential): the solve on the moved points is the
+solve of the moved mesh imported afresh, a warm start is exact where eq. (39)'s linearity in the applied potential
+says it is, and a solution computed before a move is still evaluated on the points it was computed on."""
+from dataclasses import replace
+
+import numpy as np
+
+from field_fem import traction
+from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh, solve_potential
+from meshes.domain import build_octant_domain
+from meshes.moving import MeshMover, membrane_nodes
+from shell_iga.geometry import sphere_octant
+
+RADIUS, BOX = 3.0, (8.0, 8.0, 8.0)
+PARAMS = ElectricalParameters(sigma_in=0.5, eps_in=60.0, sigma_out=0.05, eps_out=80.0, membrane_capacitance=10e-3,
+                              frequency=5e5, electrode_capacitance=0.144, voltage=1.0)
+GROWTH = 1.03  # the moved membrane: the sphere inflated by 3 %
+
+
+def sphere_points(radius, n=12):
+    t = np.linspace(0.1, np.pi / 2 - 0.1, n)
+    theta, phi = np.meshgrid(t, t, indexing="ij")
+    normals = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1).reshape(-1, 3)
+    return radius * normals, normals
+
+
+def relative(a, b):
+    return np.linalg.norm(a - b) / np.linalg.norm(b)
+
+
+def test_moved_warm_solve_is_the_fresh_solve_of_the_moved_mesh():
+    data = build_octant_domain(sphere_octant(RADIUS, 2, 3), BOX, membrane_size=1.0, growth=0.3, max_size=1.5,
+                               order=2)
+    nodes = membrane_nodes(data)
+    moved = MeshMover(data, nodes).move(GROWTH * data.points[nodes])
+    solver = PotentialSolver(import_mesh(data), degree=2, solver="gamg", reuse_growth=1.5)
+    first = solver.solve(PARAMS, fresh=True)
+    points, normals = sphere_points(RADIUS)
+    before = traction.membrane_traction(first, points, normals)
+    # eq. (39) is linear in the applied potential: the warm start, the last potential scaled by the ratio of the
+    # right-hand sides, is already the solution at twice the voltage on the same points
+    doubled = solver.solve(replace(PARAMS, voltage=2.0))
+    assert doubled.iterations == 0
+    assert relative(doubled.phi_out.x.array, 2.0 * first.phi_out.x.array) < 1e-12
+    move_mesh(solver.field_mesh, moved.points)
+    warm = solver.solve(replace(PARAMS, voltage=1.5), rtol=1e-10)  # warm start, preconditioner of the old points
+    assert not warm.fresh_preconditioner
+    reference = solve_potential(import_mesh(moved), replace(PARAMS, voltage=1.5), degree=2, solver="mumps")
+    grown_points = GROWTH * points
+    ours = traction.membrane_traction(warm, grown_points, normals)
+    exact = traction.membrane_traction(reference, grown_points, normals)
+    for key in ("jump", "traction"):
+        assert relative(ours[key], exact[key]) < 1e-7
+    # the first solution was computed on the unmoved points: evaluating it now puts them back first
+    again = traction.membrane_traction(first, points, normals)
+    for key in ("jump", "traction"):
+        assert np.array_equal(again[key], before[key])
+    solver.destroy()
