@@ -117,6 +117,7 @@ class SchemeSettings:
     acceleration: str  # coupling.acceleration: iqn-ils, aitken or none
     reuse: int  # converged steps whose secants IQN-ILS keeps
     stabilisation: bool  # the soft-mode spring (coupling.stabilisation)
+    probe_below: float  # probe its stiffness only where |mu_1| < probe_below |l predicted| (0: every step)
     fallback: str  # where Newton fails: pseudo-transient or homotopy
     newton: NewtonOptions
     max_cuts: int  # halvings of a load (shell) or voltage (coupled) step
@@ -126,7 +127,7 @@ class SchemeSettings:
         c = scene["coupling"]
         newton, max_cuts = newton_options(scene)
         return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c["reuse"], c["stabilisation"],
-                   scene["solver"]["fallback"], newton, max_cuts)
+                   c["probe_below"], scene["solver"]["fallback"], newton, max_cuts)
 
 
 @dataclass
@@ -156,7 +157,7 @@ class CoupledRun:
         self.tol, self.max_iterations = settings.tolerance, settings.max_iterations
         self.acceleration = make_acceleration(settings.acceleration, settings.reuse)
         self.fallback, self.drag = settings.fallback, self.model.drag_matrix()
-        self.spring = SoftModeSpring() if settings.stabilisation else NoSpring()
+        self.spring = SoftModeSpring(probe_below=settings.probe_below) if settings.stabilisation else NoSpring()
         # the field's parts summed over the run: mesh, solve, traction, and the method's own split of the solve
         self.field_parts = ("mesh_s", "solve_s", "traction_s") + self.field.solve_split
         # mode_s: the spring's eigensolves; probe_s: its probes' field solves (also in the field's parts)

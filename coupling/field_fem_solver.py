@@ -23,9 +23,14 @@ from shell_iga.nurbs import closest_parameters, points_and_normals
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3
 MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
-import os
-FIELD_RTOL = float(os.environ.get("R21_RTOL", "1e-10"))
-PC_REUSE_GROWTH = float(os.environ.get("R21_GROWTH", "0"))
+# The Krylov tolerance of the coupled run's field solves. Measured on the default run (docs/field_reuse.md): at 1e-7
+# (warm started, 634-712 GMRES iterations instead of 1053) the 2 V state moved by 1.3e-4, for the fixed point then
+# replaced the field mesh at other iterates (6 gmsh meshes instead of 4); at 1e-10 it stays within 3e-7 (the
+# reference's rounding).
+FIELD_RTOL = 1e-10
+# A moved mesh keeps the GAMG hierarchy of an earlier matrix of its step until the residual's decades per iteration
+# fall to 1 / 1.5 of those of the solve that built it: 12 set-ups for 56 solves on the default run.
+PC_REUSE_GROWTH = 1.5
 
 def electrical_parameters(scene: dict, voltage: float) -> ElectricalParameters:
     e = scene["electric"]
@@ -84,16 +89,14 @@ class FieldSolver:
                 mesh = self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1]), *limits)
                 self.counts["moved_meshes"] += 1
                 return mesh, None
-            except MeshQualityError as err:
-                if os.environ.get("R21_DIAG"): print("DIAG move failed", step_start, same_mesh, err, flush=True)
+            except MeshQualityError:
                 pass  # too distorted or stretched: mesh again
         error = self._set_base(surface)
         if error is not None:
             return None, error
         try:  # onto the exact surface, from the rounded one gmsh meshed
             return self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1])), None
-        except MeshQualityError as err:
-            if os.environ.get("R21_DIAG"): print("DIAG exact move of fresh mesh failed", err, self.mover.mesh.stats, flush=True)
+        except MeshQualityError:
             # a curved cell that gmsh left nearly flat can invert under even that move (seen once at 2.9 V): the
             # mesh of the rounded net is then the one, 1e-3 um off the membrane at most
             return self.mover.mesh, None

@@ -161,6 +161,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "reuse": Key(int, 2, _ELECTRIC, _non_negative),
         # the shell solve carries the field's stiffness along the shell's softest mode (coupling.stabilisation)
         "stabilisation": Key(bool, True, _ELECTRIC),
+        # probe the spring's stiffness only where |mu_1| < probe_below |l predicted| (coupling.stabilisation.
+        # PROBE_BELOW); 0: at every step
+        "probe_below": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
     },
     "output": {
         # points per knot span and direction of the ParaView surfaces (0: none); see coupling.mechanics.SurfaceWriter

@@ -30,7 +30,7 @@ ALONG_MODE = 0.3
 RESTIFFEN = 0.2
 """A relative change of the stiffness beyond which the accelerations forget their secants."""
 PROBE_BELOW = 20.0
-"""A step measures its stiffness (a probe) only where |mu_1| < PROBE_BELOW |l_pred|, l_pred the last measured
+"""With coupling.probe_below = PROBE_BELOW, a step measures its stiffness (a probe) only where |mu_1| < PROBE_BELOW |l_pred|, l_pred the last measured
 field stiffness l scaled by (V / V_measured)^2 (the loads go with V^2). Elsewhere the spring changes the
 contraction along phi, G_c' = (l + c) / (mu_1 + c), by about c / mu_1 < 1 / PROBE_BELOW, so the predicted c,
 however far off, is good enough. Measured on the default scene (docs/field_reuse.md): l / V^2 changes by up to
@@ -78,7 +78,7 @@ class SoftModeSpring:
     for the whole step so the fixed point iterates on one map. A load change that helps the mode (l > 0) gets no
     spring: a negative one would make the shell solve softer still."""
 
-    def __init__(self, step_um=1e-3, probe_below=float(__import__("os").environ.get("R21_PB", PROBE_BELOW))):
+    def __init__(self, step_um=1e-3, probe_below=0.0):
         self.step_um, self.probe_below = step_um, probe_below
         self.mode, self.mu, self.stiffness = None, None, 0.0
         self.load, self.measured = None, None  # the step's load; (load, l) of the last probe

@@ -110,3 +110,22 @@ def test_softest_mode_is_the_lowest_eigenpair_with_rank_one_terms():
     values, vectors = np.linalg.eigh(K + 0.5 * np.outer(g, g))
     assert mu == pytest.approx(values[0], rel=1e-8)
     assert abs(phi @ vectors[:, 0]) == pytest.approx(1.0, abs=1e-8)
+
+
+def test_a_stiff_mode_reuses_the_stiffness_scaled_by_the_voltage_squared():
+    # loads that go with V^2 (q = V^2 (Q0 + L x)): the stiffness probed at 1 V, scaled by (2 V / 1 V)^2, is the one a
+    # probe at 2 V measures; a mode far stiffer than it (mu_1 = 0.01 > 20 |l|) then needs no probe, a soft one does
+    spring = SoftModeSpring(step_um=1e-4, probe_below=20.0)
+    for load in (1.0, 2.0):
+        spring.new_step(Identity(), np.zeros(N), load)
+        probe = spring.probe(Identity())
+        measured = spring.measure(probe, load ** 2 * loads(np.zeros(N)), load ** 2 * loads(probe))
+    assert measured == pytest.approx(-4 * (PHI @ L @ PHI), rel=1e-10)
+    weak = 1e-4 / (20 * 4 * abs(PHI @ L @ PHI))  # loads so weak that 20 |l| at 2 V is 1e-4 < mu_1 = 0.01
+    stiff = SoftModeSpring(step_um=1e-4, probe_below=20.0)
+    stiff.new_step(Identity(), np.zeros(N), 1.0)
+    probe = stiff.probe(Identity())
+    c1 = stiff.measure(probe, weak * loads(np.zeros(N)), weak * loads(probe))
+    stiff.new_step(Identity(), np.zeros(N), 2.0)
+    assert not stiff.wants_probe() and stiff.stiffness == pytest.approx(4 * c1, rel=1e-12)
+    assert spring.wants_probe()  # the full loads: |l| at 2 V ~ 4 |ELL| = 0.2 > mu_1 / 20, measure
