@@ -515,7 +515,7 @@ def test_a_krylov_failure_stops_the_run_with_a_record(tmp_path, monkeypatch, cap
     def failing(*args, **kwargs):  # what field_fem._dolfinx raises when GMRES does not converge
         raise RuntimeError("linear solver gamg did not converge (reason -3)")
 
-    monkeypatch.setattr(coupling.field_fem_solver, "solve_potential", failing)
+    monkeypatch.setattr(coupling.field_fem_solver.PotentialSolver, "solve", failing)
     code = main([str(ROOT / "scenes" / "sphere_field.toml"), "--set", "field_mesh.element='P1'",
                  "--set", "field_mesh.geometry_order=1", "--set", "field_mesh.membrane_size_um=1.5",
                  "--out", str(tmp_path), "--quiet"])
