@@ -11,19 +11,19 @@ from __future__ import annotations
 
 import os
 
-from coupling.scene import SceneError
+from coupling.scene import SceneError, typed
 
 BASE_GB = 0.1
 GB_PER_DOF = 8.0e-5  # at p = 3; the basis and quadrature arrays scale with (p + 1)^2
 STEP_S_AT, STEP_DOF = 12.6, 6213
 
 
-def shell_estimate(scene: dict) -> tuple[int, float, float]:
+def shell_estimate(scene) -> tuple[int, float, float]:
     """(unknowns, peak memory in GB, seconds per load step) of the scene's shell: 3 per control point, an upper
     bound on the reduced count (the octant's symmetry planes fix some)."""
-    d = scene["discretization"]
-    n_dof = 3 * d["ctrl_per_dir"] ** 2
-    memory = BASE_GB + GB_PER_DOF * n_dof * ((d["degree"] + 1) / 4) ** 2
+    d = typed(scene).discretization
+    n_dof = 3 * d.ctrl_per_dir ** 2
+    memory = BASE_GB + GB_PER_DOF * n_dof * ((d.degree + 1) / 4) ** 2
     return n_dof, memory, STEP_S_AT * (n_dof / STEP_DOF) ** 1.5
 
 
@@ -39,13 +39,13 @@ def available_gb() -> float | None:
     return None
 
 
-def check_shell_budget(scene: dict, ranks: int = 1) -> str:
+def check_shell_budget(scene, ranks: int = 1) -> str:
     """The line to print before the first solve; SceneError when the estimate exceeds the available memory."""
     n_dof, memory, step_s = shell_estimate(scene)
     free = available_gb()
-    d = scene["discretization"]
     if free is not None and memory > free:
-        raise SceneError(f"discretization.ctrl_per_dir = {d['ctrl_per_dir']}: about {n_dof} shell unknowns need "
+        n_ctrl = typed(scene).discretization.ctrl_per_dir
+        raise SceneError(f"discretization.ctrl_per_dir = {n_ctrl}: about {n_dof} shell unknowns need "
                          f"~{memory:.1f} GB (estimated), more than the {free:.1f} GB available; use fewer control "
                          "points (graded knots: discretization.grading_ratio)")
     return (f"[run] shell: up to {n_dof} unknowns; estimated ~{memory:.2g} GB and ~{step_s:.2g} s per load step "

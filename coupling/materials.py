@@ -20,7 +20,10 @@ _OVERRIDES = {
 }
 
 
-def parameter_set(material: dict) -> ParameterSet:
+def parameter_set(material) -> ParameterSet:
+    """The ParameterSet of a [material] section: the typed one (coupling.scene.Scene.material) or the TOML's dict."""
+    if dataclasses.is_dataclass(material):
+        material = dataclasses.asdict(material)
     base = PARAMETER_SETS[material["parameter_set"]]
     changes = {field: factor * float(material[key])
                for key, (field, factor) in _OVERRIDES.items() if material.get(key) is not None}

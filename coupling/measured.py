@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 from coupling.errors import SceneError
+from coupling.scene import typed
 
 REQUIRED = ("load", "axial_um")
 OPTIONAL = ("transverse_um", "axial_sd_um", "transverse_sd_um")
@@ -48,7 +49,8 @@ def read_measured_csv(path: str | Path, key: str = "output.measured_csv") -> dic
     return columns
 
 
-def measured_diameters(scene: dict) -> dict | None:
-    """The scene's measured diameters for diameters.png (output.measured_csv), or None."""
-    path = scene["output"]["measured_csv"]
+def measured_diameters(scene) -> dict | None:
+    """The scene's (a Scene, or the resolved dict) measured diameters for diameters.png (output.measured_csv), or
+    None."""
+    path = typed(scene).output.measured_csv
     return read_measured_csv(path) if path else None

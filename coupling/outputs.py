@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from coupling.scene import typed
+
 # The eight octants: sign flips of (x, y, z); the modelled one is (+, +, +).
 OCTANT_SIGNS = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=float)
 
@@ -41,7 +43,7 @@ class RunOutput:
     active: "RunOutput | None" = None
     lock = threading.RLock()  # flush, from the main thread or coupling.stops' recording thread
 
-    def __init__(self, folder: str | Path, scene: dict, resume: bool = False, resumed_with: dict | None = None):
+    def __init__(self, folder: str | Path, scene, resume: bool = False, resumed_with: dict | None = None):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.t0 = self.t_process = time.perf_counter()
@@ -54,7 +56,8 @@ class RunOutput:
             if resumed_with:
                 self.results["resumed_with"] = {**self.results.get("resumed_with", {}), **resumed_with}
         else:
-            self.results = {"scene": scene, "steps": [], "wall_s": 0.0}
+            # results.json records the scene as resolved: the dict a Scene was made from (what --resume compares)
+            self.results = {"scene": typed(scene).resolved, "steps": [], "wall_s": 0.0}
         RunOutput.active = self
 
     @property

@@ -17,17 +17,19 @@ import threading
 from pathlib import Path
 
 from coupling.outputs import RunOutput
+from coupling.scene import typed
 
 INTERRUPTED = 130  # the shell's code for a process ended by SIGINT (128 + 2)
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def total_steps(scene: dict) -> int:
-    """The load steps the scene asks for (tweezers or electric)."""
-    return (scene.get("tweezers") or scene.get("electric"))["steps"]
+def total_steps(scene) -> int:
+    """The load steps the scene (a Scene, or the resolved dict) asks for (tweezers or electric)."""
+    s = typed(scene)
+    return (s.tweezers or s.electric).steps
 
 
-def record_stop(scene: dict, folder, reason: str | None = None) -> RunOutput | None:
+def record_stop(scene, folder, reason: str | None = None) -> RunOutput | None:
     """Add `remaining_steps` (and `stopped` = reason, when given) to the results.json of the run in progress in
     folder (None if it has not started: a failure before its first write has nothing to record)."""
     output = RunOutput.active
@@ -40,7 +42,7 @@ def record_stop(scene: dict, folder, reason: str | None = None) -> RunOutput | N
     return output
 
 
-def on_interrupt(scene: dict, folder, rank: int) -> None:
+def on_interrupt(scene, folder, rank: int) -> None:
     """From now on SIGINT and SIGTERM record the stop (rank 0), print the one line and raise KeyboardInterrupt in
     the main thread; a second signal ends the process at once (the default action). Call from the main thread."""
     read, write = os.pipe()
