@@ -14,6 +14,7 @@ from coupling.materials import parameter_set
 from coupling.measured import measured_diameters
 from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
 from coupling.outputs import DiametersPlotter, RunOutput
+from coupling.scene import Scene, typed
 from coupling.state import load_state, save_state
 from coupling.surfaces import SurfaceWriter, write_rest
 from shell_iga.bead import RigidBeadModel, rigid_bead_model
@@ -23,26 +24,28 @@ from shell_iga.newton import LoadStepError, follow_load_path
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 
 
-def iga_tweezers_setup(scene: dict) -> tuple:
+def iga_tweezers_setup(scene: Scene) -> tuple:
     """The IGA shell of a tweezers scene: (model, results.json "mechanics", the surface writer of a RunOutput, the
     resolution for the log line)."""
     surface, fit_error = membrane_patch(scene)
-    tw = scene["tweezers"]
-    build = rigid_bead_model if tw["contact"] == "rigid" else tweezers_model
-    model = build(surface, parameter_set(scene["material"]), energy_terms(scene),
-                  contact_diameter_um=tw["contact_diameter_um"])
+    tw = scene.tweezers
+    build = rigid_bead_model if tw.contact == "rigid" else tweezers_model
+    model = build(surface, parameter_set(scene.material), energy_terms(scene),
+                  contact_diameter_um=tw.contact_diameter_um)
     return (model, mechanics_info(scene, model, fit_error),
-            lambda output: SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model),
-            f"p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]}")
+            lambda output: SurfaceWriter(output, surface, scene.output.surface_samples_per_element, model),
+            f"p={scene.discretization.degree} n={surface.shape[0]}x{surface.shape[1]}")
 
 
-def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = True,
+def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: bool = True,
                  stop_after: int | None = None, resumed_with: dict | None = None,
                  setup=iga_tweezers_setup) -> RunOutput:
     """16 load steps of the bead force to F (Sec. 5.1); each converged step is written as it completes. setup(scene)
-    builds the shell (iga_tweezers_setup; coupling.mechanics_fem for discretization.method = "fem")."""
+    builds the shell (iga_tweezers_setup; coupling.mechanics_fem for discretization.method = "fem"). scene: a Scene,
+    or the resolved dict (api.load_scene's), typed here once."""
     t_start = time.perf_counter()
-    tw = scene["tweezers"]
+    scene = typed(scene)
+    tw = scene.tweezers
     model, info, surface_writer, resolution = setup(scene)
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with)
     output.results["mechanics"] = info
@@ -50,12 +53,12 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     write_rest(output, surfaces, model, newton_iterations=0)
     output.flush()
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
-    loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:(stop_after or tw["steps"]) + 1]
+    loads = np.linspace(0.0, tw.force_pN, tw.steps + 1)[first + 1:(stop_after or tw.steps) + 1]
     options, max_cuts = newton_options(scene)
     clock = {"t": time.perf_counter(), "step": first, "a": a0}
     if verbose:
         print(f"[tweezers] {resolution} dofs={model.n_dof} terms={','.join(energy_terms(scene))} "
-              f"set={scene['material']['parameter_set']} setup {time.perf_counter() - t_start:.2f} s", flush=True)
+              f"set={scene.material.parameter_set} setup {time.perf_counter() - t_start:.2f} s", flush=True)
 
     def on_step(load, a, info):
         clock["step"] += 1
@@ -68,7 +71,7 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
         output.add_step(record)
         save_state(output.folder, step, load, a)
         if verbose:
-            print(f"[tweezers] step {step:2d}/{tw['steps']}  F = {load:7.2f} pN  axial {record['axial_um']:7.3f}  "
+            print(f"[tweezers] step {step:2d}/{tw.steps}  F = {load:7.2f} pN  axial {record['axial_um']:7.3f}  "
                   f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "
                   f"newton {info.iterations:2d}  {output.elapsed():6.2f} s", flush=True)
 
@@ -90,16 +93,16 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
         # more halvings of this one (solver.max_cuts may change on --resume)
         raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
                         f"{output.folder}; try more load steps in a new run (--set tweezers.steps="
-                        f"{2 * tw['steps']}) or more cuts (--resume {output.folder} --set solver.max_cuts="
+                        f"{2 * tw.steps}) or more cuts (--resume {output.folder} --set solver.max_cuts="
                         f"{max_cuts + 4})") from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
-                     if scene["geometry"]["shape"] == "rbc" else None, measured=measured_diameters(scene))
+                     if scene.geometry.shape == "rbc" else None, measured=measured_diameters(scene))
         output.flush()
     if isinstance(model, RigidBeadModel) and output.steps:
         output.set("contact", contact_distribution(model, clock["a"]))
-    output.finish(tw["steps"], "tweezers", verbose)
+    output.finish(tw.steps, "tweezers", verbose)
     return output
 
 

@@ -12,22 +12,23 @@ from coupling.materials import parameter_set, resolved_material
 from coupling.mechanics import run_tweezers
 from coupling.model import OCTANTS, energy_terms
 from coupling.outputs import RunOutput, write_pvd, write_surface_vtu
+from coupling.scene import Scene
 from shell_fem.mesh import whole_cell_mesh
 from shell_fem.model import FemShellModel, tweezers_model
 
 
-def fem_model(scene: dict) -> FemShellModel:
-    g, tw, d = scene["geometry"], scene["tweezers"], scene["discretization"]
-    return tweezers_model(d["fem_elements_per_edge"], g["shape"], g["radius_um"], parameter_set(scene["material"]),
-                          energy_terms(scene), tw["contact_diameter_um"], d["fem_tip_grading"])
+def fem_model(scene: Scene) -> FemShellModel:
+    g, d = scene.geometry, scene.discretization
+    return tweezers_model(d.fem_elements_per_edge, g.shape, g.radius_um, parameter_set(scene.material),
+                          energy_terms(scene), scene.tweezers.contact_diameter_um, d.fem_tip_grading)
 
 
-def fem_mechanics_info(scene: dict, model: FemShellModel) -> dict:
+def fem_mechanics_info(scene: Scene, model: FemShellModel) -> dict:
     mesh = model.mesh
     return {"method": "fem", "element": "basic shell triangle (Onate and Zarate 2000): constant-strain membrane, "
             "curvature from the six-node patch",
-            "fem_elements_per_edge": scene["discretization"]["fem_elements_per_edge"],
-            "fem_tip_grading": scene["discretization"]["fem_tip_grading"],
+            "fem_elements_per_edge": scene.discretization.fem_elements_per_edge,
+            "fem_tip_grading": scene.discretization.fem_tip_grading,
             "n_nodes": int(mesh.n_nodes), "n_triangles": int(len(mesh.triangles)), "n_dof": int(model.n_dof),
             "n_dof_unreduced": 3 * int(mesh.n_nodes), "terms": list(energy_terms(scene)),
             "material": resolved_material(model.shell.params, OCTANTS * model.shell.reference_volume)}
@@ -73,12 +74,12 @@ class FemSurfaceWriter:
         return name
 
 
-def fem_tweezers_setup(scene: dict) -> tuple:
+def fem_tweezers_setup(scene: Scene) -> tuple:
     """The triangle shell of a tweezers scene, as coupling.mechanics.iga_tweezers_setup."""
     model = fem_model(scene)
-    enabled = scene["output"]["surface_samples_per_element"] > 0
+    enabled = scene.output.surface_samples_per_element > 0
     return (model, fem_mechanics_info(scene, model), lambda output: FemSurfaceWriter(output, model, enabled),
-            f"fem n={scene['discretization']['fem_elements_per_edge']} nodes={model.mesh.n_nodes}")
+            f"fem n={scene.discretization.fem_elements_per_edge} nodes={model.mesh.n_nodes}")
 
 
 run_tweezers_fem = partial(run_tweezers, setup=fem_tweezers_setup)
