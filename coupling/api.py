@@ -23,7 +23,7 @@ import numpy as np
 from coupling.errors import RunFailed
 from coupling.outputs import RunOutput
 from coupling.run_folder import prepare_new
-from coupling.scene import SceneError, effects, resolve
+from coupling.scene import Scene, SceneError, resolve, typed
 from coupling.scene import load_scene as _load_scene_file
 from coupling.stops import record_stop
 
@@ -35,8 +35,11 @@ MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
            "OMPI_MCA_rmaps_base_oversubscribe": "1", "OMPI_MCA_orte_execute_quiet": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
+# load_scene and scene_from_dict return the resolved dict, not a Scene: the dict is the scene a user or a study edits
+# (studies.fit and studies.spectrum set keys on a copy for each run) and what results.json records; run() types it.
 def load_scene(path: str | Path | None = None, overrides=()) -> dict:
-    """The resolved scene (every key its effects and method read, with its default) of a TOML file and overrides."""
+    """The resolved scene (every key its effects and method read, with its default) of a TOML file and overrides;
+    coupling.scene.Scene.of(scene) is its typed view."""
     return _load_scene_file(path or DEFAULT_SCENE, list(overrides))
 
 
@@ -45,14 +48,14 @@ def scene_from_dict(raw: dict, overrides=()) -> dict:
     return resolve(raw, list(overrides))
 
 
-def runner(scene: dict):
-    """The function that runs this scene's effects: the electric runs (field-only or coupled) or the tweezers."""
-    fx = effects(scene)
+def runner(scene: Scene | dict):
+    """The function that runs this scene's effects, called with the Scene: the electric runs (field-only or coupled)
+    or the tweezers."""
+    s = typed(scene)
+    fx = s.effects
     if "electric" in fx:
-        from coupling.scheme import run_electric
-
-        return run_electric
-    if "tweezers" in fx and scene["discretization"]["method"] == "fem":
+        return _run_electric
+    if "tweezers" in fx and s.discretization.method == "fem":
         from coupling.mechanics_fem import run_tweezers_fem
 
         return run_tweezers_fem
@@ -61,6 +64,13 @@ def runner(scene: dict):
 
         return run_tweezers
     raise SceneError(f"scene.effects = {sorted(fx)}: no load (add tweezers or electric)")
+
+
+def _run_electric(scene: Scene, out: Path, **options):
+    """coupling.scheme.run_electric, which (with coupling.fields) still reads the scene as the resolved dict."""
+    from coupling.scheme import run_electric
+
+    return run_electric(scene.resolved, out, **options)
 
 
 @dataclass(frozen=True)
@@ -80,6 +90,7 @@ class Results:
 
     @property
     def scene(self) -> dict:
+        """The resolved scene as results.json records it (Scene.of(res.scene) types it)."""
         return self.data["scene"]
 
     @property
@@ -111,13 +122,13 @@ class Results:
         return np.array([float(r.get(key, np.nan)) for r in self.rows])
 
 
-def run(scene: dict, out: str | Path, *, overwrite: bool = False, resume: bool = False, verbose: bool = False,
+def run(scene: Scene | dict, out: str | Path, *, overwrite: bool = False, resume: bool = False, verbose: bool = False,
         stop_after: int | None = None) -> Results:
     """Run a resolved scene into `out` in this process, as `coupling.run` does on one rank.
 
     Raises SceneError for a folder that may not be written (as the CLI's exit 2) and coupling.errors.RunFailed
     when a load step cannot be reached (exit 1); the converged steps are in `out` either way."""
-    out = Path(out)
+    out, scene = Path(out), typed(scene)
     go = runner(scene)
     if resume:
         if overwrite:

@@ -30,7 +30,7 @@ from coupling.errors import RunFailed
 from coupling.ranks import wait_for_root
 from coupling.run_folder import check_state, prepare_new, resume_scene, stored_results
 from coupling.budget import check_shell_budget
-from coupling.scene import MECHANICS, SceneError, effects, load_scene, scene_warnings
+from coupling.scene import MECHANICS, Scene, SceneError, load_scene, scene_warnings
 from coupling.stops import INTERRUPTED, on_interrupt, record_stop, total_steps
 
 INPUT_ERROR, RUN_FAILED = 2, 1
@@ -74,14 +74,15 @@ def main(argv=None) -> int:
 
         comm = MPI.COMM_WORLD
     try:
-        scene, changed = _scene(args)
-        out = Path(args.resume or args.out or Path("results") / scene["scene"]["name"])
-        fx = effects(scene)
+        resolved, changed = _scene(args)
+        scene = Scene.of(resolved)  # typed once: the run, its stops and its budget read this
+        out = Path(args.resume or args.out or Path("results") / scene.name)
+        fx = scene.effects
         go = runner(scene)
         if args.stop_after is not None and args.stop_after < 1:
             raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
         # the laws are the IGA shell's (coupling.budget); the triangle shell's cost is another's
-        iga_shell = set(MECHANICS) & fx and scene["discretization"].get("method", "iga") == "iga"
+        iga_shell = set(MECHANICS) & fx and scene.discretization.method == "iga"
         budget = check_shell_budget(scene) if iga_shell else ""
         _on_root(comm, lambda: _prepare(args, out))
     except SceneError as err:
@@ -97,7 +98,7 @@ def main(argv=None) -> int:
         print(f"[run] resuming {out} after step {done} of {total_steps(scene)}", flush=True)
     if verbose and budget:
         print(budget, flush=True)
-    for line in scene_warnings(scene) if rank == 0 else ():
+    for line in scene_warnings(resolved) if rank == 0 else ():
         print(f"warning: {line}", file=sys.stderr, flush=True)
 
     def run():
