@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from coupling import api  # noqa: E402
 from coupling.errors import RunFailed  # noqa: E402
 from coupling.executors import make_executor, run_all  # noqa: E402
-from coupling.scene import SceneError, parse_override  # noqa: E402
+from coupling.scene import SceneError, parse_override, typed  # noqa: E402
 from coupling.run import INPUT_ERROR, _Parser  # noqa: E402
 from studies.crosscheck import read_membrane  # noqa: E402
 from studies.table import RunTable  # noqa: E402
@@ -174,7 +174,7 @@ def tip_jump(path: Path) -> dict:
     return {"tip_jump_V": abs(jump), "tip_jump_phase_deg": math.degrees(np.angle(jump)), "tip_offset_um": rho[k]}
 
 
-def relaxations(scene: dict) -> dict:
+def relaxations(scene) -> dict:
     """The frequencies (Hz) that shape the spectrum, from a scene's media and cell radius (docs/spectrum/README.md):
     the single-shell membrane charging f_m = 1 / (2 pi tau_m), tau_m = a C (1/sigma_in + 1/(2 sigma_out)); the
     media's own charge relaxations sigma / (2 pi eps); the Maxwell-Wagner relaxation of the membrane-less sphere,
@@ -182,16 +182,17 @@ def relaxations(scene: dict) -> dict:
     the gap d = 2 Lz: f_e = 2 sigma_out / (2 pi C_e d) (the voltage reaches the medium only above it)."""
     from field_fem.units import VACUUM_PERMITTIVITY as eps0
 
-    e, a = scene["electric"], scene["geometry"]["radius_um"] * 1e-6
-    s1, s2, c = e["sigma_in_S_per_m"], e["sigma_out_S_per_m"], e["membrane_C_F_per_m2"]
+    s = typed(scene)
+    e, a = s.electric, s.geometry.radius_um * 1e-6
+    s1, s2, c = e.sigma_in_S_per_m, e.sigma_out_S_per_m, e.membrane_C_F_per_m2
     tau_m = a * c * (1 / s1 + 1 / (2 * s2))
     out = {"radius_um": a * 1e6, "tau_m_s": tau_m, "f_membrane_Hz": 1 / (2 * math.pi * tau_m),
-           "f_inside_Hz": s1 / (2 * math.pi * eps0 * e["eps_in"]),
-           "f_outside_Hz": s2 / (2 * math.pi * eps0 * e["eps_out"]),
-           "f_maxwell_wagner_Hz": (s1 + 2 * s2) / (2 * math.pi * eps0 * (e["eps_in"] + 2 * e["eps_out"]))}
-    if e.get("applied") == "electrodes":
-        gap = 2 * scene["field_mesh"]["box_um"][2] * 1e-6
-        out["f_electrodes_Hz"] = 2 * s2 / (2 * math.pi * e["electrode_C_F_per_m2"] * gap)
+           "f_inside_Hz": s1 / (2 * math.pi * eps0 * e.eps_in),
+           "f_outside_Hz": s2 / (2 * math.pi * eps0 * e.eps_out),
+           "f_maxwell_wagner_Hz": (s1 + 2 * s2) / (2 * math.pi * eps0 * (e.eps_in + 2 * e.eps_out))}
+    if e.applied == "electrodes":
+        gap = 2 * s.field_mesh.box_um[2] * 1e-6
+        out["f_electrodes_Hz"] = 2 * s2 / (2 * math.pi * e.electrode_C_F_per_m2 * gap)
     return out
 
 
