@@ -494,6 +494,6 @@ class Scene:
 
 
 def typed(scene) -> Scene:
-    """The typed scene of a resolved dict; a Scene is returned as it is (the builders take either while the runs
-    still hand the dict along)."""
+    """The typed scene of a resolved dict; a Scene is returned as it is. The builders and outputs take either:
+    api.load_scene's dict is the scene a user edits, and coupling.scheme and coupling.fields still hand it along."""
     return scene if isinstance(scene, Scene) else Scene.of(scene)
