@@ -237,3 +237,32 @@ def test_typed_scene_is_frozen_and_says_none_for_what_is_not_read():
     with pytest.raises(dataclasses.FrozenInstanceError):
         iga.electric.voltage_V = 3.0
     assert hash(iga.discretization) == hash(Scene.of(load_scene(ELECTRO)).discretization)
+
+
+@pytest.mark.parametrize("name", ["optical_tweezers.toml", "electrodeformation.toml"])
+def test_a_run_handed_the_typed_scene_records_the_resolved_dict_that_resume_compares(name, tmp_path):
+    """results.json keeps the scene as resolved whichever form a run is handed: a resume resolves the stored scene
+    again and must find it unchanged (coupling.run_folder.resume_scene), and the readers of a Scene and of its
+    dict are the same reads (one scene, two forms)."""
+    import json
+
+    from coupling.budget import shell_estimate
+    from coupling.materials import parameter_set
+    from coupling.outputs import RunOutput
+    from coupling.run_folder import resume_scene
+    from coupling.scene import Scene
+    from coupling.stops import total_steps
+
+    resolved = load_scene(SCENES / name, ["material.persistence_nm=9.0", "discretization.ctrl_per_dir=12"])
+    scene = Scene.of(resolved)
+    try:
+        RunOutput(tmp_path, scene).flush()
+    finally:
+        RunOutput.active = None
+    stored = json.loads((tmp_path / "results.json").read_text())["scene"]
+    assert stored == resolved and resume_scene(tmp_path, None, []) == (resolved, {})
+    load = resolved.get("tweezers") or resolved["electric"]
+    assert total_steps(scene) == total_steps(resolved) == load["steps"]
+    assert shell_estimate(scene) == shell_estimate(resolved) and shell_estimate(scene)[0] == 3 * 12 ** 2
+    assert parameter_set(scene.material) == parameter_set(resolved["material"])
+    assert parameter_set(scene.material).p == pytest.approx(9.0e-3)  # the override, in um
