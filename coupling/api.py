@@ -54,7 +54,9 @@ def runner(scene: Scene | dict):
     s = typed(scene)
     fx = s.effects
     if "electric" in fx:
-        return _run_electric
+        from coupling.scheme import run_electric
+
+        return run_electric
     if "tweezers" in fx and s.discretization.method == "fem":
         from coupling.mechanics_fem import run_tweezers_fem
 
@@ -64,13 +66,6 @@ def runner(scene: Scene | dict):
 
         return run_tweezers
     raise SceneError(f"scene.effects = {sorted(fx)}: no load (add tweezers or electric)")
-
-
-def _run_electric(scene: Scene, out: Path, **options):
-    """coupling.scheme.run_electric, which (with coupling.fields) still reads the scene as the resolved dict."""
-    from coupling.scheme import run_electric
-
-    return run_electric(scene.resolved, out, **options)
 
 
 @dataclass(frozen=True)

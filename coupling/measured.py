@@ -49,8 +49,6 @@ def read_measured_csv(path: str | Path, key: str = "output.measured_csv") -> dic
 
 
 def measured_diameters(scene) -> dict | None:
-    """The scene's (a Scene, or the resolved dict) measured diameters for diameters.png (output.measured_csv), or
-    None."""
-    # not through coupling.scene.typed: coupling.scene imports this module to check output.measured_csv
-    path = scene["output"]["measured_csv"] if isinstance(scene, dict) else scene.output.measured_csv
+    """The typed scene's measured diameters for diameters.png (output.measured_csv), or None."""
+    path = scene.output.measured_csv
     return read_measured_csv(path) if path else None

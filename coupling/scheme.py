@@ -27,6 +27,7 @@ from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_
 from coupling.state import load_state, save_state, saved_array, saved_arrays
 from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import RunOutput, plot_diameters
+from coupling.scene import Scene, typed
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
 from shell_iga.newton import NewtonOptions, solve_equilibrium, solve_pseudo_transient, solve_with_homotopy
@@ -40,20 +41,22 @@ SPRING_STATE = ("spring_measured",)  # the last probed field stiffness, from whi
 JUMP_COLUMNS = ("jump_re_V", "jump_im_V")  # surface point data odd in z (coupling.outputs.mirrored_cell_surface)
 
 
-def _loads(scene: dict) -> np.ndarray:
-    e = scene["electric"]
-    top = e["voltage_V"] if e["applied"] == "electrodes" else e["field_V_per_m"]
-    return np.linspace(0.0, top, e["steps"] + 1)[1:]
+def _loads(scene: Scene) -> np.ndarray:
+    e = scene.electric
+    top = e.voltage_V if e.applied == "electrodes" else e.field_V_per_m
+    return np.linspace(0.0, top, e.steps + 1)[1:]
 
 
-def run_electric(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+def run_electric(scene, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
                  resumed_with: dict | None = None):
+    """The electric scene (a Scene, or its resolved dict): coupled when it has mechanics, else the field alone."""
+    scene = typed(scene)
     if set(energy_terms(scene)):
         return run_coupled(scene, out, resume, verbose, stop_after, resumed_with)
     return run_field(scene, out, resume, verbose, stop_after, resumed_with)
 
 
-def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+def run_field(scene: Scene, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
               resumed_with: dict | None = None):
     """The field around a fixed membrane at each load level (sphere_field, rbc_field). The levels are independent,
     so a resumed run solves those not yet on disk."""
@@ -64,12 +67,12 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with) if comm.rank == 0 else None
     writer = None
     if comm.rank == 0:
-        output.set("mechanics", {"degree": scene["discretization"]["degree"],
-                                 "ctrl_per_dir": scene["discretization"]["ctrl_per_dir"],
+        output.set("mechanics", {"degree": scene.discretization.degree,
+                                 "ctrl_per_dir": scene.discretization.ctrl_per_dir,
                                  "n_ctrl": int(surface.n_ctrl), "n_dof": 0, "fit_error_um": float(fit_error)})
-        writer = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"])
+        writer = SurfaceWriter(output, surface, scene.output.surface_samples_per_element)
     first = comm.bcast(len(output.steps) if comm.rank == 0 else None)
-    unit = "V" if scene["electric"]["applied"] == "electrodes" else "V/m"
+    unit = "V" if scene.electric.applied == "electrodes" else "V/m"
     targets = _loads(scene)
     try:
         for step, load in enumerate(targets[first:stop_after], start=first + 1):
@@ -83,7 +86,7 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
                       "force_z_octant_pN": field.force_z_half() / 4, "jump_max_V": float(np.abs(field.jump).max()),
                       **field.timings,
                       "surface_file": writer.write(step, load, surface, samples, odd_in_z=JUMP_COLUMNS)}
-            if scene["electric"]["applied"] == "uniform":
+            if scene.electric.applied == "uniform":
                 record.update(_sphere_errors(scene, load, field))
             output.set("field", field_info(solver, field, comm.size))
             output.add_step(record)
@@ -101,7 +104,7 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
     return output
 
 
-def _sphere_errors(scene: dict, load: float, field: MembraneField) -> dict:
+def _sphere_errors(scene: Scene, load: float, field: MembraneField) -> dict:
     """Relative L2 errors over the membrane against the exact single-shell solution."""
     exact = exact_sphere(scene, load)
     jump_exact, f_exact = exact.jump(field.points), exact.traction(field.points)
@@ -125,11 +128,11 @@ class SchemeSettings:
     max_cuts: int  # halvings of a load (shell) or voltage (coupled) step
 
     @classmethod
-    def from_scene(cls, scene: dict) -> "SchemeSettings":
-        c = scene["coupling"]
+    def from_scene(cls, scene: Scene) -> "SchemeSettings":
+        c = scene.coupling
         newton, max_cuts = newton_options(scene)
-        return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c.get("reuse"), c["stabilisation"],
-                   c["probe_below"], scene["solver"]["fallback"], newton, max_cuts)
+        return cls(c.tolerance, c.max_iterations, c.acceleration, c.reuse, c.stabilisation, c.probe_below,
+                   scene.solver.fallback, newton, max_cuts)
 
 
 @dataclass
@@ -148,11 +151,11 @@ class FixedPoint:
 class CoupledRun:
     """The staggered electro-mechanical scheme (Algorithm 1) with adaptive voltage substepping."""
 
-    def __init__(self, scene: dict, comm=MPI.COMM_WORLD):
+    def __init__(self, scene: Scene, comm=MPI.COMM_WORLD):
         # the scene builds the pieces (membrane patch, shell, field solver); the scheme reads only its settings
         self.comm, self.root = comm, comm.rank == 0
         self.surface, self.fit_error = membrane_patch(scene)
-        self.model = ShellModel(self.surface, parameter_set(scene["material"]), energy_terms(scene))
+        self.model = ShellModel(self.surface, parameter_set(scene.material), energy_terms(scene))
         self.field = make_field_solver(scene, self.model.quad, comm)
         settings = SchemeSettings.from_scene(scene)
         self.options, self.max_cuts = settings.newton, settings.max_cuts
@@ -311,7 +314,7 @@ class CoupledRun:
                                "criterion": last.reason or "control_net"}
 
 
-def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
                 resumed_with: dict | None = None):
     """16 voltage steps to V_max (Sec. 5.2); every converged step is on disk as it completes. Each step's record
     holds that step's own work (seconds, meshes); results.json's timings are their sums over the run."""
@@ -327,15 +330,15 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
         if resume:
             run.field.restore_base(run.surface, saved_array(output.folder, FIELD_MESH_BASE))
         output.results["mechanics"] = mechanics_info(scene, model, run.fit_error)
-        writer = SurfaceWriter(output, run.surface, scene["output"]["surface_samples_per_element"], model)
+        writer = SurfaceWriter(output, run.surface, scene.output.surface_samples_per_element, model)
         write_rest(output, writer, model, force_z_half_pN=0.0, fixed_point_iterations=0, newton_iterations=0)
         output.flush()
         if verbose:
             run.log = lambda line: print(line, flush=True)
-            m, r = scene.get("field_mesh"), scene.get("field_iga")
-            field = (f"IGA p={r['degree']}, {r['elements_uv']} elements per direction" if r else
-                     f"{m['element']} membrane size {m['membrane_size_um']} um")
-            print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
+            m, r = scene.field_mesh, scene.field_iga
+            field = (f"IGA p={r.degree}, {r.elements_uv} elements per direction" if r else
+                     f"{m.element} membrane size {m.membrane_size_um} um")
+            print(f"[coupled] shell p={scene.discretization.degree} n={run.surface.shape[0]} "
                   f"dofs={model.n_dof}; field {field}; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank

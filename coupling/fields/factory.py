@@ -2,9 +2,14 @@
 method module imports the module that imports it."""
 
 
-def make_field_solver(scene: dict, quad, comm):
-    """The FEM FieldSolver or the IgaFieldSolver, as electric.method says (each imports only its own libraries)."""
-    if scene["electric"].get("method", "fem") == "iga":
+from coupling.scene import typed
+
+
+def make_field_solver(scene, quad, comm):
+    """The FEM FieldSolver or the IgaFieldSolver, as electric.method says (each imports only its own libraries);
+    scene: a Scene, or its resolved dict."""
+    scene = typed(scene)
+    if scene.electric.method == "iga":
         from coupling.fields.iga import IgaFieldSolver
 
         return IgaFieldSolver(scene, quad, comm)

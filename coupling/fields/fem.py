@@ -12,6 +12,7 @@ from mpi4py import MPI
 
 from coupling.errors import RunFailed
 from coupling.fields.interface import MembraneField, exact_sphere
+from coupling.scene import typed
 from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh
 from field_fem.traction import membrane_traction
 from meshes.anchors import anchor
@@ -41,13 +42,14 @@ FIELD_RTOL = 1e-10
 # fall to 1 / 1.5 of those of the solve that built it: 12 set-ups for 56 solves on the default run.
 PC_REUSE_GROWTH = 1.5
 
-def electrical_parameters(scene: dict, voltage: float) -> ElectricalParameters:
-    e = scene["electric"]
+def electrical_parameters(scene, voltage: float) -> ElectricalParameters:
+    """The scene's (a Scene or its resolved dict) media at this voltage, SI as the scene gives them."""
+    e = typed(scene).electric
     return ElectricalParameters(
-        sigma_in=e["sigma_in_S_per_m"], eps_in=e["eps_in"], sigma_out=e["sigma_out_S_per_m"], eps_out=e["eps_out"],
-        membrane_capacitance=e["membrane_C_F_per_m2"], membrane_conductance=e["membrane_G_S_per_m2"],
-        electrode_capacitance=e["electrode_C_F_per_m2"], electrode_conductance=e["electrode_G_S_per_m2"],
-        frequency=e["frequency_Hz"], voltage=voltage if e["applied"] == "electrodes" else 0.0)
+        sigma_in=e.sigma_in_S_per_m, eps_in=e.eps_in, sigma_out=e.sigma_out_S_per_m, eps_out=e.eps_out,
+        membrane_capacitance=e.membrane_C_F_per_m2, membrane_conductance=e.membrane_G_S_per_m2,
+        electrode_capacitance=e.electrode_C_F_per_m2, electrode_conductance=e.electrode_G_S_per_m2,
+        frequency=e.frequency_Hz, voltage=voltage if e.applied == "electrodes" else 0.0)
 
 
 class FieldSolver:
@@ -65,14 +67,14 @@ class FieldSolver:
     fixed cells and reference coordinates per gmsh mesh, no search.
     """
 
-    def __init__(self, scene: dict, quad, comm=MPI.COMM_WORLD):
-        self.scene, self.quad, self.comm = scene, quad, comm
-        m = scene["field_mesh"]
-        self.mesh_args = dict(box=tuple(m["box_um"]), membrane_size=m["membrane_size_um"], growth=m["growth"],
-                              max_size=m["max_size_um"], order=m["geometry_order"])
-        self.degree = int(m["element"][1])
-        self.solver = m["solver"]
-        self.motion, self.remesh_quality, self.remesh_stretch = m["motion"], m["remesh_quality"], m["remesh_stretch"]
+    def __init__(self, scene, quad, comm=MPI.COMM_WORLD):
+        self.scene, self.quad, self.comm = typed(scene), quad, comm
+        m = self.scene.field_mesh
+        self.mesh_args = dict(box=tuple(m.box_um), membrane_size=m.membrane_size_um, growth=m.growth,
+                              max_size=m.max_size_um, order=m.geometry_order)
+        self.degree = int(m.element[1])
+        self.solver = m.solver
+        self.motion, self.remesh_quality, self.remesh_stretch = m.motion, m.remesh_quality, m.remesh_stretch
         self.mover, self.uv = None, None  # MeshMover of the last gmsh mesh, parameters of its membrane nodes
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
         self.anchors = {}  # per parameter set (its bytes: the quadrature, output grids): anchors in the last mesh
@@ -165,7 +167,7 @@ class FieldSolver:
         """The field on surface at load. step_start: the first surface of a voltage step, where the moving mesh may
         be replaced; same_mesh: move the last mesh whatever field_mesh.motion says (a finite difference of the
         field's response must not see a new mesh)."""
-        e = self.scene["electric"]
+        e = self.scene.electric
         t0 = time.perf_counter()
         mesh_data, error, anchors = None, None, None
         if self.comm.rank == 0:
@@ -177,7 +179,7 @@ class FieldSolver:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
         t1 = time.perf_counter()
         dirichlet = None
-        if e["applied"] == "uniform":
+        if e.applied == "uniform":
             dirichlet = exact_sphere(self.scene, load).box_dirichlet()
         try:
             if self.potential is not None and self.potential_generation == self.generation:
@@ -218,9 +220,9 @@ class FieldSolver:
 
     def info(self, field: MembraneField) -> dict:
         """results.json `field`: what this method is and how big its last solve was (beside the common keys)."""
-        m = self.scene["field_mesh"]
-        return {"method": "fem", "element": m["element"], "geometry_order": m["geometry_order"],
-                "solver": m["solver"], "krylov_iterations": field.stats["krylov_iterations"],
+        m = self.scene.field_mesh
+        return {"method": "fem", "element": m.element, "geometry_order": m.geometry_order,
+                "solver": m.solver, "krylov_iterations": field.stats["krylov_iterations"],
                 "min_quality": field.stats["min_quality"],
                 # on rank 0, which meshes (and calls this): the size of the current mesh and of every mesh made
                 "membrane_size_um_used": self.membrane_sizes[-1] if self.membrane_sizes else None,

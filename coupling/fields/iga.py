@@ -12,7 +12,7 @@ from coupling.errors import RunFailed
 from coupling.fields.interface import MembraneField, cell_media, exact_sphere
 from coupling.model import membrane_patch
 from coupling.ranks import wait_for_root
-from coupling.scene import SceneError
+from coupling.scene import SceneError, typed
 from field_fem import units
 from field_iga.output import write_potential
 from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_patches
@@ -22,18 +22,18 @@ from field_iga.traction import membrane_traction
 from shell_iga.kinematics import current_state, normal_and_area
 
 
-def resolution(scene: dict) -> Resolution:
-    r = scene["field_iga"]
-    return Resolution(r["degree"], r["elements_uv"], r["elements_interior"], r["elements_near"],
-                      r["elements_far"], float(r["far_ratio"]), float(r["near_ratio"]), r["elements_offset"])
+def resolution(scene) -> Resolution:
+    """[field_iga] of the scene (a Scene or its resolved dict) as field_iga's Resolution."""
+    r = typed(scene).field_iga
+    return Resolution(r.degree, r.elements_uv, r.elements_interior, r.elements_near, r.elements_far,
+                      float(r.far_ratio), float(r.near_ratio), r.elements_offset)
 
 
-def media(scene: dict, load: float) -> Media:
+def media(scene, load: float) -> Media:
     """Scene data (SI) -> the solver's units; load is the voltage (electrodes) or the applied field (uniform)."""
-    e = scene["electric"]
-    return Media(*cell_media(scene), units.admittance(e["electrode_G_S_per_m2"], e["electrode_C_F_per_m2"],
-                                                      e["frequency_Hz"]),
-                 float(load) if e["applied"] == "electrodes" else 0.0)
+    e = typed(scene).electric
+    return Media(*cell_media(scene), units.admittance(e.electrode_G_S_per_m2, e.electrode_C_F_per_m2, e.frequency_Hz),
+                 float(load) if e.applied == "electrodes" else 0.0)
 
 
 class IgaFieldSolver:
@@ -44,18 +44,17 @@ class IgaFieldSolver:
     quadrature point stops the run with the reason (as a degenerate mesh does for FEM).
     """
 
-    def __init__(self, scene: dict, quad, comm):
+    def __init__(self, scene, quad, comm):
+        scene = typed(scene)
         self.scene, self.quad, self.comm = scene, quad, comm
         self.resolution = resolution(scene)
         reference, _ = membrane_patch(scene)
-        r = scene["field_iga"]
+        r, box = scene.field_iga, tuple(scene.field_mesh.box_um)
         try:
-            self.frame = fluid_frame(reference, tuple(scene["field_mesh"]["box_um"]), r.get("intermediate_radius_um"),
-                                     r.get("offset_um"))
+            self.frame = fluid_frame(reference, box, r.intermediate_radius_um, r.offset_um)
         except DegenerateParametrisation as err:  # bad input, not a failed run: name the key that sets it
-            key, value = (("field_iga.intermediate_radius_um", r["intermediate_radius_um"])
-                          if r.get("intermediate_radius_um") is not None
-                          else ("field_mesh.box_um", scene["field_mesh"]["box_um"]))
+            key, value = (("field_iga.intermediate_radius_um", r.intermediate_radius_um)
+                          if r.intermediate_radius_um is not None else ("field_mesh.box_um", list(box)))
             raise SceneError(f"{key} = {value!r}: {err}") from None
         self.base = None  # the FEM solver's moving-mesh state; nothing to keep here
         self.counts = {}
@@ -87,7 +86,7 @@ class IgaFieldSolver:
         d = discretise(octant_patches(surface, self.frame), self.resolution)
         t1 = time.perf_counter()
         dirichlet = None
-        if self.scene["electric"]["applied"] == "uniform":
+        if self.scene.electric.applied == "uniform":
             phi_out = exact_sphere(self.scene, load).phi_out
             dirichlet = {face: phi_out for face in ("top", "outer_x", "outer_y")}
         solution = solve_potential(d, media(self.scene, load), dirichlet)
@@ -115,14 +114,14 @@ class IgaFieldSolver:
 
     def info(self, field: MembraneField) -> dict:
         """results.json `field`: the patch resolution in place of the FEM mesh keys, det J, the solve's split."""
-        r = self.scene["field_iga"]
+        r = self.scene.field_iga
         # the patches take the membrane patch's (u, v) degrees and are linear across their layers (field_iga.patches);
         # field_iga.degree is the potential's, and det J's ratio is no mesh quality
-        p = self.scene["discretization"]["degree"]
-        return {"method": "iga", "element": f"NURBS p={r['degree']}", "geometry_order": [p, p, 1],
+        p = self.scene.discretization.degree
+        return {"method": "iga", "element": f"NURBS p={r.degree}", "geometry_order": [p, p, 1],
                 "solver": "mumps", "krylov_iterations": field.stats["krylov_iterations"],
                 "min_det_J_ratio": field.stats["min_det_J_ratio"],
-                "resolution": dict(r), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
+                "resolution": dict(self.scene.resolved["field_iga"]), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
                 **{k: field.timings[k] for k in ("assembly_s", "linear_solve_s")}}
 
     def sample(self, solution, surface, uv, pole_gap=1e-9) -> dict:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from coupling.membrane_csv import CSV_HEADER
+from coupling.scene import typed
 from field_fem import units
 from field_fem.sphere import SingleShellSphere
 
@@ -47,16 +48,18 @@ def field_info(solver, field: MembraneField, ranks: int) -> dict:
             **solver.info(field)}
 
 
-def cell_media(scene: dict) -> tuple:
-    """(sigma*_in, sigma*_out, Y_m, eps_in, eps_out) of the scene in the solvers' units (field_fem.units), at its
-    frequency: what the exact sphere and the IGA field take alike."""
-    e, f = scene["electric"], scene["electric"]["frequency_Hz"]
-    return (units.complex_conductivity(e["sigma_in_S_per_m"], e["eps_in"], f),
-            units.complex_conductivity(e["sigma_out_S_per_m"], e["eps_out"], f),
-            units.admittance(e["membrane_G_S_per_m2"], e["membrane_C_F_per_m2"], f),
-            units.permittivity(e["eps_in"]), units.permittivity(e["eps_out"]))
+def cell_media(scene) -> tuple:
+    """(sigma*_in, sigma*_out, Y_m, eps_in, eps_out) of the scene (a Scene or its resolved dict) in the solvers'
+    units (field_fem.units), at its frequency: what the exact sphere and the IGA field take alike."""
+    e = typed(scene).electric
+    f = e.frequency_Hz
+    return (units.complex_conductivity(e.sigma_in_S_per_m, e.eps_in, f),
+            units.complex_conductivity(e.sigma_out_S_per_m, e.eps_out, f),
+            units.admittance(e.membrane_G_S_per_m2, e.membrane_C_F_per_m2, f),
+            units.permittivity(e.eps_in), units.permittivity(e.eps_out))
 
 
-def exact_sphere(scene: dict, field_v_per_m: float) -> SingleShellSphere:
+def exact_sphere(scene, field_v_per_m: float) -> SingleShellSphere:
     """The single-shell solution for the scene's media (uniform applied field along z)."""
-    return SingleShellSphere(scene["geometry"]["radius_um"], units.field_strength(field_v_per_m), *cell_media(scene))
+    return SingleShellSphere(typed(scene).geometry.radius_um, units.field_strength(field_v_per_m),
+                             *cell_media(scene))
