@@ -28,6 +28,8 @@ import numpy as np  # noqa: E402
 from benchmarks import OUT, command_line, write_report  # noqa: E402
 from benchmarks.tweezers_convergence import run_scene  # noqa: E402
 from studies.extrapolation import extrapolate  # noqa: E402
+from studies.refinement import FEM_LEVELS  # noqa: E402
+from studies.refinement_summary import h_rates, tail_rate  # noqa: E402
 
 IGA_CONVERGED = (17.081, 0.004)
 """um: the IGA shell's converged axial diameter at 200 pN on this load model and its spread (docs/graded_knots.md
@@ -59,10 +61,9 @@ def analyse(fem: list[dict], iga: list[dict]) -> dict:
     ok = sorted((r for r in fem if r["status"] == "ok"), key=lambda r: r["n"])
     n = np.array([r["n"] for r in ok], dtype=float)
     err = np.array([abs(r["axial_um"] - IGA_CONVERGED[0]) for r in ok])
-    pairs = [{"n": [int(n[k]), int(n[k + 1])], "rate": float(np.log(err[k] / err[k + 1]) / np.log(n[k + 1] / n[k]))}
-             for k in range(len(ok) - 1)]
+    pairs = [{"n": [int(n[k]), int(n[k + 1])], "rate": rate} for k, rate in enumerate(h_rates(n, err))]
     tail = slice(max(len(ok) - 4, 0), None)
-    fit_rate = float(-np.polyfit(np.log(n[tail]), np.log(err[tail]), 1)[0]) if len(ok) >= 2 else None
+    fit_rate = tail_rate(n, err)
 
     def cheapest(rows):
         within = [r for r in rows if r["status"] == "ok" and abs(r["error_vs_iga"]) <= TOLERANCE]
@@ -102,7 +103,7 @@ def plot(report: dict, path: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.fem_tweezers", description=__doc__.splitlines()[0])
-    p.add_argument("--levels", type=int, nargs="+", default=[8, 12, 16, 24, 32, 48, 64, 96, 128])
+    p.add_argument("--levels", type=int, nargs="+", default=list(FEM_LEVELS))
     p.add_argument("--iga", nargs="*", default=list(IGA_NETS), choices=list(IGA_NETS))
     p.add_argument("--tip-grading", type=float, default=1.0, help="discretization.fem_tip_grading of the FEM rows")
     p.add_argument("--timeout", type=float, default=600.0, help="wall-time limit per run [s]")

@@ -42,6 +42,11 @@ QUICK_RATIO = 4.0  # the quick study's coarse nets carry no stronger grading (p 
 # Single graded settings beside the refinement paths (degree, ctrl/dir, [u, v] ratio): the cheapest found within 0.5 %
 # (scenes/optical_tweezers.toml) and within 0.1 % of the converged value, by a sweep of ratios 8 to 64.
 TUNED = ((3, 10, [32, 64]), (3, 14, 32.0))
+# h-refinement of the FEM triangle shell beside them (shell_fem; docs/fem_shell.md section 4): elements per octant
+# edge n, (n + 1)(n + 2) / 2 nodes, uniform meshes (tip-graded ones collapse at the tip from n = 64 on, section 4.1).
+# n = 128 is sqrt(N) = 92 nodes, 24,768 unknowns, 83 s CPU measured; benchmarks.fem_tweezers runs the same levels.
+FEM_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128)
+QUICK_FEM_LEVELS = (4, 8, 16)
 
 
 def _shell(p: int, n: int, ratio: float | list = 1.0) -> tuple[str, ...]:
@@ -59,7 +64,8 @@ def _fits(p: int, n: int, ratio: float) -> bool:
 
 def tweezers_specs(quick: bool) -> list[RunSpec]:
     """k-refinement of Fig. 4: degree elevation times control points per direction, coarse first, on uniform knots
-    (as the paper) and then on knots graded toward the bead (the same degrees, up to each path's finest net)."""
+    (as the paper) and then on knots graded toward the bead (the same degrees, up to each path's finest net); then
+    the FEM shell's h-refinement, Fig. 4's other curve."""
     degrees, sizes, steps = ((2, 3), (7, 10, 14), 8) if quick else ((2, 3, 4, 5), (7, 10, 14, 20, 28, 40), 16)
     uniform = [RunSpec("tweezers", f"tw_p{p}_n{n}", TWEEZERS, _shell(p, n) + (f"tweezers.steps={steps}",))
                for n in sizes for p in degrees]
@@ -70,7 +76,11 @@ def tweezers_specs(quick: bool) -> list[RunSpec]:
               for n in sizes for p in degrees if n <= grading[p][1] and _fits(p, n, grading[p][0])]
     tuned = [RunSpec("tweezers", f"tw_p{p}_n{n}_g{ratio_text(ratio)}", TWEEZERS,
                      _shell(p, n, ratio) + (f"tweezers.steps={steps}",)) for p, n, ratio in TUNED]
-    return uniform + graded + ([] if quick else tuned)
+    fem = [RunSpec("tweezers", f"tw_fem_n{n}", TWEEZERS, ("discretization.method=fem",
+                                                           f"discretization.fem_elements_per_edge={n}",
+                                                           f"tweezers.steps={steps}"))
+           for n in (QUICK_FEM_LEVELS if quick else FEM_LEVELS)]
+    return uniform + graded + ([] if quick else tuned) + fem
 
 
 def sets_specs(quick: bool) -> list[RunSpec]:

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend choice)
 
 from coupling.mechanics import PAPER_AXIAL_200PN  # noqa: E402
-from studies.refinement_summary import LEVELS, refinement_path  # noqa: E402
+from studies.refinement_summary import FEM_PATH, LEVELS, level_of, refinement_path  # noqa: E402
 
 PAPER_AXIAL_2V = 12.05  # um, Sec. 5.2
 
@@ -28,14 +28,17 @@ def _save(fig, path: Path) -> str:
 
 
 def tweezers_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
-    """Axial diameter at the final force against sqrt(N_ctrl) per degree, and its error against wall time."""
+    """Axial diameter at the final force against sqrt(N) per degree (N: control points, or the FEM shell's nodes),
+    and its error against wall time."""
     ok = _ok(rows, "tweezers")
     if not ok:
         return []
-    paths = {path: sorted((r for r in ok if refinement_path(r) == path), key=lambda r: r["ctrl_per_dir"])
+    paths = {path: sorted((r for r in ok if refinement_path(r) == path), key=level_of)
              for path in summary["fits"]}  # each a refinement path, coarse first
     style = {path: dict(color=f"C{g[0]['degree'] - 2}", ls="--" if "graded" in path else "-",
                         marker="s" if "graded" in path else "o", ms=4, label=path) for path, g in paths.items()}
+    for path in (p for p in paths if p.startswith(FEM_PATH)):  # the FEM curve apart from the IGA degrees' colours
+        style[path].update(color="k", marker="^", lw=1.8)
     ref = summary["reference"]
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for path, g in paths.items():
@@ -43,7 +46,7 @@ def tweezers_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
     ax.axhline(PAPER_AXIAL_200PN, color="k", ls="--", lw=1, label=f"paper, converged {PAPER_AXIAL_200PN} µm")
     if ref:
         ax.axhline(ref["value"], color="tab:gray", ls=":", lw=1.2, label=f"ours, extrapolated {ref['value']:.4f} µm")
-    ax.set_xlabel(r"$N_{ctrl}^{1/2}$ (octant control points per direction)")
+    ax.set_xlabel(r"$N^{1/2}$ (octant: IGA control points, FEM nodes)")
     ax.set_ylabel(f"axial diameter at {ok[0]['target_load']:g} pN [µm]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

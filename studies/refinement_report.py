@@ -6,7 +6,8 @@ from pathlib import Path
 
 from coupling.mechanics import PAPER_AXIAL_200PN
 from studies.refinement_plots import PAPER_AXIAL_2V, electro_plots, field_plots, sets_plot, tweezers_plots
-from studies.refinement_summary import FIELD_LEVELS, FIELD_QUANTITIES, LEVELS, ratio_text, refinement_path
+from studies.refinement_summary import (FEM_PATH, FIELD_LEVELS, FIELD_QUANTITIES, LEVELS, is_fem, ratio_text,
+                                        refinement_path)
 
 # Table 4 of the paper (quoted, not measured): shell N_ctrl^(1/2), shell N_dof, field N_ctrl^(1/3), field N_dof, CPU s
 PAPER_TABLE4 = {"NURBS, p = 3 (paper)": (24, 1740, 28, 22040, 4959.0),
@@ -69,16 +70,19 @@ def _levels_table(levels: dict, groups: list[str], keys: tuple[str, ...], refere
 
 
 def _tweezers_section(rows, s) -> list[str]:
-    ok = sorted((r for r in rows if r["study"] == "tweezers" and r["status"] == "ok"),
+    ok = sorted((r for r in rows if r["study"] == "tweezers" and r["status"] == "ok" and not is_fem(r)),
                 key=lambda r: (r["degree"], refinement_path(r), r["ctrl_per_dir"]))
-    lines = ["## 1. Optical tweezers: k-refinement of the IGA shell (Fig. 4)", "",
-             "![axial diameter against control points](tweezers_convergence.png) "
+    fem = sorted((r for r in rows if r["study"] == "tweezers" and r["status"] == "ok" and is_fem(r)),
+                 key=lambda r: (refinement_path(r), r["refinement"]))
+    lines = ["## 1. Optical tweezers: k-refinement of the IGA shell, h-refinement of the FEM shell (Fig. 4)", "",
+             "![axial diameter against control points or nodes](tweezers_convergence.png) "
              "![error against wall time](tweezers_cost.png)", ""]
     if s is None:
         return lines + ["No successful run."] + _failed(rows, "tweezers") + [""]
     lines += ["Converged value per degree, on uniform knots and on knots graded toward the bead (ratio of the "
-              "longest knot span to the shortest; Richardson extrapolation over control points per direction):", ""]
-    # a displacement converges at best like h^(p+1), h ~ 1 / (control points per direction)
+              "longest knot span to the shortest; Richardson extrapolation over control points per direction, "
+              "FEM: over elements per octant edge):", ""]
+    # a displacement converges at best like h^(p+1), h ~ 1 / (control points per direction); FEM p = 1
     lines += [_fit_line(path, fit, s["degrees"][path] + 1) for path, fit in s["fits"].items()]
     ref = s["reference"]
     if ref is None:
@@ -91,12 +95,87 @@ def _tweezers_section(rows, s) -> list[str]:
                     [[r["degree"], r["ctrl_per_dir"], ratio_text(r.get("grading_ratio", 1.0)), r["shell_n_dof"],
                       f"{r['axial_um']:.5f}", f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}",
                       f"{r['cpu_s']:.1f}", _load(r)] for r in ok])
-    lines += ["", "What an accuracy level costs (cheapest run reaching it; per refinement path: its IGA unknowns and "
-              "time):", ""]
-    lines += _levels_table(s["levels"], list(s["fits"]), ("ctrl_per_dir", "shell_n_dof", "wall_s"), ref)
+    lines += _fem_rows(fem, s)
+    lines += ["", "What an accuracy level costs (cheapest run reaching it; per refinement path: its control points "
+              "or nodes N, unknowns and time):", ""]
+    lines += _levels_table(s["levels"], list(s["fits"]), ("n_ctrl", "shell_n_dof", "wall_s"), ref)
     lines += ["", "What grading saves (cheapest uniform run against cheapest graded run per level):", ""]
     lines += _saves_table(s["grading_saves"], s["levels"])
+    lines += _methods_table(s["methods"]) if fem else []
+    lines += _beside_paper(s)
     return lines + [""] + _failed(rows, "tweezers") + [""]
+
+
+def _fem_rows(fem: list[dict], s: dict) -> list[str]:
+    """The FEM shell's rows (shell_fem, docs/fem_shell.md) against the same reference as the IGA rows."""
+    if not fem:
+        return []
+    return ["", f"{FEM_PATH}: the rotation-free triangle shell (basic shell triangle, linear membrane) with the same "
+            "membrane law and loads, n elements per octant edge, N = (n + 1)(n + 2) / 2 nodes; errors against the "
+            "same reference:", ""] + _table(
+        ["mesh", "n", "nodes N", "sqrt(N)", "shell N_dof", "axial [µm]", "rel. error", "wall [s]", "CPU [s]",
+         LOAD_HEADER],
+        [[refinement_path(r), r["refinement"], r["n_ctrl"], f"{math.sqrt(r['n_ctrl']):.1f}", r["shell_n_dof"],
+          f"{r['axial_um']:.5f}", f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.1f}", f"{r['cpu_s']:.1f}",
+          _load(r)] for r in fem])
+
+
+def _methods_table(methods: dict | None) -> list[str]:
+    """Per accuracy level, the cheapest IGA run (any path) and the cheapest FEM run (CPU time) and the ratios."""
+    def run(c):
+        return "not reached" if c is None else \
+            f"`{c['label']}`: N = {c['n_ctrl']:g}, {c['shell_n_dof']:g} unknowns, {c['cpu_s']:.1f} s CPU " \
+            f"({c['wall_s']:.1f} s wall)"
+
+    body = []
+    for level, e in methods.items():
+        judged = "" if e["resolvable"] else " (not judged)"
+        ratio = "–" if e["fem_over_iga"] is None else \
+            f"{e['fem_over_iga']['shell_n_dof']:.1f}x unknowns, {e['fem_over_iga']['cpu_s']:.1f}x CPU"
+        body.append([f"{100 * float(level):g} %{judged}", run(e["IGA"]), run(e["FEM"]), ratio])
+    return ["", "The cost per accuracy level for each method (the run of least CPU time reaching it; CPU rather than "
+            "wall, as the shared machine's load inflates wall times unevenly):", ""] + \
+        _table(["accuracy", "IGA (any degree, knots)", "FEM (BST)", "FEM over IGA"], body)
+
+
+def _rate(x) -> str:
+    return _f(x, "{:.2f}")
+
+
+def _beside_paper(s: dict) -> list[str]:
+    """The paper's FEM curve (its words; its Fig. 4 is an image we read no numbers from) beside ours, with the
+    measured orders of every path against the reference."""
+    fem = [k for k in s.get("rates", {}) if k == FEM_PATH]
+    if not fem:
+        return []
+    rates, fits = s["rates"], s["fits"]
+    own = fits[FEM_PATH]
+    f = rates[FEM_PATH]
+    uniform = {k: v["finest"] for k, v in rates.items() if not k.startswith(FEM_PATH) and "graded" not in k}
+    graded = {k: v["finest"] for k, v in rates.items() if "graded" in k and not k.startswith(FEM_PATH)}
+    slower = [k for k, r in uniform.items() if r is not None and f["finest"] is not None and r > f["finest"]]
+    levels = [(lv, e) for lv, e in s["methods"].items() if e["fem_over_iga"] is not None]
+    costs = "; ".join(f"{100 * float(lv):g} %: {e['fem_over_iga']['shell_n_dof']:.1f}x the unknowns, "
+                      f"{e['fem_over_iga']['cpu_s']:.1f}x the CPU time" for lv, e in levels)
+    unreached = [f"{100 * float(lv):g} %" for lv, e in s["methods"].items() if e["IGA"] and not e["FEM"]]
+    return ["", "**Beside the paper.** Its Fig. 4 puts the h-refinement of the rotation-free FEM shell of its ref. [13] "
+            "(N read as nodes) beside the IGA k-refinement, and its text says \"a much faster convergence of the "
+            "present IGA formulation can be observed with respect to the FEM approximation\"; its Table 4 takes that "
+            "FEM as converged at N^(1/2) = 49 nodes (7,032 unknowns) against the IGA's 24 control points (1,740). Its "
+            "figure is an image: we quote its shape in words, not its values.", "",
+            f"Ours, in N^(1/2) ~ 1 / h (least squares over each path's finest four levels against the reference): "
+            f"FEM order {_rate(f['finest'])} (consecutive levels: "
+            f"{', '.join(_rate(r) for r in f['consecutive'])}; its own sequence by Richardson: "
+            f"{_f(own['value'], '{:.4f}')} µm ± {_f(own['error'], '{:.1e}')}, order {_rate(own['rate'])}, "
+            f"{own['method']}); IGA uniform knots "
+            + ", ".join(f"{k}: {_rate(r)}" for k, r in uniform.items())
+            + "; IGA graded knots " + ", ".join(f"{k}: {_rate(r)}" for k, r in graded.items())
+            + " (graded paths reach the reference's own uncertainty within a few nets: their orders say little).", "",
+            ("Our FEM does converge more slowly than the IGA: " if slower else
+             "Our FEM does not converge more slowly in order than the uniform IGA paths: ")
+            + (f"its order is below that of {', '.join(slower)}; " if slower else "")
+            + (f"to reach an accuracy level it needs {costs}" if costs else "no level is reached by both")
+            + (f"; reached by IGA only: {', '.join(unreached)}" if unreached else "") + "."]
 
 
 def _saves_table(saves: dict, levels: dict) -> list[str]:

@@ -59,10 +59,12 @@ def table_row(spec: RunSpec, scene: dict, results: dict | None, wall: float, cpu
     if not message and not done:
         message = f"stopped at load {last.get('load', 0.0):g} of {target:g}"
     field_s = sum(timings.get(k, NAN) for k in ("mesh_s", "solve_s", "traction_s")) if coupled else 0.0
+    fem = d["method"] == "fem"  # the triangle shell: linear, its nodes in n_ctrl (Fig. 4's N), n in refinement
     row = {"study": spec.study, "label": spec.label, "status": "ok" if done and not message else "failed",
-           "message": message, "degree": d["degree"], "ctrl_per_dir": d["ctrl_per_dir"],
-           "grading_ratio": d["grading_ratio"],
-           "n_ctrl": mech.get("n_ctrl", d["ctrl_per_dir"] ** 2), "shell_n_dof": mech.get("n_dof", NAN),
+           "message": message, "degree": 1 if fem else d["degree"], "ctrl_per_dir": NAN if fem else d["ctrl_per_dir"],
+           "grading_ratio": d["fem_tip_grading"] if fem else d["grading_ratio"],
+           "n_ctrl": mech.get("n_nodes", NAN) if fem else mech.get("n_ctrl", d["ctrl_per_dir"] ** 2),
+           "shell_n_dof": mech.get("n_dof", NAN),
            "element": m.get("element", ""), "membrane_size_um": m.get("membrane_size_um", NAN),
            "field_n_dof": fld.get("n_dof", NAN), "field_n_cells": fld.get("n_cells", NAN),
            "parameter_set": scene.get("material", {}).get("parameter_set", ""), "target_load": target,
@@ -74,6 +76,8 @@ def table_row(spec: RunSpec, scene: dict, results: dict | None, wall: float, cpu
            # the machine's 1-minute load average as the run ended: a wall time taken beside other jobs (load above
            # the core count) says so in its own row
            "load_avg": os.getloadavg()[0], "folder": str(folder)}
+    if fem:
+        row.update(method="fem", refinement=d["fem_elements_per_edge"])
     for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN"):
         row[key] = last.get(key, NAN) if row["status"] == "ok" else NAN
     return row

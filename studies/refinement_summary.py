@@ -4,6 +4,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, replace
 
+import numpy as np
+
 from studies.extrapolation import Extrapolation, best_extrapolation, cheapest, extrapolate, relative_error
 
 LEVELS = (0.01, 0.005, 0.001)
@@ -43,11 +45,42 @@ def ratio_text(ratio: float | list) -> str:
     return "x".join(f"{r:g}" for r in ratio) if isinstance(ratio, list) else f"{ratio:g}"
 
 
+FEM_PATH = "FEM (BST)"  # the rotation-free triangle shell (shell_fem), Fig. 4's h-refinement curve
+
+
+def is_fem(row: dict) -> bool:
+    """A row of the FEM shell (rows written before it existed have no method)."""
+    return row.get("method") == "fem"
+
+
+def level_of(row: dict) -> float:
+    """A tweezers row's refinement level: control points per direction (IGA), elements per octant edge (FEM);
+    either is proportional to sqrt(N) and to 1 / h."""
+    return row["refinement"] if is_fem(row) else row["ctrl_per_dir"]
+
+
 def refinement_path(row: dict) -> str:
     """The sequence a tweezers row belongs to: its degree, and its grading ratio unless the knots are uniform
-    (rows written before grading existed have no ratio)."""
+    (rows written before grading existed have no ratio); the FEM shell's, with its tip grading unless uniform."""
     ratio = row.get("grading_ratio", 1.0)
+    if is_fem(row):
+        return FEM_PATH if ratio == 1 else f"{FEM_PATH} tip-graded {ratio:g}"
     return f"p={row['degree']}" if ratio == 1 else f"p={row['degree']} graded {ratio_text(ratio)}"
+
+
+def h_rates(n, errors) -> list[float | None]:
+    """Observed orders between consecutive levels n (h ~ 1 / n): log(e_k / e_k+1) / log(n_k+1 / n_k); None where
+    an error is zero (a sequence crossing its reference)."""
+    return [math.log(errors[k] / errors[k + 1]) / math.log(n[k + 1] / n[k]) if min(errors[k], errors[k + 1]) > 0
+            else None for k in range(len(n) - 1)]
+
+
+def tail_rate(n, errors, count: int = 4) -> float | None:
+    """Least-squares order of the finest `count` levels, -dlog(error) / dlog(n); None without two positive errors."""
+    pairs = [(a, e) for a, e in list(zip(n, errors))[-count:] if e > 0]
+    if len(pairs) < 2:
+        return None
+    return float(-np.polyfit(np.log([a for a, _ in pairs]), np.log([e for _, e in pairs]), 1)[0])
 
 
 def _uniform_against_graded(levels: dict) -> dict:
@@ -58,7 +91,7 @@ def _uniform_against_graded(levels: dict) -> dict:
         best = {}
         for kind in ("uniform", "graded"):
             reached = [c for g, c in entry["by_group"].items()
-                       if c is not None and ("graded" in g) == (kind == "graded")]
+                       if c is not None and not g.startswith(FEM_PATH) and ("graded" in g) == (kind == "graded")]
             best[kind] = min(reached, key=lambda c: c["wall_s"]) if reached else None
         u, g = best["uniform"], best["graded"]
         saves = {k: u[k] / g[k] for k in ("shell_n_dof", "wall_s")} if u and g else None
@@ -67,32 +100,59 @@ def _uniform_against_graded(levels: dict) -> dict:
 
 
 def tweezers_summary(rows: list[dict]) -> dict | None:
-    """Fig. 4: per refinement path (degree, uniform or graded knots) a Richardson extrapolation over ctrl_per_dir;
-    the reference is the best-estimated one."""
+    """Fig. 4: per refinement path (degree, uniform or graded knots; the FEM shell's meshes) a Richardson
+    extrapolation over its level; the reference is the best-estimated IGA one, so that the FEM rows are judged
+    against the same value as the IGA rows."""
     ok = _ok(rows, "tweezers")
     if not ok:
         return None
     paths = {}
-    for r in sorted(ok, key=lambda r: (r["degree"], "graded" in refinement_path(r))):
+    for r in sorted(ok, key=lambda r: (is_fem(r), r["degree"], "graded" in refinement_path(r), level_of(r))):
         paths.setdefault(refinement_path(r), []).append(r)
-    fits = {k: extrapolate([r["ctrl_per_dir"] for r in g], [r["axial_um"] for r in g]) for k, g in paths.items()}
-    best = best_extrapolation(fits)
+    fits = {k: extrapolate([level_of(r) for r in g], [r["axial_um"] for r in g]) for k, g in paths.items()}
+    iga = {k: e for k, e in fits.items() if not k.startswith(FEM_PATH)}
+    best = best_extrapolation(iga)
     degrees = {k: g[0]["degree"] for k, g in paths.items()}
     if best is None:  # e.g. one net per path (a --run subset): the report still lists each path's value
         return {"fits": {k: asdict(e) for k, e in fits.items()}, "degrees": degrees, "reference": None}
     path_ref, ref = best
     # A sequence can stall by chance (two nets giving nearly one value); the next-best path is an independent
     # estimate of the same limit, so the gap to it bounds the reference's error from below.
-    second = best_extrapolation({k: e for k, e in fits.items() if k != path_ref})
+    second = best_extrapolation({k: e for k, e in iga.items() if k != path_ref})
     if second is not None and abs(second[1].value - ref.value) > ref.error:
         ref = replace(ref, error=abs(second[1].value - ref.value),
                       method=f"{ref.method}; error: the gap to {second[0]}")
-    keys = ("degree", "ctrl_per_dir", "grading_ratio", "shell_n_dof", "wall_s", "cpu_s")
+    keys = ("degree", "ctrl_per_dir", "grading_ratio", "n_ctrl", "shell_n_dof", "wall_s", "cpu_s")
     levels = _levels(ok, ref.value, ref.error, paths, keys)
     return {"fits": {k: asdict(e) for k, e in fits.items()}, "degrees": degrees,
             "reference": asdict(ref), "reference_path": path_ref,
             "rel_errors": _with_errors(ok, ref.value), "levels": levels,
-            "grading_saves": _uniform_against_graded(levels)}
+            "grading_saves": _uniform_against_graded(levels),
+            "rates": {k: _path_rates(g, ref.value) for k, g in paths.items()},
+            "methods": _methods(ok, ref.value, ref.error)}
+
+
+def _path_rates(g: list[dict], reference: float) -> dict:
+    """A path's observed orders against the reference in sqrt(N) ~ 1 / h: between consecutive levels, and the
+    least-squares order of its finest four."""
+    n = [math.sqrt(r["n_ctrl"]) for r in g]
+    errors = [abs(r["axial_um"] - reference) for r in g]
+    return {"levels": [level_of(r) for r in g], "consecutive": h_rates(n, errors), "finest": tail_rate(n, errors)}
+
+
+def _methods(ok: list[dict], reference: float, error: float) -> dict:
+    """Per accuracy level and method (IGA: any path, FEM: any mesh), the run of least CPU time reaching it (CPU,
+    not wall: the shared machine's load inflates wall times unevenly) and what FEM costs over IGA there."""
+    keys = ("label", "n_ctrl", "shell_n_dof", "wall_s", "cpu_s")
+    groups = {"IGA": [r for r in ok if not is_fem(r)], "FEM": [r for r in ok if is_fem(r)]}
+    out = {}
+    for level in LEVELS:
+        best = {m: _choice(cheapest(g, reference, level, cost="cpu_s"), reference, keys) for m, g in groups.items()}
+        i, f = best["IGA"], best["FEM"]
+        out[f"{level:g}"] = {
+            "resolvable": bool(math.isfinite(error) and error / abs(reference) < RESOLVABLE * level), **best,
+            "fem_over_iga": {k: f[k] / i[k] for k in ("shell_n_dof", "cpu_s")} if i and f else None}
+    return out
 
 
 def _finest(rows: list[dict]) -> dict:

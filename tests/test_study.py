@@ -98,8 +98,11 @@ def quick_tweezers(tmp_path_factory):
 def test_quick_tweezers_study_writes_a_finite_table(quick_tweezers):
     with (quick_tweezers / "study.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    # uniform and graded knots, each at every degree and size but p = 2, 7 x 7 graded (its fit is refused)
-    assert len(rows) == 11 and {r["status"] for r in rows} == {"ok"}
+    # uniform and graded knots, each at every degree and size but p = 2, 7 x 7 graded (its fit is refused), and the
+    # FEM shell's three meshes (test_quick_tweezers_study_has_fem_rows)
+    assert len(rows) == 14 and {r["status"] for r in rows} == {"ok"}
+    rows = [r for r in rows if r["method"] != "fem"]
+    assert len(rows) == 11
     assert {(int(r["degree"]), int(r["ctrl_per_dir"]), float(r["grading_ratio"]) > 1) for r in rows} == \
         {(p, n, graded) for p in (2, 3) for n in (7, 10, 14) for graded in (False, True)} - {(2, 7, True)}
     for r in rows:
@@ -108,7 +111,79 @@ def test_quick_tweezers_study_writes_a_finite_table(quick_tweezers):
         # 3 unknowns per control point, fewer after the symmetry planes' constraints
         assert int(r["shell_n_dof"]) < 3 * int(r["n_ctrl"]) == 3 * int(r["ctrl_per_dir"]) ** 2
     data = json.loads((quick_tweezers / "study.json").read_text())
-    assert data["quick"] is True and len(data["runs"]) == 11
+    assert data["quick"] is True and len(data["runs"]) == 14
+
+
+def test_quick_tweezers_study_has_fem_rows(quick_tweezers):
+    """Fig. 4's other curve: the FEM shell's meshes as rows of the same table, judged against the IGA reference."""
+    data = json.loads((quick_tweezers / "study.json").read_text())
+    fem = sorted((r for r in data["runs"] if r.get("method") == "fem"), key=lambda r: r["refinement"])
+    assert [r["refinement"] for r in fem] == [4, 8, 16] and {r["status"] for r in fem} == {"ok"}
+    summary = data["summary"]["tweezers"]
+    for r in fem:
+        n = r["refinement"]
+        assert r["n_ctrl"] == (n + 1) * (n + 2) // 2  # nodes of the barycentric grid on the octant
+        assert r["degree"] == 1 and r["shell_n_dof"] < 3 * r["n_ctrl"]  # the symmetry planes hold some components
+        assert r["load"] == 200.0 and r["cpu_s"] > 0
+        assert summary["rel_errors"][r["label"]] == pytest.approx(
+            abs(r["axial_um"] - summary["reference"]["value"]) / summary["reference"]["value"])
+    # the same experiment on another discretisation: the finest quick mesh lies near the IGA reference
+    assert abs(fem[-1]["axial_um"] / summary["reference"]["value"] - 1) < 0.03
+    assert summary["reference_path"] != "FEM (BST)" and summary["fits"]["FEM (BST)"]["n_used"] == [4.0, 8.0, 16.0]
+    assert summary["rates"]["FEM (BST)"]["levels"] == [4, 8, 16]
+    report = (quick_tweezers / "report.md").read_text()
+    assert all(f"| FEM (BST) | {n} |" in report for n in (4, 8, 16))
+    assert "The cost per accuracy level for each method" in report and "**Beside the paper.**" in report
+
+
+def test_rates_of_exact_power_laws():
+    from studies.refinement_summary import h_rates, tail_rate
+
+    n = [8, 12, 16, 24, 32]
+    for rate in (1.0, 2.0):
+        errors = [3.0 * k ** -rate for k in n]
+        assert h_rates(n, errors) == pytest.approx([rate] * 4, rel=1e-12)
+        assert tail_rate(n, errors) == pytest.approx(rate, rel=1e-12)
+    assert h_rates([8, 16], [0.1, 0.0]) == [None]  # a sequence crossing its reference has no order there
+
+
+def test_fem_rows_of_a_synthetic_first_order_sequence_are_analysed_against_the_iga_reference(tmp_path):
+    """FEM limit a + 0.01 at order 1, IGA limit a at order 2; the FEM fit's own error estimate is the smaller, yet
+    the reference is the IGA's: both methods are judged against one value."""
+    from studies.refinement_report import write_report
+    from studies.refinement_summary import FEM_PATH, tweezers_summary
+
+    a = 17.0
+
+    def row(label, axial, dof, cpu, **kw):
+        return {"study": "tweezers", "label": label, "status": "ok", "axial_um": axial, "shell_n_dof": dof,
+                "cpu_s": cpu, "wall_s": 2 * cpu, "target_load": 200.0, "load_avg": 1.0, **kw}
+
+    iga = [row(f"p3n{n}", a + 2.0 / n ** 2, 3 * n * n, n / 10, degree=3, ctrl_per_dir=n, grading_ratio=1.0,
+               n_ctrl=n * n) for n in (10, 14, 20)]
+    fem = [row(f"fem{n}", a + 0.01 + 0.5 / n, 3 * (n + 1) * (n + 2) // 2, n / 20, degree=1, ctrl_per_dir=math.nan,
+               grading_ratio=1.0, n_ctrl=(n + 1) * (n + 2) // 2, method="fem", refinement=n)
+           for n in (8, 16, 32, 64, 128)]
+    s = tweezers_summary(iga + fem)
+    assert s["fits"][FEM_PATH]["error"] < s["fits"]["p=3"]["error"]
+    assert s["reference_path"] == "p=3" and s["reference"]["value"] == pytest.approx(a, abs=1e-10)
+    assert s["fits"][FEM_PATH]["value"] == pytest.approx(a + 0.01, abs=1e-10)
+    assert s["fits"][FEM_PATH]["rate"] == pytest.approx(1.0, rel=1e-8)
+    assert s["rates"][FEM_PATH]["levels"] == [8, 16, 32, 64, 128]
+    for r in fem:
+        assert s["rel_errors"][r["label"]] == pytest.approx((0.01 + 0.5 / r["refinement"]) / a)
+    # 0.1 %: FEM errors 0.01 + 0.5 / n are below 0.017 from n = 128 on only, IGA's 2 / n^2 from n = 14 on
+    level = s["methods"]["0.001"]
+    assert (level["IGA"]["label"], level["FEM"]["label"]) == ("p3n14", "fem128")
+    assert level["fem_over_iga"]["shell_n_dof"] == pytest.approx(fem[-1]["shell_n_dof"] / iga[1]["shell_n_dof"])
+    assert level["fem_over_iga"]["cpu_s"] == pytest.approx(fem[-1]["cpu_s"] / iga[1]["cpu_s"])
+    assert s["methods"]["0.01"]["FEM"]["label"] == "fem8"  # every FEM run within 1 %: the cheapest
+    assert s["levels"]["0.001"]["by_group"][FEM_PATH]["label"] == "fem128"
+    write_report(tmp_path, iga + fem, {"tweezers": s, "electro": None, "sets": None, "field": None}, False)
+    report = (tmp_path / "report.md").read_text()
+    assert "| FEM (BST) | 128 | 8385 | 91.6 |" in report
+    assert "`p3n14`: N = 196, 588 unknowns" in report and "`fem128`: N = 8385, 25155 unknowns" in report
+    assert "Our FEM does converge more slowly than the IGA" in report
 
 
 def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
@@ -151,7 +226,7 @@ def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
                           cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
     assert done.returncode == 0, done.stderr
     data = json.loads((quick_tweezers / "study.json").read_text())
-    assert [r["study"] for r in data["runs"]].count("tweezers") == 11  # the other study's rows are kept
+    assert [r["study"] for r in data["runs"]].count("tweezers") == 14  # the other study's rows are kept
     (row,) = [r for r in data["runs"] if r["study"] == "electro"]
     assert row["status"] == "ok", row["message"]
     assert row["field_n_dof"] > 0 and row["shell_n_dof"] > 0 and row["axial_um"] > 0
