@@ -72,7 +72,9 @@ def tweezers_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
 def sets_plot(rows: list[dict], folder: Path) -> list[str]:
     """Fig. 6: axial, transverse and polar diameters against force for parameter sets 1-4."""
     ok = sorted(_ok(rows, "sets"), key=lambda r: r["parameter_set"])
-    if not ok:
+    # the load paths are in the runs' folders, which a study copied elsewhere (docs/study) does not carry: a report
+    # rebuilt there keeps the figure drawn when they existed
+    if not ok or not all((Path(r["folder"]) / "results.json").exists() for r in ok):
         return []
     fig, ax = plt.subplots(figsize=(6, 4.6))
     for k, r in enumerate(ok):

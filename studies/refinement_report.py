@@ -120,22 +120,26 @@ def _fem_rows(fem: list[dict], s: dict) -> list[str]:
           _load(r)] for r in fem])
 
 
-def _methods_table(methods: dict | None) -> list[str]:
-    """Per accuracy level, the cheapest IGA run (any path) and the cheapest FEM run (CPU time) and the ratios."""
+def _methods_table(methods: dict) -> list[str]:
+    """Per accuracy level, the cheapest IGA run (any path; uniform knots only) and the cheapest FEM run (CPU time),
+    and what FEM costs over each."""
     def run(c):
         return "not reached" if c is None else \
             f"`{c['label']}`: N = {c['n_ctrl']:g}, {c['shell_n_dof']:g} unknowns, {c['cpu_s']:.1f} s CPU " \
             f"({c['wall_s']:.1f} s wall)"
 
+    def ratio(x):
+        return "–" if x is None else f"{x['shell_n_dof']:.1f}x unknowns, {x['cpu_s']:.1f}x CPU"
+
     body = []
     for level, e in methods.items():
         judged = "" if e["resolvable"] else " (not judged)"
-        ratio = "–" if e["fem_over_iga"] is None else \
-            f"{e['fem_over_iga']['shell_n_dof']:.1f}x unknowns, {e['fem_over_iga']['cpu_s']:.1f}x CPU"
-        body.append([f"{100 * float(level):g} %{judged}", run(e["IGA"]), run(e["FEM"]), ratio])
+        body.append([f"{100 * float(level):g} %{judged}", run(e["IGA"]), run(e["IGA uniform"]), run(e["FEM"]),
+                     ratio(e["fem_over_iga"]), ratio(e["fem_over_iga_uniform"])])
     return ["", "The cost per accuracy level for each method (the run of least CPU time reaching it; CPU rather than "
             "wall, as the shared machine's load inflates wall times unevenly):", ""] + \
-        _table(["accuracy", "IGA (any degree, knots)", "FEM (BST)", "FEM over IGA"], body)
+        _table(["accuracy", "IGA (any degree, knots)", "IGA, uniform knots (the paper's)", "FEM (BST)",
+                "FEM over IGA", "FEM over IGA uniform"], body)
 
 
 def _rate(x) -> str:
@@ -143,38 +147,58 @@ def _rate(x) -> str:
 
 
 def _beside_paper(s: dict) -> list[str]:
-    """The paper's FEM curve (its words; its Fig. 4 is an image we read no numbers from) beside ours, with the
-    measured orders of every path against the reference."""
-    fem = [k for k in s.get("rates", {}) if k == FEM_PATH]
-    if not fem:
+    """The paper's FEM curve (its words; its Fig. 4 is an image we read no numbers from) beside ours: the orders
+    of each path's own sequence (Richardson), the orders against the reference, and the cost ratios per level."""
+    if FEM_PATH not in s.get("rates", {}):
         return []
     rates, fits = s["rates"], s["fits"]
     own = fits[FEM_PATH]
-    f = rates[FEM_PATH]
-    uniform = {k: v["finest"] for k, v in rates.items() if not k.startswith(FEM_PATH) and "graded" not in k}
-    graded = {k: v["finest"] for k, v in rates.items() if "graded" in k and not k.startswith(FEM_PATH)}
-    slower = [k for k, r in uniform.items() if r is not None and f["finest"] is not None and r > f["finest"]]
-    levels = [(lv, e) for lv, e in s["methods"].items() if e["fem_over_iga"] is not None]
-    costs = "; ".join(f"{100 * float(lv):g} %: {e['fem_over_iga']['shell_n_dof']:.1f}x the unknowns, "
-                      f"{e['fem_over_iga']['cpu_s']:.1f}x the CPU time" for lv, e in levels)
+    uniform = {k: fits[k]["rate"] for k in fits if not k.startswith(FEM_PATH) and "graded" not in k}
+    known = [r for r in uniform.values() if r is not None]
+    if own["rate"] is None or not known:
+        order = "no order to compare (a sequence without a Richardson fit)"
+    elif own["rate"] < min(known):
+        order = f"in order it converges more slowly than every uniform IGA path ({own['rate']:.2f} against " \
+                f"{min(known):.2f}-{max(known):.2f})"
+    elif own["rate"] <= max(known):
+        order = f"in order it converges no more slowly than the uniform IGA paths ({own['rate']:.2f}, within their " \
+                f"{min(known):.2f}-{max(known):.2f}, all far below their optimal orders)"
+    else:
+        order = f"in order it converges faster than the uniform IGA paths ({own['rate']:.2f} against " \
+                f"{min(known):.2f}-{max(known):.2f})"
+
+    def costs(key):
+        return "; ".join(f"{100 * float(lv):g} %: {e[key]['shell_n_dof']:.1f}x the unknowns and "
+                         f"{e[key]['cpu_s']:.1f}x the CPU time" for lv, e in s["methods"].items() if e[key])
+
+    def verdict(key, against):
+        ratios = [e[key] for e in s["methods"].values() if e[key]]
+        if not ratios:
+            return f"against {against}: no level reached by both"
+        more = {k: [x[k] > 1 for x in ratios] for k in ("shell_n_dof", "cpu_s")}
+        less = {"shell_n_dof": "fewer", "cpu_s": "less"}
+        word = {k: "more" if all(v) else less[k] if not any(v) else f"more or {less[k]}" for k, v in more.items()}
+        return f"against {against} it needs {word['shell_n_dof']} unknowns and {word['cpu_s']} CPU time " \
+               f"({costs(key)})"
+
+    best = verdict("fem_over_iga", "the cheapest IGA run (any knots)")
+    flat = verdict("fem_over_iga_uniform", "the cheapest IGA run on uniform knots (the paper's k-refinement)")
     unreached = [f"{100 * float(lv):g} %" for lv, e in s["methods"].items() if e["IGA"] and not e["FEM"]]
+    f = rates[FEM_PATH]
     return ["", "**Beside the paper.** Its Fig. 4 puts the h-refinement of the rotation-free FEM shell of its ref. [13] "
-            "(N read as nodes) beside the IGA k-refinement, and its text says \"a much faster convergence of the "
-            "present IGA formulation can be observed with respect to the FEM approximation\"; its Table 4 takes that "
-            "FEM as converged at N^(1/2) = 49 nodes (7,032 unknowns) against the IGA's 24 control points (1,740). Its "
-            "figure is an image: we quote its shape in words, not its values.", "",
-            f"Ours, in N^(1/2) ~ 1 / h (least squares over each path's finest four levels against the reference): "
-            f"FEM order {_rate(f['finest'])} (consecutive levels: "
-            f"{', '.join(_rate(r) for r in f['consecutive'])}; its own sequence by Richardson: "
-            f"{_f(own['value'], '{:.4f}')} µm ± {_f(own['error'], '{:.1e}')}, order {_rate(own['rate'])}, "
-            f"{own['method']}); IGA uniform knots "
-            + ", ".join(f"{k}: {_rate(r)}" for k, r in uniform.items())
-            + "; IGA graded knots " + ", ".join(f"{k}: {_rate(r)}" for k, r in graded.items())
-            + " (graded paths reach the reference's own uncertainty within a few nets: their orders say little).", "",
-            ("Our FEM does converge more slowly than the IGA: " if slower else
-             "Our FEM does not converge more slowly in order than the uniform IGA paths: ")
-            + (f"its order is below that of {', '.join(slower)}; " if slower else "")
-            + (f"to reach an accuracy level it needs {costs}" if costs else "no level is reached by both")
+            "(N read as nodes) beside the IGA k-refinement on uniform knots, and its text says \"a much faster "
+            "convergence of the present IGA formulation can be observed with respect to the FEM approximation\"; its "
+            "Table 4 takes that FEM as converged at N^(1/2) = 49 nodes (7,032 unknowns) against the IGA's 24 control "
+            "points (1,740). Its figure is an image: we quote its shape in words, not its values.", "",
+            f"Ours. Orders of each path's own sequence (Richardson, in its level ~ 1 / h): FEM {_rate(own['rate'])} "
+            f"(limit {_f(own['value'], '{:.4f}')} µm ± {_f(own['error'], '{:.1e}')}; optimal 2); IGA uniform knots "
+            + ", ".join(f"{k}: {_rate(r)}" for k, r in uniform.items()) + ". Against the reference, in N^(1/2): FEM "
+            f"between consecutive levels {', '.join(_rate(r) for r in f['consecutive'])} (these grow only where the "
+            "sequence nears its crossing of the reference, when its own limit lies beyond it); least squares over "
+            "each path's finest four: " + ", ".join(f"{k}: {_rate(v['finest'])}" for k, v in rates.items())
+            + " (graded paths reach the reference's own uncertainty within a few nets, and a sequence whose limit "
+            "lies beyond the reference crosses it: these say little).", "",
+            f"So our FEM shell: {order}. Per accuracy level, {best}; {flat}"
             + (f"; reached by IGA only: {', '.join(unreached)}" if unreached else "") + "."]
 
 

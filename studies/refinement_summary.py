@@ -141,17 +141,22 @@ def _path_rates(g: list[dict], reference: float) -> dict:
 
 
 def _methods(ok: list[dict], reference: float, error: float) -> dict:
-    """Per accuracy level and method (IGA: any path, FEM: any mesh), the run of least CPU time reaching it (CPU,
-    not wall: the shared machine's load inflates wall times unevenly) and what FEM costs over IGA there."""
+    """Per accuracy level and method (IGA: any path; IGA on uniform knots, the paper's k-refinement; FEM: any mesh),
+    the run of least CPU time reaching it (CPU, not wall: the shared machine's load inflates wall times unevenly)
+    and what FEM costs over each IGA choice there."""
     keys = ("label", "n_ctrl", "shell_n_dof", "wall_s", "cpu_s")
-    groups = {"IGA": [r for r in ok if not is_fem(r)], "FEM": [r for r in ok if is_fem(r)]}
+    groups = {"IGA": [r for r in ok if not is_fem(r)],
+              "IGA uniform": [r for r in ok if not is_fem(r) and r.get("grading_ratio", 1.0) == 1],
+              "FEM": [r for r in ok if is_fem(r)]}
     out = {}
     for level in LEVELS:
         best = {m: _choice(cheapest(g, reference, level, cost="cpu_s"), reference, keys) for m, g in groups.items()}
-        i, f = best["IGA"], best["FEM"]
+        f = best["FEM"]
+        ratios = {m: {k: f[k] / best[m][k] for k in ("shell_n_dof", "cpu_s")} if best[m] and f else None
+                  for m in ("IGA", "IGA uniform")}
         out[f"{level:g}"] = {
             "resolvable": bool(math.isfinite(error) and error / abs(reference) < RESOLVABLE * level), **best,
-            "fem_over_iga": {k: f[k] / i[k] for k in ("shell_n_dof", "cpu_s")} if i and f else None}
+            "fem_over_iga": ratios["IGA"], "fem_over_iga_uniform": ratios["IGA uniform"]}
     return out
 
 

@@ -183,7 +183,12 @@ def test_fem_rows_of_a_synthetic_first_order_sequence_are_analysed_against_the_i
     report = (tmp_path / "report.md").read_text()
     assert "| FEM (BST) | 128 | 8385 | 91.6 |" in report
     assert "`p3n14`: N = 196, 588 unknowns" in report and "`fem128`: N = 8385, 25155 unknowns" in report
-    assert "Our FEM does converge more slowly than the IGA" in report
+    # FEM order 1 against the only IGA path's 2; cheaper at the coarse levels, dearer at 0.1 %
+    assert "in order it converges more slowly than every uniform IGA path (1.00 against 2.00-2.00)" in report
+    assert "against the cheapest IGA run (any knots) it needs more or fewer unknowns and more or less CPU time" \
+        in report
+    dof, cpu = fem[-1]["shell_n_dof"] / iga[1]["shell_n_dof"], fem[-1]["cpu_s"] / iga[1]["cpu_s"]
+    assert f"0.1 %: {dof:.1f}x the unknowns and {cpu:.1f}x the CPU time" in report
 
 
 def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
