@@ -20,15 +20,19 @@ from pathlib import Path
 
 import numpy as np
 
+from coupling.errors import RunFailed
+from coupling.outputs import RunOutput
 from coupling.run_folder import prepare_new
 from coupling.scene import SceneError, effects, resolve
 from coupling.scene import load_scene as _load_scene_file
+from coupling.stops import record_stop
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "scenes" / "electrodeformation.toml"
-# OpenMPI refuses root without the first two; the third lets 2 ranks share fewer cores (CI machines).
+# OpenMPI refuses root without the first two; the third lets 2 ranks share fewer cores (CI machines); the fourth
+# keeps mpirun's banner from following a rank's one-line error (the exit code stays; as the Makefile).
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
-           "OMPI_MCA_rmaps_base_oversubscribe": "1", "OPENBLAS_NUM_THREADS": "1"}
+           "OMPI_MCA_rmaps_base_oversubscribe": "1", "OMPI_MCA_orte_execute_quiet": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def load_scene(path: str | Path | None = None, overrides=()) -> dict:
@@ -120,24 +124,35 @@ def run(scene: dict, out: str | Path, *, overwrite: bool = False, resume: bool =
             raise SceneError("overwrite with resume: a resume continues its folder, it cannot clear it")
     else:
         prepare_new(out, overwrite)
-    go(scene, out, resume=resume, verbose=verbose, stop_after=stop_after)
+    try:
+        go(scene, out, resume=resume, verbose=verbose, stop_after=stop_after)
+    except RunFailed:
+        record_stop(scene, out)
+        raise
+    except KeyboardInterrupt:
+        done = len(RunOutput.active.steps) if RunOutput.active is not None else 0
+        record_stop(scene, out, f"interrupted (KeyboardInterrupt) after step {done}")
+        raise
     return Results.load(out)
 
 
 def launch(scene_file: str | Path, out: str | Path, overrides=(), *, ranks: int = 2, overwrite: bool = True,
-           timeout_s: float | None = None, quiet: bool = True) -> subprocess.CompletedProcess:
+           timeout_s: float | None = None, quiet: bool = True,
+           checkout: Path | None = None) -> subprocess.CompletedProcess:
     """`mpirun -n ranks python -m coupling.run scene_file --set ... --out out` in a subprocess of its own session
     (so a timeout ends mpirun and every rank together); ranks = 1 runs the CLI without mpirun (no MPI start-up in a
     timed run). Returns the finished process (returncode, stderr); read its results with Results.load(out).
-    Raises subprocess.TimeoutExpired after ending the run on a timeout."""
+    checkout: another clone whose code runs (its .venv's python, from its folder), for benchmarks pairing two
+    versions. Raises subprocess.TimeoutExpired after ending the run on a timeout."""
     import signal
 
-    command = [sys.executable, "-m", "coupling.run", str(scene_file),
+    python = sys.executable if checkout is None else str(Path(checkout) / ".venv" / "bin" / "python")
+    command = [python, "-m", "coupling.run", str(scene_file),
                *[arg for o in overrides for arg in ("--set", o)], "--out", str(out)]
     command = (["mpirun", "-n", str(ranks)] if ranks > 1 else []) + command
     command += ["--overwrite"] if overwrite else []
     command += ["--quiet"] if quiet else []
-    proc = subprocess.Popen(command, cwd=ROOT, env={**os.environ, **MPI_ENV}, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen(command, cwd=checkout or ROOT, env={**os.environ, **MPI_ENV}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         _, stderr = proc.communicate(timeout=timeout_s)

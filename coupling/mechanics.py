@@ -16,7 +16,8 @@ from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_
 from coupling.outputs import DiametersPlotter, RunOutput
 from coupling.state import load_state, save_state
 from coupling.surfaces import SurfaceWriter, write_rest
-from shell_iga.model import tweezers_model
+from shell_iga.bead import RigidBeadModel, rigid_bead_model
+from shell_iga.model import ShellModel, tweezers_model
 from shell_iga.newton import LoadStepError, follow_load_path
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
@@ -26,8 +27,10 @@ def iga_tweezers_setup(scene: dict) -> tuple:
     """The IGA shell of a tweezers scene: (model, results.json "mechanics", the surface writer of a RunOutput, the
     resolution for the log line)."""
     surface, fit_error = membrane_patch(scene)
-    model = tweezers_model(surface, parameter_set(scene["material"]), energy_terms(scene),
-                           contact_diameter_um=scene["tweezers"]["contact_diameter_um"])
+    tw = scene["tweezers"]
+    build = rigid_bead_model if tw["contact"] == "rigid" else tweezers_model
+    model = build(surface, parameter_set(scene["material"]), energy_terms(scene),
+                  contact_diameter_um=tw["contact_diameter_um"])
     return (model, mechanics_info(scene, model, fit_error),
             lambda output: SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"], model),
             f"p={scene['discretization']['degree']} n={surface.shape[0]}x{surface.shape[1]}")
@@ -49,15 +52,15 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
     loads = np.linspace(0.0, tw["force_pN"], tw["steps"] + 1)[first + 1:(stop_after or tw["steps"]) + 1]
     options, max_cuts = newton_options(scene)
-    clock = {"t": time.perf_counter(), "step": first}
+    clock = {"t": time.perf_counter(), "step": first, "a": a0}
     if verbose:
         print(f"[tweezers] {resolution} dofs={model.n_dof} terms={','.join(energy_terms(scene))} "
               f"set={scene['material']['parameter_set']} setup {time.perf_counter() - t_start:.2f} s", flush=True)
 
     def on_step(load, a, info):
         clock["step"] += 1
-        step = clock["step"]
-        record = {**state_record(model, step, load, a), "newton_iterations": info.iterations,
+        step, clock["a"] = clock["step"], a
+        record = {**state_record(model, step, load, a), **bead_record(model, a), "newton_iterations": info.iterations,
                   "surface_file": surfaces.write(step, load, model.current_surface(a))}
         now = time.perf_counter()
         record["wall_s"] = now - clock["t"]
@@ -69,17 +72,68 @@ def run_tweezers(scene: dict, out: Path, resume: bool = False, verbose: bool = T
                   f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "
                   f"newton {info.iterations:2d}  {output.elapsed():6.2f} s", flush=True)
 
+    def on_cut(trial, cuts, info):
+        if verbose:
+            print(f"[tweezers]   F = {trial:.4g} pN not reached ({info.reason}); cut {cuts} of at most {max_cuts}: "
+                  f"half the increment", flush=True)
+
     plotter = DiametersPlotter()  # matplotlib loads beside the solve; started where nothing can fail before plot()
     try:
-        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts)
+        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
+                         on_cut=on_cut)
     except LoadStepError as err:
-        output.set("stopped", str(err))  # where and why, beside the converged steps
-        raise RunFailed(f"tweezers stopped: {err}; {len(output.steps)} converged steps kept in {output.folder}") \
-            from None
+        # the IGA traction contact's failure is named by the tip (the FEM shell and the rigid bead say Newton's)
+        traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
+        reason = f"{tip_collapse(model, err) if traction_iga else err} (loads in pN)"
+        output.set("stopped", reason)  # where and why, beside the converged steps
+        # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
+        # more halvings of this one (solver.max_cuts may change on --resume)
+        raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
+                        f"{output.folder}; try more load steps in a new run (--set tweezers.steps="
+                        f"{2 * tw['steps']}) or more cuts (--resume {output.folder} --set solver.max_cuts="
+                        f"{max_cuts + 4})") from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
                      if scene["geometry"]["shape"] == "rbc" else None, measured=measured_diameters(scene))
         output.flush()
+    if isinstance(model, RigidBeadModel) and output.steps:
+        output.set("contact", contact_distribution(model, clock["a"]))
     output.finish(tw["steps"], "tweezers", verbose)
     return output
+
+
+def bead_record(model: ShellModel, a: np.ndarray) -> dict:
+    """The rigid bead's displacement and the contact's total reaction on the whole cell's bead (4 octants)."""
+    if not isinstance(model, RigidBeadModel):
+        return {}
+    return {"bead_displacement_um": model.bead_displacement(a), "contact_reaction_pN": 4 * model.reaction_resultant(a)}
+
+
+def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
+    """The reaction's distribution over the glued control points of the octant: their reference positions and the
+    forces the bead exerts on them [pN] (z: the pull; x, y: the bead holding the membrane against its necking)."""
+    reactions = model.contact_reactions(a)
+    X = model.X.reshape(-1, 3)[model.rigid]
+    return {"rigid_control_points": int(len(model.rigid)), "bead_displacement_um": model.bead_displacement(a),
+            "reaction_pN": 4 * model.reaction_resultant(a), "reference_xyz_um": X.tolist(),
+            "reaction_xyz_pN": reactions.tolist()}
+
+
+COMPRESSED_TIP = -0.2
+"""Tip area change below which a traction failure is blamed on the tip: docs/graded_knots.md measured the tip going
+from -28 % to -97 % within the failing step (p = 3, 35 x 35), and 24 x 24 at [32, 64] stops with -39 % in its last
+converged state (148.4 pN; docs/bead_contact.md); a healthy run has -36 % at 150 pN, but it does not fail."""
+
+
+def tip_collapse(model: ShellModel, err: LoadStepError) -> str:
+    """The traction contact's failure named by its cause when the tip is compressed: the membrane's area change at
+    the bead tip (u = v = 1) in the last converged state, beside the load-step message."""
+    surface = model.current_surface(err.state)
+    (_, g_u, g_v), (_, G_u, G_v) = (s.derivatives(1.0, 1.0)[:3] for s in (surface, model.surface))
+    change = np.linalg.norm(np.cross(g_u, g_v)) / np.linalg.norm(np.cross(G_u, G_v)) - 1.0
+    measured = f"tip area change {change:+.0%} at {err.load:g} pN"
+    if change > COMPRESSED_TIP:
+        return f"{err} ({measured})"
+    return (f"the membrane at the bead tip is compressed toward its collapse under the traction contact ({measured}; "
+            f"tweezers.contact = 'rigid' or discretization.grading_ctrl holds the tip spans); {err}")

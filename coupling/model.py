@@ -9,19 +9,32 @@ import numpy as np
 
 from coupling.materials import resolved_material
 from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, typed
-from shell_iga.geometry import UNIFORM, rbc_octant, sphere_octant
+from shell_iga.geometry import UNIFORM, contact_grading, rbc_octant, sphere_octant
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.model import ShellModel
 from shell_iga.newton import NewtonOptions
+from shell_iga.nurbs import held_ratio
 
 OCTANTS = 8  # the modelled octant is one eighth of the cell
 
 
-def knot_grading(discretization) -> tuple:
-    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) a typed [discretization] asks for."""
+def knot_grading(discretization, contact_diameter_um: float | None = None) -> tuple:
+    """(ratio, toward) of the u and v knot spans (shell_iga.nurbs.graded_breaks) a typed [discretization] asks for,
+    or the EdgeGradings of grade_toward = 'contact_edge' (the bead contact of diameter contact_diameter_um).
+
+    With discretization.grading_ctrl = n0 < ctrl_per_dir (z_tip, rim, pole) the ratio is the one of n0 control
+    points: the finer net keeps that net's smallest span at the graded end and lowers its ratio (held_ratio).
+    Measured (traction contact, p = 3, [32, 64] held at 10): 16, 20, 24, 32 and 40 control points reach 200 pN
+    (17.0751 to 17.0792 um against 17.0448 at 10), where the unheld ratio on 24 stalls at 148 pN: the tip spans are
+    the scale the traction's collapse is resolved at (docs/graded_knots.md, docs/bead_contact.md)."""
     ratio = discretization.grading_ratio
+    if discretization.grade_toward == "contact_edge":
+        return contact_grading(contact_diameter_um, float(ratio))
     ratio_u, ratio_v = ratio if isinstance(ratio, tuple) and len(ratio) == 2 else (np.ravel(ratio)[0],) * 2
     toward_u, toward_v = GRADE_TOWARD[discretization.grade_toward]
+    held, p, n = discretization.grading_ctrl or 0, discretization.degree, discretization.ctrl_per_dir
+    if held and held < n:
+        ratio_u, ratio_v = (held_ratio(n - p, held - p, float(r)) for r in (ratio_u, ratio_v))
     return (float(ratio_u), toward_u), (UNIFORM if toward_v is None else (float(ratio_v), toward_v))
 
 
@@ -35,7 +48,7 @@ def membrane_patch(scene):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
     s = typed(scene)
     g, d = s.geometry, s.discretization
-    grading = knot_grading(d)
+    grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)
     if g.shape == "sphere":
         return sphere_octant(g.radius_um, d.degree, d.ctrl_per_dir, grading), 0.0
     patch, error = rbc_octant(d.degree, d.ctrl_per_dir, R=g.radius_um, grading=grading)

@@ -3,7 +3,9 @@
 Runs one scene (the CLI of coupling.api). The effects it lists decide what is built: a scene without `electric` imports neither gmsh nor
 dolfinx. Bad input (a scene key, a folder that holds another run, a resume that would change the problem) ends with
 a one-line error naming the key and exit code 2; a run that cannot reach a load step says where it stopped, keeps
-every converged step and exits with code 1. Under mpirun only rank 0 writes (coupling.run_folder, coupling.outputs).
+every converged step and exits with code 1; an interrupted one (Ctrl-C, or the SIGTERM of mpirun's) records where it
+stopped, says how to continue and exits with code 130 (mpirun itself then exits 1). Under mpirun only rank 0 writes
+(coupling.run_folder, coupling.outputs).
 """
 from __future__ import annotations
 
@@ -17,12 +19,19 @@ from pathlib import Path
 # oversubscribe them (measured: the tweezers run 16.8-24 s wall threaded, 13.9-17 s single-threaded). Must be set
 # before numpy loads OpenBLAS.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# PT-SCOTCH, dolfinx's mesh partitioner, partitions differently from run to run with its threads: three identical
+# 2-rank runs gave 5188/5180, 5103/5265 and 5132/5236 owned cells of one box mesh, and so coupled states 2.3e-9 um
+# apart (the Krylov solve turns the partition's round-off into differences at its tolerance). One thread: the same
+# partition every time, and two 2-rank runs bit-identical (measured, issue 22 item 5).
+os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
 
 from coupling.api import DEFAULT_SCENE, runner
 from coupling.errors import RunFailed
 from coupling.ranks import wait_for_root
-from coupling.run_folder import check_state, prepare_new, resume_scene
-from coupling.scene import SceneError, effects, load_scene
+from coupling.run_folder import check_state, prepare_new, resume_scene, stored_results
+from coupling.budget import check_shell_budget
+from coupling.scene import MECHANICS, SceneError, effects, load_scene, scene_warnings
+from coupling.stops import INTERRUPTED, on_interrupt, record_stop, total_steps
 
 INPUT_ERROR, RUN_FAILED = 2, 1
 
@@ -71,24 +80,41 @@ def main(argv=None) -> int:
         go = runner(scene)
         if args.stop_after is not None and args.stop_after < 1:
             raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
+        # the laws are the IGA shell's (coupling.budget); the triangle shell's cost is another's
+        iga_shell = set(MECHANICS) & fx and scene["discretization"].get("method", "iga") == "iga"
+        budget = check_shell_budget(scene) if iga_shell else ""
         _on_root(comm, lambda: _prepare(args, out))
     except SceneError as err:
         return _fail(rank, err, INPUT_ERROR)
     verbose = not args.quiet and rank == 0
     if verbose and size > 1:
-        print(f"[run] {size} ranks: " + ("the field solve is distributed over all of them, the shell is solved on "
-                                         "rank 0" if "electric" in fx else "a mechanics scene has nothing to "
-                                         f"distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
+        shell = set(MECHANICS) & fx
+        print(f"[run] {size} ranks: " + (("the field solve is distributed over all of them, " + (
+            "the shell is solved on rank 0" if shell else "and there is no shell")) if "electric" in fx else
+            f"a mechanics scene has nothing to distribute: rank 0 runs it, the other {size - 1} wait"), flush=True)
+    if verbose and args.resume:
+        done = len(stored_results(out).get("steps", []))
+        print(f"[run] resuming {out} after step {done} of {total_steps(scene)}", flush=True)
+    if verbose and budget:
+        print(budget, flush=True)
+    for line in scene_warnings(scene) if rank == 0 else ():
+        print(f"warning: {line}", file=sys.stderr, flush=True)
+
     def run():
         go(scene, out, resume=bool(args.resume), verbose=verbose, stop_after=args.stop_after,
                resumed_with=changed)
 
+    on_interrupt(scene, out, rank)
     try:
         if "electric" in fx or comm is None:
             run()
         else:
             _on_root(comm, run)
+    except KeyboardInterrupt:  # recorded and said by the signal handler (coupling.stops)
+        return INTERRUPTED
     except (SceneError, RunFailed) as err:
+        if isinstance(err, RunFailed) and rank == 0:
+            record_stop(scene, out)
         return _fail(rank, err, INPUT_ERROR if isinstance(err, SceneError) else RUN_FAILED)
     except Exception:
         if comm is None:
@@ -110,6 +136,9 @@ def _scene(args) -> tuple[dict, dict]:
 def _prepare(args, out: Path) -> None:
     if args.resume and args.overwrite:
         raise SceneError("--overwrite with --resume: a resume continues its folder, it cannot clear it")
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise SceneError(f"--out = {args.out!r} with --resume = {args.resume!r}: a resume writes into the folder it "
+                         "continues (copy that folder first to keep the stopped run)")
     if args.resume:
         check_state(out)
     else:

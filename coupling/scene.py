@@ -47,8 +47,9 @@ def _one_of(*options):
     return lambda v: None if v in options else f"must be one of {', '.join(map(str, options))}"
 
 
-# where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction
-GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None)}
+# where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction;
+# contact_edge: equal spans over the bead contact's edge in u and v (shell_iga.nurbs.EdgeGrading), the tweezers' own
+GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None), "contact_edge": (None, None)}
 
 
 def _grading_ratio(v):
@@ -98,6 +99,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # z_tip: u toward the rim and v toward the plane y = 0, i.e. toward the point where the z axis (beads,
         # field) pierces the membrane; rim / pole: u only
         "grade_toward": Key(str, "z_tip", check=_one_of(*GRADE_TOWARD)),
+        # the net (control points per direction) grading_ratio is meant for: a finer net keeps that net's smallest
+        # span and lowers the ratio (0: the ratio applies to ctrl_per_dir itself); see coupling.model.knot_grading.
+        # Not read by grade_toward = contact_edge, whose contact zone refines with the net
+        "grading_ctrl": Key(int, 0, check=_non_negative),
     },
     "material": {
         "parameter_set": Key(str, "set1", MECHANICS, _one_of("set1", "set2", "set3", "set4")),
@@ -117,6 +122,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "force_pN": Key(_NUM, 200.0, ("tweezers",), _non_negative),
         "steps": Key(int, 16, ("tweezers",), _at_least(1)),
         "contact_diameter_um": Key(_NUM, 1.1, ("tweezers",), _positive),
+        # traction: the paper's dead load, uniform per reference area on the contact region; rigid: the membrane
+        # glued to a rigid bead, the contact region moving as one body (shell_iga.bead)
+        "contact": Key(str, "traction", ("tweezers",), _one_of("traction", "rigid")),
     },
     "electric": {
         "applied": Key(str, "electrodes", _ELECTRIC, _one_of("electrodes", "uniform")),
@@ -175,6 +183,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "reuse": Key(int, 2, _ELECTRIC, _non_negative, when=_IQN),
         # the shell solve carries the field's stiffness along the shell's softest mode (coupling.stabilisation)
         "stabilisation": Key(bool, True, _ELECTRIC),
+        # probe the spring's stiffness only where |mu_1| < probe_below |l predicted| (coupling.stabilisation.
+        # PROBE_BELOW); 0: at every step
+        "probe_below": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
     },
     "output": {
         # points per knot span and direction of the ParaView surfaces (0: none); see coupling.surfaces.SurfaceWriter
@@ -199,6 +210,7 @@ def _complain(key: str, value: Any, why: str) -> SceneError:
 
 
 _BARE_WORD = re.compile(r"[A-Za-z_][A-Za-z0-9_.+-]*")
+_NUMBER_WITH_UNIT = re.compile(r"(?P<number>[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?)\s*[A-Za-zµ/%][A-Za-z0-9µ/%^*.]*")
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -211,6 +223,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError as err:
+        if number := _NUMBER_WITH_UNIT.fullmatch(raw.strip()):
+            raise SceneError(f"--set {text!r}: a number takes no unit here, the key's name gives it: "
+                             f"{path.strip()}={number['number']}") from None
         if not _BARE_WORD.fullmatch(raw.strip()):
             raise SceneError(f"--set {text!r}: the value is not valid TOML ({err}); quote strings, "
                              "e.g. ['membrane', 'tweezers']") from None
@@ -227,6 +242,11 @@ def resolve(raw: dict, overrides: list[str] = ()) -> dict:
 
     head = raw.get("scene", {})
     effects = head.get("effects")
+    if not raw:
+        raise SceneError("the scene is empty: it needs a [scene] table with a name and its effects, e.g. "
+                         "name = \"mine\", effects = [\"membrane\", \"tweezers\"] (see scenes/)")
+    if effects is None:
+        raise _complain("scene.effects", "(missing)", f"a scene lists its effects, some of {', '.join(EFFECTS)}")
     if not isinstance(effects, list) or not effects:
         raise _complain("scene.effects", effects, "must list at least one effect")
     for e in effects:
@@ -323,12 +343,23 @@ def _check_method(d: dict, effects: list) -> None:
 
 def _check_relations(s: dict) -> None:
     _check_method(s["discretization"], s["scene"]["effects"])
+    if "tweezers" in s and s["tweezers"]["contact"] == "rigid" and s["discretization"]["method"] != "iga":
+        raise _complain("tweezers.contact", "rigid", "the glued bead is built on the IGA shell only "
+                        "(discretization.method = 'iga')")
     p, n = s["discretization"]["degree"], s["discretization"]["ctrl_per_dir"]
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
     ratio, toward = s["discretization"]["grading_ratio"], s["discretization"]["grade_toward"]
-    if isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
+    if toward == "contact_edge":
+        if "tweezers" not in s or s["geometry"]["shape"] != "rbc":
+            raise _complain("discretization.grade_toward", toward, "needs the tweezers effect on the rbc shape")
+        if isinstance(ratio, list):
+            raise _complain("discretization.grading_ratio", ratio, "grade_toward = 'contact_edge' takes one ratio")
+    elif isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
         raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} grades u only (v ratio 1)")
+    held = s["discretization"]["grading_ctrl"]
+    if held and held < p + 1:
+        raise _complain("discretization.grading_ctrl", held, f"must be >= degree + 1 = {p + 1} (or 0)")
     if "material" in s:
         from coupling.materials import parameter_set  # raises SceneError naming the key
 
@@ -348,14 +379,68 @@ def _check_relations(s: dict) -> None:
         box = m["box_um"]
         if s["geometry"]["shape"] == "rbc" and box[2] <= s["geometry"]["radius_um"]:
             raise _complain("field_mesh.box_um", box, "the top electrode must lie beyond the cell (Lz > radius)")
+        _check_membrane_voltage(s)
+
+
+ELECTROPORATION_V = 1.0
+"""Transmembrane voltage at which a cell membrane electroporates (about 1 V); the model's membrane is a fixed
+admittance, without pores. Rule: the Schwan bound 1.5 E R on the membrane voltage of a sphere of the cell's radius
+in the applied field E (electrodes: E = V / (2 Lz), the top electrode at V and the mid-plane at V/2, Lz away) above
+1 V is a warning, above 10 V an error (the paper's 2 V scene: 0.59 V)."""
+BREAKDOWN_FACTOR = 10.0
+
+
+def membrane_voltage_bound(s: dict) -> tuple[str, float, float]:
+    """(key, value, 1.5 E R in V) of an electric scene: the largest membrane voltage its load can induce."""
+    e, R = s["electric"], s["geometry"]["radius_um"] * 1e-6
+    if e["applied"] == "electrodes":
+        key, value, field = "electric.voltage_V", e["voltage_V"], e["voltage_V"] / (2e-6 * s["field_mesh"]["box_um"][2])
+    else:
+        key, value, field = "electric.field_V_per_m", e["field_V_per_m"], e["field_V_per_m"]
+    return key, value, 1.5 * field * R
+
+
+def _check_membrane_voltage(s: dict) -> None:
+    key, value, bound = membrane_voltage_bound(s)
+    if bound > BREAKDOWN_FACTOR * ELECTROPORATION_V:
+        raise _complain(key, value, f"induces up to {bound:.3g} V across the membrane (1.5 E R), over "
+                                    f"{BREAKDOWN_FACTOR:g} times the ~{ELECTROPORATION_V:g} V at which a membrane "
+                                    "electroporates; the model has no pores")
+
+
+def scene_warnings(s: dict) -> list[str]:
+    """Values inside the model's range but outside the physical one, each with its reason (coupling.run prints
+    them)."""
+    if "electric" not in s:
+        return []
+    key, value, bound = membrane_voltage_bound(s)
+    if bound > ELECTROPORATION_V:
+        return [f"{key} = {value!r} induces up to {bound:.3g} V across the membrane (1.5 E R), over the "
+                f"~{ELECTROPORATION_V:g} V at which a real membrane electroporates; the model has no pores"]
+    return []
+
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def find_scene(path: str | Path) -> Path:
+    """path itself when it exists; else, for a relative path, the project's own scene of that name: "scenes/x.toml",
+    "x.toml" and "x" find scenes/x.toml from any working directory (the README's commands and API example)."""
+    path = Path(path)
+    if path.exists() or path.is_absolute():
+        return path
+    for candidate in (SCENES.parent / path, SCENES / path, SCENES / f"{path}.toml"):
+        if candidate.is_file():
+            return candidate
+    return path
 
 
 def load_scene(path: str | Path, overrides: list[str] = ()) -> dict:
-    path = Path(path)
+    path = find_scene(path)
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise SceneError(f"scene = {str(path)!r}: no such file") from None
+        raise SceneError(f"scene = {str(path)!r}: no such file (nor a scene of that name in {SCENES})") from None
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"scene = {str(path)!r}: not valid TOML ({err})") from None
     return resolve(raw, overrides)

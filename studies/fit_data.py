@@ -50,6 +50,8 @@ def read_curve(path: str | Path, columns=None) -> MeasuredCurve:
     n = len(raw["load"])
     if n < 2:
         raise SceneError(f"{where}: a single point; a fit needs at least two")
+    if max(raw["load"]) <= 0:
+        raise SceneError(f"{where}: every load is 0; the unloaded cell says nothing of the network's stiffness")
     for c in columns or ():
         if c not in DIAMETERS or c not in raw:
             raise SceneError(f"--columns: {c!r} is not a diameter column of {where} (it has "

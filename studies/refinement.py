@@ -50,7 +50,9 @@ QUICK_FEM_LEVELS = (4, 8, 16)
 
 
 def _shell(p: int, n: int, ratio: float | list = 1.0) -> tuple[str, ...]:
-    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}", f"discretization.grading_ratio={ratio}")
+    # grading_ctrl = 0: each path's ratio is its own net's, not held at the scene's 10 x 10 spans
+    return (f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}", f"discretization.grading_ratio={ratio}",
+            "discretization.grading_ctrl=0")
 
 
 def _fits(p: int, n: int, ratio: float) -> bool:
