@@ -128,7 +128,8 @@ class SchemeSettings:
     max_cuts: int  # halvings of a load (shell) or voltage (coupled) step
 
     @classmethod
-    def from_scene(cls, scene: Scene) -> "SchemeSettings":
+    def from_scene(cls, scene) -> "SchemeSettings":
+        scene = typed(scene)
         c = scene.coupling
         newton, max_cuts = newton_options(scene)
         return cls(c.tolerance, c.max_iterations, c.acceleration, c.reuse, c.stabilisation, c.probe_below,
@@ -151,8 +152,10 @@ class FixedPoint:
 class CoupledRun:
     """The staggered electro-mechanical scheme (Algorithm 1) with adaptive voltage substepping."""
 
-    def __init__(self, scene: Scene, comm=MPI.COMM_WORLD):
-        # the scene builds the pieces (membrane patch, shell, field solver); the scheme reads only its settings
+    def __init__(self, scene, comm=MPI.COMM_WORLD):
+        # the scene (a Scene, or its resolved dict) builds the pieces (membrane patch, shell, field solver); the
+        # scheme reads only its settings
+        scene = typed(scene)
         self.comm, self.root = comm, comm.rank == 0
         self.surface, self.fit_error = membrane_patch(scene)
         self.model = ShellModel(self.surface, parameter_set(scene.material), energy_terms(scene))

@@ -482,7 +482,7 @@ def test_the_iga_field_reports_its_geometry_degrees_and_det_j_under_its_own_name
     scene = load_scene(ROOT_SCENES / "sphere_field_iga.toml")
     assert scene["discretization"]["degree"] == 2 and scene["field_iga"]["degree"] == 3
     solver = IgaFieldSolver(scene, gauss_quadrature(sphere_octant_of(scene)), MPI.COMM_SELF)
-    info = solver.info(SimpleNamespace(stats={"min_det_J_ratio": 0.3}, timings={"assembly_s": 0, "linear_solve_s": 0}))
+    info = solver.info(SimpleNamespace(stats={"min_det_J_ratio": 0.3, "krylov_iterations": 0}, timings={"assembly_s": 0, "linear_solve_s": 0}))
     assert info["geometry_order"] == [2, 2, 1] and info["min_det_J_ratio"] == 0.3 and "min_quality" not in info
 
 
