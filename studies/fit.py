@@ -264,6 +264,30 @@ def confidence_interval(jac: np.ndarray, r: np.ndarray, weighted: bool,
     return quantile * float(np.sqrt(variance / jj)), variance, quantile
 
 
+def profile_ends(increase, x: float, half: float, target: float, rtol: float = 0.01, max_iter: int = 3) -> list:
+    """The ends of {x': S(x') - S(x) <= target} (the profile, likelihood-ratio interval of the one parameter log s),
+    from the linearised ends x -+ half. increase(list of x') -> S(x') - S(x) for each, one call per iteration (the
+    two sides' model runs go together). Each side is the secant method on sqrt(increase), which is |x' - x| times a
+    constant for a linear model, so the first step from (x, 0) is exact for a quadratic S; an end is kept once
+    sqrt(increase / target) is within rtol of 1 (or after max_iter runs per side)."""
+    root = np.sqrt(target)
+    sides = [[(x, 0.0), (x + sign * half, None)] for sign in (-1, 1)]
+    for _ in range(max_iter + 1):
+        todo = [k for k, side in enumerate(sides) if side[-1][1] is None]
+        if not todo:
+            break
+        for k, value in zip(todo, increase([sides[k][-1][0] for k in todo])):
+            sides[k][-1] = (sides[k][-1][0], float(np.sqrt(max(value, 0.0))))
+        for side in sides:
+            (a, fa), (b, fb) = side[-2], side[-1]
+            if abs(fb / root - 1) <= rtol or len(side) > max_iter + 1:
+                continue
+            # a flat side steps as far again; a step across x halves the distance instead
+            new = b + ((root - fb) * (b - a) / (fb - fa) if fb != fa else b - a)
+            side.append((new if (new - x) * (b - x) > 0 else x + (b - x) / 2, None))
+    return [side[-1][0] if side[-1][1] is not None else side[-2][0] for side in sides]
+
+
 def sum_of_squares(curve: dict, data: MeasuredCurve) -> float:
     r = residuals(curve, data)
     return float(r @ r)
@@ -313,7 +337,17 @@ def fit(scene: dict, data: MeasuredCurve, out: Path, executor, resume: bool = Fa
     half, variance, quantile = confidence_interval(evals.jacobian([x]), r, data.sd is not None, len(data.columns))
     ends = [x - half, x + half]
     evals.ensure(ends)  # the curves at the interval's ends: the plot, and the check of the linearisation
+
+    def increase(xs):
+        evals.ensure(xs)
+        return [sum_of_squares(evals.curves[e], data) - float(r @ r) for e in xs]
+
+    # the same criterion without the linearisation: where S rises by quantile^2 variance (issue 22, item 25)
+    profile = profile_ends(increase, x, half, quantile ** 2 * variance)
+    mu_scene = moduli(base)[0]
     result = {**summary(base, data, x, ends, r, variance, quantile),
+              "stiffness_factor_profile_interval": [float(np.exp(e)) for e in profile],
+              "profile_interval_uN_per_m": [float(np.exp(e)) * mu_scene for e in profile],
               # a linear model would raise sum r^2 at the interval's ends by quantile^2 * variance exactly
               "profile_check": {"expected_increase": quantile ** 2 * variance,
                                 "increase_at_ends": [sum_of_squares(evals.curves[e], data) - float(r @ r)
@@ -409,7 +443,9 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return INPUT_ERROR if isinstance(err, SceneError) else RUN_FAILED
     lo, hi = result["interval_uN_per_m"]
-    print(f"[fit] mu0 = {result['shear_modulus_uN_per_m']:.4f} uN/m, 95 % [{lo:.4f}, {hi:.4f}] (s = "
+    plo, phi = result["profile_interval_uN_per_m"]
+    print(f"[fit] mu0 = {result['shear_modulus_uN_per_m']:.4f} uN/m, 95 % [{lo:.4f}, {hi:.4f}] linearised, "
+          f"[{plo:.4f}, {phi:.4f}] profile (s = "
           f"{result['stiffness_factor']:.5f}; scene {result['shear_modulus_scene_uN_per_m']:.4f} uN/m); "
           f"{result['model_runs_new']} new runs, {result['model_runs_cached']} cached, {result['wall_s']:.1f} s "
           f"-> {out / 'fit.json'}", flush=True)

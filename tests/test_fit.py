@@ -9,7 +9,7 @@ import pytest
 from coupling import api
 from coupling.errors import RunFailed
 from coupling.scene import SceneError
-from studies.fit import (FAILED_RESIDUAL, confidence_interval, interpolate, main, model_curve, moduli, prepared,
+from studies.fit import (FAILED_RESIDUAL, confidence_interval, profile_ends, interpolate, main, model_curve, moduli, prepared,
                          residuals, run_key, stiffened)
 from studies.fit_data import MeasuredCurve, write_curve
 from studies.synthetic import noisy, synthetic_curve
@@ -120,6 +120,14 @@ def test_sds_weight_the_fit_and_the_interval_covers_the_truth(tmp_path):
     assert lo < 0.8 < hi
     # the linearised interval's ends raise chi-square by about 1.96^2, as a linear model's would
     assert np.allclose(fit["profile_check"]["increase_at_ends"], fit["profile_check"]["expected_increase"], rtol=0.1)
+    # and the profile interval's ends raise it by that exactly, to the secant's 1 % in sqrt (issue 22, item 25)
+    profile = [np.log(s) for s in fit["stiffness_factor_profile_interval"]]
+    by_x = {round(np.log(e["stiffness_factor"]), 9): e["cost"] for e in fit["model_runs"]}
+    best = min(by_x.values())
+    for end in profile:
+        assert np.sqrt((by_x[round(end, 9)] - best) / fit["profile_check"]["expected_increase"]) == \
+            pytest.approx(1, abs=0.0101)
+    assert profile[0] < np.log(0.8) < profile[1]
 
 
 def test_resume_continues_an_interrupted_model_run_to_the_uninterrupted_curve(tmp_path):
@@ -177,6 +185,23 @@ def test_weighted_interval_widens_by_the_birge_ratio_when_chi2_per_dof_exceeds_1
     assert small == pytest.approx((Z_975 * np.sqrt(1 / 16), 1.0, Z_975), rel=1e-9)
     large = confidence_interval(jac, np.array([3.0, -3.0, 3.0, -3.0]), True)  # chi^2/dof = 36/3 = 12
     assert large == pytest.approx((T_975_3 * np.sqrt(12 / 16), 12.0, T_975_3), rel=1e-9)
+
+
+def test_the_profile_interval_is_where_the_sum_of_squares_rises_by_the_target_by_hand():
+    # S(x) - S(0) = k (e^x - 1)^2 (a residual linear in the factor s = e^x, fitted in log s): linearised at 0 the
+    # rise is k x^2, half-width sqrt(t / k) = 0.5 for k = 4, t = 1; the rise reaches t at e^x = 1 -+ sqrt(t / k),
+    # x = log 0.5 and log 1.5, an interval asymmetric in log s that the linearised one misses by 0.19 and 0.09
+    calls = []
+
+    def increase(xs):
+        calls.append(len(xs))
+        return [4.0 * np.expm1(x) ** 2 for x in xs]
+
+    lo, hi = profile_ends(increase, 0.0, 0.5, 1.0, rtol=1e-6, max_iter=20)
+    assert lo == pytest.approx(np.log(0.5), rel=1e-5) and hi == pytest.approx(np.log(1.5), rel=1e-5)
+    assert len(calls) <= 10 and calls[0] == 2  # both sides in one call
+    # a quadratic S: the first secant step from (0, 0) is exact, the linearised ends are the profile's
+    assert profile_ends(lambda xs: [4.0 * x * x for x in xs], 0.0, 0.5, 1.0) == pytest.approx([-0.5, 0.5])
 
 
 def test_a_zero_jacobian_is_refused_with_the_reason():
