@@ -29,7 +29,7 @@ from coupling.api import DEFAULT_SCENE, runner
 from coupling.errors import RunFailed
 from coupling.ranks import wait_for_root
 from coupling.run_folder import check_state, prepare_new, resume_scene, stored_results
-from coupling.budget import check_shell_budget
+from coupling.budget import check_budget
 from coupling.scene import MECHANICS, SceneError, effects, load_scene, scene_warnings
 from coupling.stops import INTERRUPTED, on_interrupt, record_stop, total_steps
 
@@ -80,9 +80,9 @@ def main(argv=None) -> int:
         go = runner(scene)
         if args.stop_after is not None and args.stop_after < 1:
             raise SceneError(f"--stop-after = {args.stop_after}: must be >= 1")
-        # the laws are the IGA shell's (coupling.budget); the triangle shell's cost is another's
-        iga_shell = set(MECHANICS) & fx and scene["discretization"].get("method", "iga") == "iga"
-        budget = check_shell_budget(scene) if iga_shell else ""
+        # the shell's laws are the IGA shell's (coupling.budget); the triangle shell's cost is another's
+        iga_shell = bool(set(MECHANICS) & fx) and scene["discretization"].get("method", "iga") == "iga"
+        budget = check_budget(scene, iga_shell, size)
         _on_root(comm, lambda: _prepare(args, out))
     except SceneError as err:
         return _fail(rank, err, INPUT_ERROR)

@@ -111,6 +111,20 @@ def discretise(patches: OctantPatches, resolution: Resolution) -> Discretisation
     return Discretisation(patches, interior, fluid, int(fluid.dofs.max()) + 1, resolution)
 
 
+def unknowns_bound(resolution: Resolution) -> int:
+    """An upper bound of discretise(...).n_dof from the resolution alone, without the patches: the fluid's C0 lines at
+    the frame's corner (u1, v1) taken as added breakpoints (one element more in u and in v; `_uniform_with` may
+    instead move a breakpoint there). Exact in w and in the interior; a scene's size is known before any geometry."""
+    p, r = resolution.degree, resolution
+    n_uv, n_c = r.elements_uv + p, r.elements_interior + p
+    # the interior: u = 0 ties each (b) row to one unknown per w, w = 0 ties the whole (a, b) plane to one
+    interior = n_uv * n_uv * n_c - (n_uv - 1) * n_c - (n_uv - 1) * n_uv
+    n_f = r.elements_uv + 1 + p + (p - 1)  # + one element and a p-fold knot at the C0 line
+    n_w = r.elements_offset + r.elements_near + r.elements_far + p + 2 * (p - 1)  # C0 at w = 0.25, 0.5
+    fluid = n_f * n_f * n_w - (n_f - 1) * n_w
+    return int(interior + fluid)
+
+
 def basis_at(ps: PatchSpace, u, v, w):
     """Unknowns (n, n_loc), values N (n, n_loc) and parametric gradients dN (n, n_loc, 3) of the patch's basis at the
     points (u, v, w): tensor products of the univariate bases, p + 1 per direction."""
