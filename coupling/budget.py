@@ -47,7 +47,7 @@ FIELD_GB = {"fem": lambda n: 5.1e-6 * n, "iga": lambda n: 0.211 * (n / 3106) ** 
 
 
 def fem_field_cells(scene: dict) -> float:
-    """The FEM field's gmsh cells in the octant, from the mesh size field's keys [field_mesh] and the membrane's area."""
+    """The FEM field's gmsh cells in the octant, from the size field's keys [field_mesh] and the membrane's area."""
     m, g = scene["field_mesh"], scene["geometry"]
     area = np.pi * g["radius_um"] ** 2 / 2 * (RBC_AREA if g["shape"] == "rbc" else 1.0)
     return (CELLS_PER_BOX * float(np.prod(m["box_um"])) / m["max_size_um"] ** 3

@@ -9,8 +9,8 @@ import pytest
 from coupling import api
 from coupling.errors import RunFailed
 from coupling.scene import SceneError
-from studies.fit import (FAILED_RESIDUAL, confidence_interval, profile_ends, interpolate, main, model_curve, moduli, prepared,
-                         residuals, run_key, stiffened)
+from studies.fit import (FAILED_RESIDUAL, confidence_interval, interpolate, main, model_curve, moduli, prepared,
+                         profile_ends, residuals, run_key, stiffened)
 from studies.fit_data import MeasuredCurve, write_curve
 from studies.synthetic import noisy, synthetic_curve
 
