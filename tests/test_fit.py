@@ -123,7 +123,7 @@ def test_sds_weight_the_fit_and_the_interval_covers_the_truth(tmp_path):
     # and the profile interval's ends raise it by that exactly, to the secant's 1 % in sqrt (issue 22, item 25)
     profile = [np.log(s) for s in fit["stiffness_factor_profile_interval"]]
     by_x = {round(np.log(e["stiffness_factor"]), 9): e["cost"] for e in fit["model_runs"]}
-    best = min(by_x.values())
+    best = fit["chi_square"]
     for end in profile:
         assert np.sqrt((by_x[round(end, 9)] - best) / fit["profile_check"]["expected_increase"]) == \
             pytest.approx(1, abs=0.0101)
