@@ -48,7 +48,7 @@ def read_measured_csv(path: str | Path, key: str = "output.measured_csv") -> dic
     return columns
 
 
-def measured_diameters(scene: dict) -> dict | None:
-    """The scene's measured diameters for diameters.png (output.measured_csv), or None."""
-    path = scene["output"]["measured_csv"]
+def measured_diameters(scene) -> dict | None:
+    """The typed scene's measured diameters for diameters.png (output.measured_csv), or None."""
+    path = scene.output.measured_csv
     return read_measured_csv(path) if path else None

@@ -183,6 +183,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "reuse": Key(int, 2, _ELECTRIC, _non_negative, when=_IQN),
         # the shell solve carries the field's stiffness along the shell's softest mode (coupling.stabilisation)
         "stabilisation": Key(bool, True, _ELECTRIC),
+        # probe the spring's stiffness only where |mu_1| < probe_below |l predicted| (coupling.stabilisation.
+        # PROBE_BELOW); 0: at every step
+        "probe_below": Key(_NUM, 0.0, _ELECTRIC, _non_negative),
     },
     "output": {
         # points per knot span and direction of the ParaView surfaces (0: none); see coupling.surfaces.SurfaceWriter
@@ -494,6 +497,6 @@ class Scene:
 
 
 def typed(scene) -> Scene:
-    """The typed scene of a resolved dict; a Scene is returned as it is (the builders take either while the runs
-    still hand the dict along)."""
+    """The typed scene of a resolved dict; a Scene is returned as it is. The builders and outputs take either:
+    api.load_scene's dict is the scene a user edits, and coupling.scheme and coupling.fields still hand it along."""
     return scene if isinstance(scene, Scene) else Scene.of(scene)

@@ -27,6 +27,7 @@ from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_
 from coupling.state import load_state, save_state, saved_array, saved_arrays
 from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import RunOutput, plot_diameters
+from coupling.scene import Scene, typed
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
 from shell_iga.newton import NewtonOptions, solve_equilibrium, solve_pseudo_transient, solve_with_homotopy
@@ -36,23 +37,26 @@ PAPER_2V = {"axial_um": 12.05, "transverse_um": 5.56, "polar_um": 1.90, "force_z
 FIELD_MESH_BASE = "field_mesh_base"  # state.npz entry: the control net the moving field mesh was made on
 ACCELERATION_STATE = ("iqn_counts", "iqn_V", "iqn_W")  # state.npz entries: the secants IQN-ILS reuses
 PREVIOUS_STATE = ("previous_load", "previous_a")  # and the converged state before the last (the predictor's)
+SPRING_STATE = ("spring_measured",)  # the last probed field stiffness, from which the spring predicts the next
 JUMP_COLUMNS = ("jump_re_V", "jump_im_V")  # surface point data odd in z (coupling.outputs.mirrored_cell_surface)
 
 
-def _loads(scene: dict) -> np.ndarray:
-    e = scene["electric"]
-    top = e["voltage_V"] if e["applied"] == "electrodes" else e["field_V_per_m"]
-    return np.linspace(0.0, top, e["steps"] + 1)[1:]
+def _loads(scene: Scene) -> np.ndarray:
+    e = scene.electric
+    top = e.voltage_V if e.applied == "electrodes" else e.field_V_per_m
+    return np.linspace(0.0, top, e.steps + 1)[1:]
 
 
-def run_electric(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+def run_electric(scene, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
                  resumed_with: dict | None = None):
+    """The electric scene (a Scene, or its resolved dict): coupled when it has mechanics, else the field alone."""
+    scene = typed(scene)
     if set(energy_terms(scene)):
         return run_coupled(scene, out, resume, verbose, stop_after, resumed_with)
     return run_field(scene, out, resume, verbose, stop_after, resumed_with)
 
 
-def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+def run_field(scene: Scene, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
               resumed_with: dict | None = None):
     """The field around a fixed membrane at each load level (sphere_field, rbc_field). The levels are independent,
     so a resumed run solves those not yet on disk."""
@@ -63,12 +67,12 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
     output = RunOutput(out, scene, resume=resume, resumed_with=resumed_with) if comm.rank == 0 else None
     writer = None
     if comm.rank == 0:
-        output.set("mechanics", {"degree": scene["discretization"]["degree"],
-                                 "ctrl_per_dir": scene["discretization"]["ctrl_per_dir"],
+        output.set("mechanics", {"degree": scene.discretization.degree,
+                                 "ctrl_per_dir": scene.discretization.ctrl_per_dir,
                                  "n_ctrl": int(surface.n_ctrl), "n_dof": 0, "fit_error_um": float(fit_error)})
-        writer = SurfaceWriter(output, surface, scene["output"]["surface_samples_per_element"])
+        writer = SurfaceWriter(output, surface, scene.output.surface_samples_per_element)
     first = comm.bcast(len(output.steps) if comm.rank == 0 else None)
-    unit = "V" if scene["electric"]["applied"] == "electrodes" else "V/m"
+    unit = "V" if scene.electric.applied == "electrodes" else "V/m"
     targets = _loads(scene)
     try:
         for step, load in enumerate(targets[first:stop_after], start=first + 1):
@@ -82,7 +86,7 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
                       "force_z_octant_pN": field.force_z_half() / 4, "jump_max_V": float(np.abs(field.jump).max()),
                       **field.timings,
                       "surface_file": writer.write(step, load, surface, samples, odd_in_z=JUMP_COLUMNS)}
-            if scene["electric"]["applied"] == "uniform":
+            if scene.electric.applied == "uniform":
                 record.update(_sphere_errors(scene, load, field))
             output.set("field", field_info(solver, field, comm.size))
             output.add_step(record)
@@ -100,7 +104,7 @@ def run_field(scene: dict, out: Path, resume: bool = False, verbose: bool = True
     return output
 
 
-def _sphere_errors(scene: dict, load: float, field: MembraneField) -> dict:
+def _sphere_errors(scene: Scene, load: float, field: MembraneField) -> dict:
     """Relative L2 errors over the membrane against the exact single-shell solution."""
     exact = exact_sphere(scene, load)
     jump_exact, f_exact = exact.jump(field.points), exact.traction(field.points)
@@ -118,16 +122,18 @@ class SchemeSettings:
     acceleration: str  # coupling.acceleration: iqn-ils, aitken or none
     reuse: int | None  # converged steps whose secants IQN-ILS keeps (None: another acceleration)
     stabilisation: bool  # the soft-mode spring (coupling.stabilisation)
+    probe_below: float  # probe its stiffness only where |mu_1| < probe_below |l predicted| (0: every step)
     fallback: str  # where Newton fails: pseudo-transient or homotopy
     newton: NewtonOptions
     max_cuts: int  # halvings of a load (shell) or voltage (coupled) step
 
     @classmethod
-    def from_scene(cls, scene: dict) -> "SchemeSettings":
-        c = scene["coupling"]
+    def from_scene(cls, scene) -> "SchemeSettings":
+        scene = typed(scene)
+        c = scene.coupling
         newton, max_cuts = newton_options(scene)
-        return cls(c["tolerance"], c["max_iterations"], c["acceleration"], c.get("reuse"), c["stabilisation"],
-                   scene["solver"]["fallback"], newton, max_cuts)
+        return cls(c.tolerance, c.max_iterations, c.acceleration, c.reuse, c.stabilisation, c.probe_below,
+                   scene.solver.fallback, newton, max_cuts)
 
 
 @dataclass
@@ -146,21 +152,24 @@ class FixedPoint:
 class CoupledRun:
     """The staggered electro-mechanical scheme (Algorithm 1) with adaptive voltage substepping."""
 
-    def __init__(self, scene: dict, comm=MPI.COMM_WORLD):
-        # the scene builds the pieces (membrane patch, shell, field solver); the scheme reads only its settings
+    def __init__(self, scene, comm=MPI.COMM_WORLD):
+        # the scene (a Scene, or its resolved dict) builds the pieces (membrane patch, shell, field solver); the
+        # scheme reads only its settings
+        scene = typed(scene)
         self.comm, self.root = comm, comm.rank == 0
         self.surface, self.fit_error = membrane_patch(scene)
-        self.model = ShellModel(self.surface, parameter_set(scene["material"]), energy_terms(scene))
+        self.model = ShellModel(self.surface, parameter_set(scene.material), energy_terms(scene))
         self.field = make_field_solver(scene, self.model.quad, comm)
         settings = SchemeSettings.from_scene(scene)
         self.options, self.max_cuts = settings.newton, settings.max_cuts
         self.tol, self.max_iterations = settings.tolerance, settings.max_iterations
         self.acceleration = make_acceleration(settings.acceleration, settings.reuse)
         self.fallback, self.drag = settings.fallback, self.model.drag_matrix()
-        self.spring = SoftModeSpring() if settings.stabilisation else NoSpring()
+        self.spring = SoftModeSpring(probe_below=settings.probe_below) if settings.stabilisation else NoSpring()
         # the field's parts summed over the run: mesh, solve, traction, and the method's own split of the solve
         self.field_parts = ("mesh_s", "solve_s", "traction_s") + self.field.solve_split
-        self.timings = {**dict.fromkeys(self.field_parts, 0.0), "shell_s": 0.0}
+        # mode_s: the spring's eigensolves; probe_s: its probes' field solves (also in the field's parts)
+        self.timings = {**dict.fromkeys(self.field_parts, 0.0), "shell_s": 0.0, "mode_s": 0.0, "probe_s": 0.0}
         self.probes = 0  # field solves that measured a spring's stiffness (beside the fixed-point iterations')
         self.previous = None  # (voltage, state) converged before the last one: the predictor's second point
         self.log = None  # callable(str) on the root when verbose
@@ -191,7 +200,9 @@ class CoupledRun:
         x = a if start is None else start
         self.acceleration.new_step()
         if self.root:
-            self.spring.new_step(self.model, x)
+            t0 = time.perf_counter()
+            self.spring.new_step(self.model, x, voltage)
+            self.timings["mode_s"] += time.perf_counter() - t0
         changes, newton, generation = [], 0, None
         for j in range(1, self.max_iterations + 1):
             field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
@@ -217,6 +228,7 @@ class CoupledRun:
             changes.append(change)
             self._log(voltage, j, field, change, iterations)
             if change < self.tol:
+                self.acceleration.step_converged()
                 return FixedPoint(True, g, field, j, newton, changes)
             x = self._feasible_toward(g, self.acceleration.next(x, g))
         return FixedPoint(False, a, None, self.max_iterations, newton, changes,
@@ -237,11 +249,14 @@ class CoupledRun:
 
     def _stiffen(self, x, field: MembraneField, voltage: float):
         """The step's spring stiffness from the loads at x and at x + eps phi (a collective call)."""
-        probe = self.comm.bcast(self.spring.probe(self.model) if self.root and self.spring.mode is not None else None)
+        probe = self.comm.bcast(self.spring.probe(self.model) if self.root and self.spring.mode is not None
+                                and self.spring.wants_probe() else None)
         if probe is None:
             return
         generation = self.field.generation
+        t0 = time.perf_counter()
         probed = self.field.solve(self.model.current_surface(x + probe), voltage, step_start=False, same_mesh=True)
+        self.timings["probe_s"] += time.perf_counter() - t0
         self.probes += 1
         for key in self.field_parts:
             self.timings[key] += probed.timings[key]
@@ -302,7 +317,7 @@ class CoupledRun:
                                "criterion": last.reason or "control_net"}
 
 
-def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
+def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = True, stop_after: int | None = None,
                 resumed_with: dict | None = None):
     """16 voltage steps to V_max (Sec. 5.2); every converged step is on disk as it completes. Each step's record
     holds that step's own work (seconds, meshes); results.json's timings are their sums over the run."""
@@ -318,21 +333,23 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
         if resume:
             run.field.restore_base(run.surface, saved_array(output.folder, FIELD_MESH_BASE))
         output.results["mechanics"] = mechanics_info(scene, model, run.fit_error)
-        writer = SurfaceWriter(output, run.surface, scene["output"]["surface_samples_per_element"], model)
+        writer = SurfaceWriter(output, run.surface, scene.output.surface_samples_per_element, model)
         write_rest(output, writer, model, force_z_half_pN=0.0, fixed_point_iterations=0, newton_iterations=0)
         output.flush()
         if verbose:
             run.log = lambda line: print(line, flush=True)
-            m, r = scene.get("field_mesh"), scene.get("field_iga")
-            field = (f"IGA p={r['degree']}, {r['elements_uv']} elements per direction" if r else
-                     f"{m['element']} membrane size {m['membrane_size_um']} um")
-            print(f"[coupled] shell p={scene['discretization']['degree']} n={run.surface.shape[0]} "
+            m, r = scene.field_mesh, scene.field_iga
+            field = (f"IGA p={r.degree}, {r.elements_uv} elements per direction" if r else
+                     f"{m.element} membrane size {m.membrane_size_um} um")
+            print(f"[coupled] shell p={scene.discretization.degree} n={run.surface.shape[0]} "
                   f"dofs={model.n_dof}; field {field}; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank
-        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE) if root else None)
+        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE + SPRING_STATE)
+                           if root else None)
         run.acceleration.restore({k: saved[k] for k in ACCELERATION_STATE if k in saved})
         run.restore_previous(saved)
+        run.spring.restore(saved)
     targets = _loads(scene)
     try:
         for step, target in enumerate(targets[first:stop_after], start=first + 1):
@@ -358,7 +375,7 @@ def run_coupled(scene: dict, out: Path, resume: bool = False, verbose: bool = Tr
             output.add_step(record)
             base = run.field.base
             save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
-                       **run.acceleration.saved(), **run.saved_previous())
+                       **run.acceleration.saved(), **run.saved_previous(), **run.spring.saved())
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  "
                       f"fixed-point {record['fixed_point_iterations']}  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "

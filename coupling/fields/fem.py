@@ -12,7 +12,8 @@ from mpi4py import MPI
 
 from coupling.errors import RunFailed
 from coupling.fields.interface import MembraneField, exact_sphere
-from field_fem.potential import ElectricalParameters, import_mesh, solve_potential
+from coupling.scene import typed
+from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh
 from field_fem.traction import membrane_traction
 from meshes.anchors import anchor
 from meshes.domain import build_octant_domain
@@ -32,14 +33,23 @@ logging.getLogger().addFilter(_not_the_compiler)
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3
 MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
+# The Krylov tolerance of the coupled run's field solves. Measured on the default run (docs/field_reuse.md): at 1e-7
+# (warm started, 634-712 GMRES iterations instead of 1053) the 2 V state moved by 1.3e-4, for the fixed point then
+# replaced the field mesh at other iterates (6 gmsh meshes instead of 4); at 1e-10 it stays within 3e-7 (the
+# reference's rounding).
+FIELD_RTOL = 1e-10
+# A moved mesh keeps the GAMG hierarchy of an earlier matrix of its step until the residual's decades per iteration
+# fall to 1 / 1.5 of those of the solve that built it: 12 set-ups for 56 solves on the default run.
+PC_REUSE_GROWTH = 1.5
 
-def electrical_parameters(scene: dict, voltage: float) -> ElectricalParameters:
-    e = scene["electric"]
+def electrical_parameters(scene, voltage: float) -> ElectricalParameters:
+    """The scene's (a Scene or its resolved dict) media at this voltage, SI as the scene gives them."""
+    e = typed(scene).electric
     return ElectricalParameters(
-        sigma_in=e["sigma_in_S_per_m"], eps_in=e["eps_in"], sigma_out=e["sigma_out_S_per_m"], eps_out=e["eps_out"],
-        membrane_capacitance=e["membrane_C_F_per_m2"], membrane_conductance=e["membrane_G_S_per_m2"],
-        electrode_capacitance=e["electrode_C_F_per_m2"], electrode_conductance=e["electrode_G_S_per_m2"],
-        frequency=e["frequency_Hz"], voltage=voltage if e["applied"] == "electrodes" else 0.0)
+        sigma_in=e.sigma_in_S_per_m, eps_in=e.eps_in, sigma_out=e.sigma_out_S_per_m, eps_out=e.eps_out,
+        membrane_capacitance=e.membrane_C_F_per_m2, membrane_conductance=e.membrane_G_S_per_m2,
+        electrode_capacitance=e.electrode_C_F_per_m2, electrode_conductance=e.electrode_G_S_per_m2,
+        frequency=e.frequency_Hz, voltage=voltage if e.applied == "electrodes" else 0.0)
 
 
 class FieldSolver:
@@ -57,20 +67,22 @@ class FieldSolver:
     fixed cells and reference coordinates per gmsh mesh, no search.
     """
 
-    def __init__(self, scene: dict, quad, comm=MPI.COMM_WORLD):
-        self.scene, self.quad, self.comm = scene, quad, comm
-        m = scene["field_mesh"]
-        self.mesh_args = dict(box=tuple(m["box_um"]), membrane_size=m["membrane_size_um"], growth=m["growth"],
-                              max_size=m["max_size_um"], order=m["geometry_order"])
-        self.degree = int(m["element"][1])
-        self.solver = m["solver"]
-        self.motion, self.remesh_quality, self.remesh_stretch = m["motion"], m["remesh_quality"], m["remesh_stretch"]
+    def __init__(self, scene, quad, comm=MPI.COMM_WORLD):
+        self.scene, self.quad, self.comm = typed(scene), quad, comm
+        m = self.scene.field_mesh
+        self.mesh_args = dict(box=tuple(m.box_um), membrane_size=m.membrane_size_um, growth=m.growth,
+                              max_size=m.max_size_um, order=m.geometry_order)
+        self.degree = int(m.element[1])
+        self.solver = m.solver
+        self.motion, self.remesh_quality, self.remesh_stretch = m.motion, m.remesh_quality, m.remesh_stretch
         self.mover, self.uv = None, None  # MeshMover of the last gmsh mesh, parameters of its membrane nodes
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
         self.anchors = {}  # per parameter set (its bytes: the quadrature, output grids): anchors in the last mesh
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
-        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0}  # on the rank that meshes
-        self.solve_split = ()  # dolfinx's assembly and Krylov solve are one solve_s
+        # gmsh and moved meshes on the rank that meshes; GMRES iterations and GAMG set-ups of the field solves
+        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0, "krylov_iterations": 0, "pc_setups": 0}
+        self.solve_split = ("assembly_s", "pc_setup_s", "linear_solve_s")  # the parts of solve_s
+        self.potential, self.potential_generation = None, None  # PotentialSolver of the current gmsh mesh
         self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
 
     def restore_base(self, surface, control_points):
@@ -155,7 +167,7 @@ class FieldSolver:
         """The field on surface at load. step_start: the first surface of a voltage step, where the moving mesh may
         be replaced; same_mesh: move the last mesh whatever field_mesh.motion says (a finite difference of the
         field's response must not see a new mesh)."""
-        e = self.scene["electric"]
+        e = self.scene.electric
         t0 = time.perf_counter()
         mesh_data, error, anchors = None, None, None
         if self.comm.rank == 0:
@@ -166,16 +178,28 @@ class FieldSolver:
         if error is not None:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
         t1 = time.perf_counter()
-        field_mesh = import_mesh(mesh_data, self.comm)
         dirichlet = None
-        if e["applied"] == "uniform":
+        if e.applied == "uniform":
             dirichlet = exact_sphere(self.scene, load).box_dirichlet()
         try:
-            solution = solve_potential(field_mesh, electrical_parameters(self.scene, load), degree=self.degree,
-                                       solver=self.solver, dirichlet=dirichlet)
+            if self.potential is not None and self.potential_generation == self.generation:
+                # a moved mesh: its topology, dof map, forms, matrix and KSP stay, only the points change
+                move_mesh(self.potential.field_mesh, None if mesh_data is None else mesh_data.points)
+            else:
+                if self.potential is not None:
+                    self.potential.destroy()
+                self.potential = PotentialSolver(import_mesh(mesh_data, self.comm), self.degree, self.solver,
+                                                 PC_REUSE_GROWTH)
+                self.potential_generation = self.generation
+            # a step's first solve is a fresh one: a resumed run starts there without the last potential
+            solution = self.potential.solve(electrical_parameters(self.scene, load), dirichlet, FIELD_RTOL,
+                                            fresh=step_start and not same_mesh)
         except RuntimeError as err:  # the Krylov solver's failure, raised on every rank together
+            self.potential = None  # its warm start and preconditioner are suspect: the next solve starts afresh
             raise RunFailed(f"field solve at load {load:g} failed: {err}") from None
         t2 = time.perf_counter()
+        self.counts["krylov_iterations"] += solution.iterations
+        self.counts["pc_setups"] += solution.fresh_preconditioner
         s = current_state(self.quad, surface.control_points.reshape(-1, 3))
         normals, a = normal_and_area(s)
         points = s[:, 0]
@@ -183,7 +207,7 @@ class FieldSolver:
         t3 = time.perf_counter()
         stats = self.comm.bcast(None if mesh_data is None else mesh_data.stats)
         return MembraneField(points, normals, a * self.quad.weight, sample["jump"], sample["traction"], solution,
-                             {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2},
+                             {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2, **solution.timings},
                              {"n_dof": int(solution.n_dofs), "n_cells": int(stats.n_cells),
                               "krylov_iterations": int(solution.iterations),
                               "min_quality": float(stats.min_quality)})
@@ -196,9 +220,9 @@ class FieldSolver:
 
     def info(self, field: MembraneField) -> dict:
         """results.json `field`: what this method is and how big its last solve was (beside the common keys)."""
-        m = self.scene["field_mesh"]
-        return {"method": "fem", "element": m["element"], "geometry_order": m["geometry_order"],
-                "solver": m["solver"], "krylov_iterations": field.stats["krylov_iterations"],
+        m = self.scene.field_mesh
+        return {"method": "fem", "element": m.element, "geometry_order": m.geometry_order,
+                "solver": m.solver, "krylov_iterations": field.stats["krylov_iterations"],
                 "min_quality": field.stats["min_quality"],
                 # on rank 0, which meshes (and calls this): the size of the current mesh and of every mesh made
                 "membrane_size_um_used": self.membrane_sizes[-1] if self.membrane_sizes else None,
