@@ -41,7 +41,9 @@ if ! (cd / && "$OLDPWD/.venv/bin/python" -c "import importlib; [importlib.import
     .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 fi
 
-.venv/bin/python -m pip check >/dev/null || { .venv/bin/python -m pip check >&2; exit 1; }
+# A broken requirement is reported, not fatal here: tests/test_environment.py fails on it with pip's own words, and
+# the rest of the suite still runs
+.venv/bin/python -m pip check >/dev/null || { echo "[setup] warning: pip check:" >&2; .venv/bin/python -m pip check >&2; }
 .venv/bin/python -c "import numpy as np; from petsc4py import PETSc; import dolfinx; \
 assert np.dtype(PETSc.ScalarType).kind == 'c', 'PETSc is not complex'" \
     || { echo "[setup] error: .venv/bin/python does not see complex dolfinx" >&2; exit 1; }
