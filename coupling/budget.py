@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from field_iga.space import Resolution, unknowns_bound
+from field_iga.space import unknowns_bound
 
 from coupling.scene import SceneError, typed
 
@@ -46,38 +46,38 @@ FIELD_BASE_GB = {"fem": 0.2, "iga": 0.2}
 FIELD_GB = {"fem": lambda n: 5.1e-6 * n, "iga": lambda n: 0.211 * (n / 3106) ** 1.46}
 
 
-def fem_field_cells(scene: dict) -> float:
+def fem_field_cells(scene) -> float:
     """The FEM field's gmsh cells in the octant, from the size field's keys [field_mesh] and the membrane's area."""
-    m, g = scene["field_mesh"], scene["geometry"]
-    area = np.pi * g["radius_um"] ** 2 / 2 * (RBC_AREA if g["shape"] == "rbc" else 1.0)
-    return (CELLS_PER_BOX * float(np.prod(m["box_um"])) / m["max_size_um"] ** 3
-            + CELLS_PER_LAYER * area / (2 * m["growth"] * m["membrane_size_um"] ** 2))
+    s = typed(scene)
+    m, g = s.field_mesh, s.geometry
+    area = np.pi * g.radius_um ** 2 / 2 * (RBC_AREA if g.shape == "rbc" else 1.0)
+    return (CELLS_PER_BOX * float(np.prod(m.box_um)) / m.max_size_um ** 3
+            + CELLS_PER_LAYER * area / (2 * m.growth * m.membrane_size_um ** 2))
 
 
-def fem_field_unknowns(scene: dict) -> int:
+def fem_field_unknowns(scene) -> int:
     """The FEM field's unknowns (its results.json n_dof) from fem_field_cells."""
-    a, b = UNKNOWNS_PER_CELL[scene["field_mesh"]["element"]]
+    a, b = UNKNOWNS_PER_CELL[typed(scene).field_mesh.element]
     cells = fem_field_cells(scene)
     return int(a * cells + b * cells ** (2 / 3))
 
 
-def field_estimate(scene: dict) -> tuple[str, int, float] | None:
+def field_estimate(scene) -> tuple[str, int, float] | None:
     """(the key that sizes it, unknowns, peak memory in GB of all ranks' field data) of the scene's field; None
     without one."""
-    if "electric" not in scene["scene"]["effects"]:
+    s = typed(scene)
+    if "electric" not in s.effects:
         return None
-    method = scene["electric"]["method"]
+    method = s.electric.method
     if method == "fem":
-        m = scene["field_mesh"]
-        key, n_dof = f"field_mesh.membrane_size_um = {m['membrane_size_um']:g}", fem_field_unknowns(scene)
+        key, n_dof = f"field_mesh.membrane_size_um = {s.field_mesh.membrane_size_um:g}", fem_field_unknowns(s)
     else:
-        r = scene["field_iga"]
-        n_dof = unknowns_bound(Resolution(r["degree"], r["elements_uv"], r["elements_interior"], r["elements_near"],
-                                          r["elements_far"], float(r["far_ratio"]), float(r["near_ratio"]),
-                                          r["elements_offset"]))
-        key = (f"field_iga.elements_uv = {r['elements_uv']} (degree {r['degree']}, elements_interior / offset / "
-               f"near / far {r['elements_interior']} / {r['elements_offset']} / {r['elements_near']} / "
-               f"{r['elements_far']})")
+        from coupling.fields.iga import resolution  # [field_iga] as the solver reads it (imports no MPI)
+
+        r = s.field_iga
+        n_dof = unknowns_bound(resolution(s))
+        key = (f"field_iga.elements_uv = {r.elements_uv} (degree {r.degree}, elements_interior / offset / "
+               f"near / far {r.elements_interior} / {r.elements_offset} / {r.elements_near} / {r.elements_far})")
     return key, n_dof, FIELD_GB[method](n_dof)
 
 
@@ -96,20 +96,20 @@ def available_gb() -> float | None:
 def check_budget(scene, shell: bool = True, ranks: int = 1) -> str:
     """The lines to print before the first solve (the shell's when `shell`, the field's when the scene has one);
     SceneError naming the sizing key when the shell, the field or the two together exceed the available memory.
-    scene: a Scene or its resolved dict (the field's laws read the dict)."""
-    scene = typed(scene).resolved
+    scene: a Scene or its resolved dict."""
+    scene = typed(scene)
     free = available_gb()
     parts, lines = [], []  # (key, what, GB)
     if shell:
         n_dof, memory, step_s = shell_estimate(scene)
-        parts.append((f"discretization.ctrl_per_dir = {scene['discretization']['ctrl_per_dir']}",
+        parts.append((f"discretization.ctrl_per_dir = {scene.discretization.ctrl_per_dir}",
                       f"{n_dof} shell unknowns", memory))
         lines.append(f"[run] shell: up to {n_dof} unknowns; estimated ~{memory:.2g} GB and ~{step_s:.2g} s per load "
                      "step")
     field = field_estimate(scene)
     if field is not None:
         key, n_dof, memory = field
-        method = scene["electric"]["method"]
+        method = scene.electric.method
         memory += ranks * FIELD_BASE_GB[method]
         parts.append((key, f"{n_dof} field unknowns", memory))
         lines.append(f"[run] field ({method}): {'about' if method == 'fem' else 'up to'} {n_dof} unknowns; "
