@@ -1,6 +1,7 @@
 """report.md of a study folder: measured tables beside the paper's, what each accuracy level costs, the plots."""
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -8,10 +9,8 @@ from coupling.mechanics import PAPER_AXIAL_200PN
 from studies.refinement_plots import PAPER_AXIAL_2V, electro_plots, field_plots, sets_plot, tweezers_plots
 from studies.refinement_summary import (FEM_PATH, FIELD_LEVELS, FIELD_QUANTITIES, LEVELS, is_fem, ratio_text,
                                         refinement_path)
+from studies.table4_report import PAPER_TABLE4, stored_rows, table4_lines, what_rows
 
-# Table 4 of the paper (quoted, not measured): shell N_ctrl^(1/2), shell N_dof, field N_ctrl^(1/3), field N_dof, CPU s
-PAPER_TABLE4 = {"NURBS, p = 3 (paper)": (24, 1740, 28, 22040, 4959.0),
-                "FEM [13] (paper)": (49, 7032, 54, 159329, 48075.0)}
 PAPER_VOLTAGE = 2.0  # V, the top electrode's final voltage in Sec. 5.2 and Table 4
 
 
@@ -352,6 +351,21 @@ def _table4(rows) -> list[str]:
                            "field N_dof", "CPU time", "source"], body) + [""]
 
 
+def _table4_like(folder: Path) -> list[str]:
+    """The rows of `python -m studies.table4` (its table4.json copied into `folder`): each field method at matched
+    accuracy beside the paper's Table 4; nothing without that file."""
+    path = folder / "table4.json"
+    if not path.exists():
+        return []
+    data = json.loads(path.read_text())
+    return ["## Table 4 like for like: each field method at matched accuracy", "",
+            "The coupled 2 V scene on `mpirun -n 2` with the IGA field (`scenes/electrodeformation_iga.toml`) and the "
+            "FEM P2 field (`scenes/electrodeformation.toml`, `field_mesh.membrane_size_um` = h), from `table4.json` of "
+            "`python -m studies.table4` (docs/table4.md: the rows, the matching rule, the commands). State error: the "
+            "largest relative difference of the 2 V diameters and force from the reference run. " + what_rows(data["quick"]), "",
+            *table4_lines(stored_rows(data), data["match"], data["quick"]), ""]
+
+
 def _at_voltage(ok: list[dict]) -> str:
     """At which voltage our runs end, said beside any value set next to the paper's 2 V one."""
     volts = sorted({r["target_load"] for r in ok})
@@ -423,6 +437,6 @@ def write_report(folder: Path, rows: list[dict], summary: dict, quick: bool) -> 
         lines += _electro_section(rows, summary["electro"])
     if "field" in studies:
         lines += _field_section(rows, summary["field"])
-    lines += _table4(rows)
+    lines += _table4(rows) + _table4_like(folder)
     (folder / "report.md").write_text("\n".join(lines))
     return pngs

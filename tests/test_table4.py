@@ -110,3 +110,25 @@ def test_bad_options_end_with_exit_2_before_any_run(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--timeout = 0" in err and "no table4.json" in err and "t4_fem_P2_h9" in err
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_refinement_report_sets_table4_json_beside_the_paper(tmp_path):
+    import json
+
+    from studies.refinement_report import write_report
+
+    empty = {"tweezers": None, "electro": None, "sets": None, "field": None}
+    write_report(tmp_path, [], empty, False)
+    assert "like for like" not in (tmp_path / "report.md").read_text()  # no table4.json: no section
+    rows = _rows()[::-1]  # as `--run` leaves them: the rerun rows last
+    rows[0]["membrane_size_um"] = None  # as json stores NaN
+    (tmp_path / "table4.json").write_text(json.dumps({"quick": False, "runs": rows, "match": match(_rows())}))
+    write_report(tmp_path, [], empty, False)
+    text = (tmp_path / "report.md").read_text()
+    section = text[text.index("## Table 4 like for like"):]
+    assert "| NURBS, p = 3 (paper) | 24 | 1,740 |" in section and "12.05 / 5.56 / 1.9 | 140.8" in section
+    # every row of table4.json, IGA first, and the verdict of the stored match: 40 / 900 s CPU
+    lines = [line.split(" |")[0] for line in section.splitlines() if line.startswith("| t4_")]
+    assert lines == ["| t4_iga_default", "| t4_iga_fine (reference)", "| t4_fem_P2_h0.4", "| t4_fem_P2_h0.3",
+                     "| t4_fem_P2_h0.2"]
+    assert "matched by t4_fem_P2_h0.2" in section and f"CPU time {40.0 / 900.0:.3f}" in section
