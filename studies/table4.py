@@ -22,6 +22,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as studies.refinement: bef
 
 from coupling.executors import SerialExecutor, run_all  # noqa: E402
 from coupling.run import INPUT_ERROR  # noqa: E402
+from studies.extrapolation import extrapolate  # noqa: E402
 from studies.refinement_runs import COLUMNS, RunSpec, run_coupled  # noqa: E402
 from studies.table import RunTable  # noqa: E402
 from studies.table4_report import stored_rows, table4_markdown  # noqa: E402
@@ -88,7 +89,8 @@ def match(rows: list[dict]) -> dict:
         d1, d2 = state_error(path[-3], path[-2]), gaps[best]
         tail = d2 * (d2 / d1) / (1 - d2 / d1) if d2 < d1 else math.inf  # not contracting: no estimate holds
     out = {"reference": ref["label"], "reference_error": tail, "gaps": gaps, "errors": errors,
-           "iga_default": None, "fem_match": None}
+           "iga_default": None, "fem_match": None,
+           "cross_check": _limit_check(paths["fem" if best == "iga" else "iga"], ref)}
     default = next((r for r in paths["iga"] if r["label"].endswith("_default")), None)
     if default is None:
         out["reason"] = "the IGA default run did not finish"
@@ -113,6 +115,23 @@ def match(rows: list[dict]) -> dict:
                cpu_ratio=default["cpu_s"] / fem["cpu_s"], wall_ratio=default["wall_s"] / fem["wall_s"],
                field_dof_ratio=default["field_n_dof"] / fem["field_n_dof"])
     return out
+
+
+def _limit_check(path: list[dict], ref: dict) -> dict | None:
+    """The other method's converged 2 V state against the reference: Richardson on its three finest runs, per state
+    quantity, at resolution 1 / h (FEM) or N_dof^(1/3) (IGA). The two methods share no discretisation, so a limit
+    that meets the reference within its own uncertainty says the reference is that close to the converged state;
+    None with fewer than three runs."""
+    if len(path) < 3:
+        return None
+    runs = path[-3:]
+    n = [1 / r["membrane_size_um"] if r["membrane_size_um"] > 0 else r["field_n_dof"] ** (1 / 3) for r in runs]
+    fits = {k: extrapolate(n, [r[k] for r in runs]) for k in STATE}
+    diff = {k: abs(f.value - ref[k]) / abs(ref[k]) for k, f in fits.items()}
+    return {"runs": [r["label"] for r in runs], "limit": {k: f.value for k, f in fits.items()},
+            "rate": {k: f.rate for k, f in fits.items()}, "method": {k: f.method for k, f in fits.items()},
+            "difference": max(diff.values()),
+            "uncertainty": max(f.error / abs(ref[k]) for k, f in fits.items())}
 
 
 def _size_needed(fem: list[dict], errors: dict, target: float) -> tuple[float, float] | None:

@@ -61,6 +61,13 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                         + ("." if analysis["resolved"] else ": the IGA default's error is below it, not resolved.")))
     else:
         lines.append(f"Ours: no match — {analysis.get('reason', '')}.")
+    check = analysis.get("cross_check")
+    if check:
+        rates = ", ".join(_num(check["rate"][k], ".2f") for k in check["rate"])
+        lines += ["", f"The reference checked by the other method: Richardson on {', '.join(check['runs'])} (per "
+                  f"quantity, rates {rates} for axial, transverse, polar, force) gives a converged state "
+                  f"{check['difference']:.2e} from {analysis['reference']} (the extrapolation's own correction: "
+                  f"{check['uncertainty']:.2e})."]
     return lines
 
 

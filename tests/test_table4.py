@@ -60,6 +60,20 @@ def test_the_reference_error_is_the_geometric_tail_of_its_path():
     assert m["resolved"]  # the IGA default's error (9.4e-4) is far above the reference's own
 
 
+def test_the_other_methods_limit_measures_the_references_own_error():
+    # FEM exactly as h^2 toward the exact state: its Richardson limit is the exact state, so its distance from the
+    # IGA reference is the reference's own error, 6.25e-5 (relative to the reference: the force is below exact)
+    rows = _rows()[:2] + [_row(f"t4_fem_P2_h{h:g}", n, 4e-3 * (h / 0.4) ** 2, 100.0, h=h)
+                          for h, n in ((0.4, 11000), (0.3, 20000), (0.2, 45000))]
+    m = match(rows)
+    check = m["cross_check"]
+    assert m["reference"] == "t4_iga_fine" and check["runs"] == [r["label"] for r in rows[2:]]
+    assert check["difference"] == pytest.approx(1e-3 / 16 / (1 - 1e-3 / 16), rel=1e-6)
+    assert all(r == pytest.approx(2.0, abs=1e-6) for r in check["rate"].values())
+    assert check["uncertainty"] == pytest.approx(1e-3, rel=2e-3)  # the correction beyond the finest FEM run
+    assert match(_rows()[:2] + rows[3:])["cross_check"] is None  # two FEM runs: no limit
+
+
 def test_failed_rows_count_for_nothing_and_no_match_says_why():
     rows = _rows()
     rows[-1]["status"] = "failed"
@@ -132,3 +146,4 @@ def test_the_refinement_report_sets_table4_json_beside_the_paper(tmp_path):
     assert lines == ["| t4_iga_default", "| t4_iga_fine (reference)", "| t4_fem_P2_h0.4", "| t4_fem_P2_h0.3",
                      "| t4_fem_P2_h0.2"]
     assert "matched by t4_fem_P2_h0.2" in section and f"CPU time {40.0 / 900.0:.3f}" in section
+    assert "Richardson on t4_fem_P2_h0.4, t4_fem_P2_h0.3, t4_fem_P2_h0.2" in section
