@@ -32,9 +32,10 @@ STATE = ("axial_um", "transverse_um", "polar_um", "force_z_half_pN")
 # IGA field elements (uv, interior, offset, near, far): the scene's defaults (coupling.scene) and 1.5x finer.
 IGA_LEVELS = {"default": (8, 3, 2, 3, 3), "fine": (12, 5, 3, 5, 5)}
 # FEM P2 membrane sizes [um]: the scene's 0.4 and refinements (the mesh is graded away from the membrane; field
-# unknowns grew as h^-1.37 from 0.4 to 0.25). 0.15 and 0.11: h = 0.4, 0.3, 0.25 were 1.4e-3, 6.9e-4, 4.7e-4 off the IGA
-# fine run at order 2.2 in h, which puts the IGA default's 8.5e-5 at h = 0.114 (docs/table4.md).
-FEM_SIZES = (0.4, 0.3, 0.25, 0.15, 0.11)
+# unknowns grew as h^-1.37 from 0.4 to 0.25, h^-1.65 from 0.25 to 0.15). 0.15, 0.11 and 0.09: h = 0.4, 0.3, 0.25 were
+# 1.4e-3, 6.9e-4, 4.7e-4 off the IGA fine run at order 2.2 in h, which put the IGA default's 8.5e-5 at h = 0.114;
+# h = 0.15 (1.9e-4, order 1.75 from 0.25) moved it to about 0.095 (docs/table4.md).
+FEM_SIZES = (0.4, 0.3, 0.25, 0.15, 0.11, 0.09)
 # --quick: the pipeline in a few minutes; p = 2, 8 x 8 shell, 1 V in one step, coarse fields (not a measurement).
 QUICK_SHELL = ("discretization.degree=2", "discretization.ctrl_per_dir=8", "electric.voltage_V=1.0",
                "electric.steps=1")
