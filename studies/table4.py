@@ -89,10 +89,11 @@ def match(rows: list[dict]) -> dict:
     if len(path) >= 3:
         d1, d2 = state_error(path[-3], path[-2]), gaps[best]
         tail = d2 * (d2 / d1) / (1 - d2 / d1) if d2 < d1 else math.inf  # not contracting: no estimate holds
+    default = next((r for r in paths["iga"] if r["label"].endswith("_default")), None)
+    other = "fem" if best == "iga" else "iga"
     out = {"reference": ref["label"], "reference_error": tail, "gaps": gaps, "errors": errors,
            "iga_default": None, "fem_match": None,
-           "cross_check": _limit_check(paths["fem" if best == "iga" else "iga"], ref)}
-    default = next((r for r in paths["iga"] if r["label"].endswith("_default")), None)
+           "cross_check": _limit_check(paths[other] if len(paths[other]) >= 3 else path, ref, default)}
     if default is None:
         out["reason"] = "the IGA default run did not finish"
         return out
@@ -118,11 +119,12 @@ def match(rows: list[dict]) -> dict:
     return out
 
 
-def _limit_check(path: list[dict], ref: dict) -> dict | None:
-    """The other method's converged 2 V state against the reference: Richardson on its three finest runs, per state
-    quantity, at resolution 1 / h (FEM) or N_dof^(1/3) (IGA). The two methods share no discretisation, so a limit
-    that meets the reference within its own uncertainty says the reference is that close to the converged state;
-    None with fewer than three runs."""
+def _limit_check(path: list[dict], ref: dict, default: dict | None) -> dict | None:
+    """A converged 2 V state against the reference and the IGA default: Richardson on the three finest runs of
+    `path` (the other method's, else the reference's own), per state quantity, at resolution 1 / h (FEM) or
+    N_dof^(1/3) (IGA). The two methods share no discretisation, so the other method's limit meeting the reference
+    within its own uncertainty says the reference is that close to the converged state; None with fewer than three
+    runs."""
     if len(path) < 3:
         return None
     runs = path[-3:]
@@ -132,6 +134,8 @@ def _limit_check(path: list[dict], ref: dict) -> dict | None:
     return {"runs": [r["label"] for r in runs], "limit": {k: f.value for k, f in fits.items()},
             "rate": {k: f.rate for k, f in fits.items()}, "method": {k: f.method for k, f in fits.items()},
             "difference": max(diff.values()),
+            "iga_default_difference": None if default is None else state_error(default, {k: f.value
+                                                                                        for k, f in fits.items()}),
             "uncertainty": max(f.error / abs(ref[k]) for k, f in fits.items())}
 
 

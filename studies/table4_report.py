@@ -64,10 +64,12 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
     check = analysis.get("cross_check")
     if check:
         rates = ", ".join(_num(check["rate"][k], ".2f") for k in check["rate"])
-        lines += ["", f"The reference checked by the other method: Richardson on {', '.join(check['runs'])} (per "
+        lines += ["", f"The reference checked by a converged state: Richardson on {', '.join(check['runs'])} (per "
                   f"quantity, rates {rates} for axial, transverse, polar, force) gives a converged state "
-                  f"{check['difference']:.2e} from {analysis['reference']} (the extrapolation's own correction: "
-                  f"{check['uncertainty']:.2e})."]
+                  f"{check['difference']:.2e} from {analysis['reference']}"
+                  + ("" if check.get("iga_default_difference") is None else
+                     f" and {check['iga_default_difference']:.2e} from the IGA default")
+                  + f" (the extrapolation's own correction: {check['uncertainty']:.2e})."]
     return lines
 
 

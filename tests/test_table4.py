@@ -71,7 +71,12 @@ def test_the_other_methods_limit_measures_the_references_own_error():
     assert check["difference"] == pytest.approx(1e-3 / 16 / (1 - 1e-3 / 16), rel=1e-6)
     assert all(r == pytest.approx(2.0, abs=1e-6) for r in check["rate"].values())
     assert check["uncertainty"] == pytest.approx(1e-3, rel=2e-3)  # the correction beyond the finest FEM run
-    assert match(_rows()[:2] + rows[3:])["cross_check"] is None  # two FEM runs: no limit
+    assert check["iga_default_difference"] == pytest.approx(1e-3, rel=1e-6)  # the IGA default's own 1e-3 off exact
+    assert match(_rows()[:2] + rows[3:])["cross_check"] is None  # two runs on each path: no limit
+    # IGA not converging (1e-3, 3e-3 off: gap 2e-3 > FEM's 1.25e-3): the FEM path is the reference and gives the limit
+    m = match([_row("t4_iga_default", 3000, 1e-3, 40.0), _row("t4_iga_fine", 6000, 3e-3, 80.0)] + rows[2:])
+    assert m["reference"] == "t4_fem_P2_h0.2" and m["cross_check"]["runs"] == [r["label"] for r in rows[2:]]
+    assert m["cross_check"]["iga_default_difference"] == pytest.approx(1e-3, rel=1e-6)
 
 
 def test_failed_rows_count_for_nothing_and_no_match_says_why():
@@ -146,4 +151,4 @@ def test_the_refinement_report_sets_table4_json_beside_the_paper(tmp_path):
     assert lines == ["| t4_iga_default", "| t4_iga_fine (reference)", "| t4_fem_P2_h0.4", "| t4_fem_P2_h0.3",
                      "| t4_fem_P2_h0.2"]
     assert "matched by t4_fem_P2_h0.2" in section and f"CPU time {40.0 / 900.0:.3f}" in section
-    assert "Richardson on t4_fem_P2_h0.4, t4_fem_P2_h0.3, t4_fem_P2_h0.2" in section
+    assert "Richardson on t4_fem_P2_h0.4, t4_fem_P2_h0.3, t4_fem_P2_h0.2" in section and "from the IGA default" in section
