@@ -362,7 +362,8 @@ def _table4_like(folder: Path) -> list[str]:
             "The coupled 2 V scene on `mpirun -n 2` with the IGA field (`scenes/electrodeformation_iga.toml`) and the "
             "FEM P2 field (`scenes/electrodeformation.toml`, `field_mesh.membrane_size_um` = h), from `table4.json` of "
             "`python -m studies.table4` (docs/table4.md: the rows, the matching rule, the commands). State error: the "
-            "largest relative difference of the 2 V diameters and force from the reference run. " + what_rows(data["quick"]), "",
+            "largest relative difference of the 2 V diameters and force from the reference run. "
+            + what_rows(data["quick"]), "",
             *table4_lines(stored_rows(data), data["match"], data["quick"]), ""]
 
 
