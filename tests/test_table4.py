@@ -92,6 +92,7 @@ def test_failed_rows_count_for_nothing_and_no_match_says_why():
     # runs cannot say how far the reference itself is off
     m = match([rows[0]] + rows[2:4])
     assert m["reference"] == "t4_fem_P2_h0.3" and m["fem_match"] == "t4_fem_P2_h0.3" and m["resolved"] is None
+    assert "the reference itself" in table4_markdown([rows[0]] + rows[2:4], m, quick=False)
     # an IGA default that is itself the finest of the reference path cannot be measured
     m = match([_row("t4_iga_default", 3000, 0.0, 40.0), _row("t4_iga_coarse", 1000, 1e-6, 10.0)] + rows[2:4])
     assert m["reference"] == "t4_iga_default" and "reference" in m["reason"]
