@@ -55,7 +55,8 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                      f"{errors[analysis['iga_default']]:.2e} against {ref}) is matched by {analysis['fem_match']} "
                      + ("(the reference itself: no coarser FEM run is that close to it)" if analysis["fem_match"] == ref
                         else "(the cheapest FEM run at most that error)")
-                     + f": IGA / FEM CPU time {analysis['cpu_ratio']:.3f}, wall time {analysis['wall_ratio']:.3f}, field unknowns {analysis['field_dof_ratio']:.3f}. "
+                     + f": IGA / FEM CPU time {analysis['cpu_ratio']:.3f}, wall time {analysis['wall_ratio']:.3f}, "
+                     f"field unknowns {analysis['field_dof_ratio']:.3f}. "
                      + ("The reference's own error is not estimated (fewer than three runs on its path)."
                         if analysis["resolved"] is None else
                         f"The reference's own error (geometric tail of its path) is {analysis['reference_error']:.2e}"
