@@ -13,7 +13,7 @@ from coupling.mechanics import run_tweezers
 from coupling.model import OCTANTS, energy_terms
 from coupling.outputs import RunOutput, write_pvd, write_surface_vtu
 from coupling.scene import Scene
-from shell_fem.mesh import whole_cell_mesh
+from shell_fem.mesh import octant_mesh, whole_cell_mesh
 from shell_fem.model import FemShellModel, tweezers_model
 
 
@@ -21,6 +21,14 @@ def fem_model(scene: Scene) -> FemShellModel:
     g, d = scene.geometry, scene.discretization
     return tweezers_model(d.fem_elements_per_edge, g.shape, g.radius_um, parameter_set(scene.material),
                           energy_terms(scene), scene.tweezers.contact_diameter_um, d.fem_tip_grading)
+
+
+def electric_fem_model(scene: Scene) -> FemShellModel:
+    """The triangle shell of a coupled electric scene: the octant, no load of its own (the field's tractions are
+    handed to it as nodal forces by the fixed point, coupling.scheme)."""
+    g, d = scene.geometry, scene.discretization
+    return FemShellModel(octant_mesh(d.fem_elements_per_edge, g.shape, g.radius_um, d.fem_tip_grading), g.shape,
+                         g.radius_um, parameter_set(scene.material), energy_terms(scene))
 
 
 def fem_mechanics_info(scene: Scene, model: FemShellModel) -> dict:
@@ -37,6 +45,8 @@ def fem_mechanics_info(scene: Scene, model: FemShellModel) -> dict:
 class FemSurfaceWriter:
     """Whole-cell ParaView surfaces per step: the octant's triangulation mirrored into the eight octants (nodes on the
     planes merged), with the displacement and the relative area change of the triangles, averaged to the nodes."""
+
+    u = v = None  # no parameter grid: the coupled run samples no field onto these surfaces
 
     def __init__(self, output: RunOutput, model: FemShellModel, enabled: bool):
         self.enabled = enabled
@@ -58,7 +68,8 @@ class FemSurfaceWriter:
         P = x[self.triangles]
         return 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
 
-    def write(self, step: int, load: float, x: np.ndarray) -> str | None:
+    def write(self, step: int, load: float, x: np.ndarray, point_data: None = None, odd_in_z: tuple = ()) -> str | None:
+        """As coupling.surfaces.SurfaceWriter.write (which takes grid samples of the field, here None)."""
         if not self.enabled:
             return None
         change = self._areas(x) / self.reference_area - 1.0

@@ -326,23 +326,30 @@ FEM_EDGE = 48
 200 pN within 0.6 % of the IGA shell's converged 17.081 um (docs/fem_shell.md)."""
 
 
-def _check_method(d: dict, effects: list) -> None:
-    """The FEM resolution key only under method = "fem", which the coupled run does not have (yet)."""
+def _check_method(s: dict) -> None:
+    """The FEM resolution keys only under method = "fem"; the triangle shell in an electric scene only coupled (the
+    field around a fixed membrane meshes the NURBS patch) and with the FEM field (the IGA field's patches share the
+    membrane's NURBS patch)."""
+    d, effects = s["discretization"], s["scene"]["effects"]
     fem_keys = ("fem_elements_per_edge", "fem_tip_grading")
     if d["method"] == "iga":
         for key in fem_keys:
             if d.get(key) is not None:
                 raise _complain(f"discretization.{key}", d[key], 'read only by discretization.method = "fem"')
         return
-    if "electric" in effects:
-        raise _complain("discretization.method", d["method"], "the electric runs have the IGA shell only")
+    if "electric" in effects and not set(MECHANICS) & set(effects):
+        raise _complain("discretization.method", d["method"], "the field around a fixed membrane has the IGA "
+                        "shell's patch only (the triangle shell runs coupled, with mechanics effects)")
+    if "electric" in effects and s["electric"]["method"] != "fem":
+        raise _complain("electric.method", s["electric"]["method"], 'the IGA field is built on the NURBS patch of '
+                        'the IGA shell: discretization.method = "fem" takes electric.method = "fem"')
     for key, default in zip(fem_keys, (FEM_EDGE, 1.0)):
         if d[key] is None:
             d[key] = default
 
 
 def _check_relations(s: dict) -> None:
-    _check_method(s["discretization"], s["scene"]["effects"])
+    _check_method(s)
     if "tweezers" in s and s["tweezers"]["contact"] == "rigid" and s["discretization"]["method"] != "iga":
         raise _complain("tweezers.contact", "rigid", "the glued bead is built on the IGA shell only "
                         "(discretization.method = 'iga')")

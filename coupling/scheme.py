@@ -149,6 +149,30 @@ class FixedPoint:
     reason: str = ""
 
 
+def _shell(scene: Scene):
+    """(model, reference surface, fit error [um]) of the shell discretization.method names: the IGA shell on the
+    scene's patch, or the triangle shell (shell_fem; its surface the reference nodes, which are on the exact cell)."""
+    if scene.discretization.method == "fem":
+        from coupling.mechanics_fem import electric_fem_model
+
+        model = electric_fem_model(scene)
+        return model, model.surface, 0.0
+    surface, fit_error = membrane_patch(scene)
+    return ShellModel(surface, parameter_set(scene.material), energy_terms(scene)), surface, fit_error
+
+
+def _shell_outputs(scene: Scene, run, output: RunOutput):
+    """results.json's mechanics, the surface writer and the log's name of the coupled run's shell."""
+    samples = scene.output.surface_samples_per_element
+    if scene.discretization.method == "fem":
+        from coupling.mechanics_fem import FemSurfaceWriter, fem_mechanics_info
+
+        return (fem_mechanics_info(scene, run.model), FemSurfaceWriter(output, run.model, samples > 0),
+                f"fem n={scene.discretization.fem_elements_per_edge} nodes={run.model.mesh.n_nodes}")
+    return (mechanics_info(scene, run.model, run.fit_error), SurfaceWriter(output, run.surface, samples, run.model),
+            f"p={scene.discretization.degree} n={run.surface.shape[0]}")
+
+
 class CoupledRun:
     """The staggered electro-mechanical scheme (Algorithm 1) with adaptive voltage substepping."""
 
@@ -157,8 +181,7 @@ class CoupledRun:
         # scheme reads only its settings
         scene = typed(scene)
         self.comm, self.root = comm, comm.rank == 0
-        self.surface, self.fit_error = membrane_patch(scene)
-        self.model = ShellModel(self.surface, parameter_set(scene.material), energy_terms(scene))
+        self.model, self.surface, self.fit_error = _shell(scene)
         self.field = make_field_solver(scene, self.model.quad, comm)
         settings = SchemeSettings.from_scene(scene)
         self.options, self.max_cuts = settings.newton, settings.max_cuts
@@ -332,8 +355,7 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
     if root:
         if resume:
             run.field.restore_base(run.surface, saved_array(output.folder, FIELD_MESH_BASE))
-        output.results["mechanics"] = mechanics_info(scene, model, run.fit_error)
-        writer = SurfaceWriter(output, run.surface, scene.output.surface_samples_per_element, model)
+        output.results["mechanics"], writer, shell = _shell_outputs(scene, run, output)
         write_rest(output, writer, model, force_z_half_pN=0.0, fixed_point_iterations=0, newton_iterations=0)
         output.flush()
         if verbose:
@@ -341,8 +363,7 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
             m, r = scene.field_mesh, scene.field_iga
             field = (f"IGA p={r.degree}, {r.elements_uv} elements per direction" if r else
                      f"{m.element} membrane size {m.membrane_size_um} um")
-            print(f"[coupled] shell p={scene.discretization.degree} n={run.surface.shape[0]} "
-                  f"dofs={model.n_dof}; field {field}; "
+            print(f"[coupled] shell {shell} dofs={model.n_dof}; field {field}; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank
         saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE + SPRING_STATE)
@@ -402,7 +423,7 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
 def _grid_samples(writer, solver, field: MembraneField, surface, comm) -> dict | None:
     """The traction and the jump at the ParaView grid of the surface, on rank 0 (a collective call: every rank
     takes part; None where nothing is written)."""
-    if not comm.bcast(writer is not None and writer.enabled):
+    if not comm.bcast(writer is not None and writer.enabled and writer.u is not None):
         return None
     grid = np.column_stack([writer.u, writer.v]) if comm.rank == 0 else None
     sample = solver.sample(field.solution, surface, grid)

@@ -54,12 +54,14 @@ class FemShellModel(ShellModel):
         self._set_load_pattern(load_pattern)
 
     def _set_load_pattern(self, load_pattern):
-        n = 3 * self.mesh.n_nodes
+        """Nodal forces over the nodes (3 n_nodes,) or over the nodes and the ghosts (3 (n_nodes + n_ghost),), as
+        shell_iga.loads.traction_loads gives them on the BST quadrature (zero on the ghosts, whose R vanish)."""
+        n, n_all = 3 * self.mesh.n_nodes, self.T.shape[0]
         q = np.zeros(n) if load_pattern is None else np.asarray(load_pattern, dtype=float)
-        if q.shape != (n,):
-            raise ValueError(f"load_pattern must have shape ({n},), got {q.shape}")
+        if q.shape not in ((n,), (n_all,)):
+            raise ValueError(f"load_pattern must have shape ({n},) or ({n_all},), got {q.shape}")
         self.load_pattern = q
-        self.reduced_load = self.T_t[:, :n] @ q
+        self.reduced_load = self.T_t[:, :len(q)] @ q
 
     @property
     def surface(self):
@@ -78,6 +80,11 @@ class FemShellModel(ShellModel):
         """A third of each triangle's reference area per vertex (n_nodes,)."""
         return np.bincount(self.mesh.triangles.ravel(), weights=np.repeat(self.quad.weight / 3.0, 3),
                            minlength=self.mesh.n_nodes)
+
+    def drag_matrix(self):
+        """As ShellModel.drag_matrix, with the lumped area on the nodes (the ghosts are images, not membrane)."""
+        T_t = self.T_t[:, :3 * self.mesh.n_nodes]
+        return sp.diags(T_t.multiply(T_t) @ np.repeat(self.lumped_area(), 3)).tocsr()
 
     def diameters(self, a):
         """Whole-cell diameters from the deformed nodes: 2 max z, 2 max y, 2 max x."""

@@ -12,15 +12,12 @@ from mpi4py import MPI
 
 from coupling.errors import RunFailed
 from coupling.fields.interface import MembraneField, exact_sphere
+from coupling.fields.membranes import NurbsMembrane, TriangleMembrane
 from coupling.scene import typed
 from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh
 from field_fem.traction import membrane_traction
-from meshes.anchors import anchor
-from meshes.domain import build_octant_domain
 from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError
-from shell_iga.kinematics import current_state, normal_and_area
-from shell_iga.nurbs import closest_parameters, points_and_normals
 
 def _not_the_compiler(record: logging.LogRecord) -> bool:
     """Drop distutils' INFO lines (`running build_ext`, the gcc command lines: eight a form compiled by the JIT,
@@ -64,11 +61,13 @@ class FieldSolver:
     (inverted or sliver cells, or twice the stretch), so the fixed point iterates on one smooth map.
 
     Either way the traction is sampled at the shell's quadrature points through their (u, v) (meshes.anchors):
-    fixed cells and reference coordinates per gmsh mesh, no search.
+    fixed cells and reference coordinates per gmsh mesh, no search. Under discretization.method = "fem" the
+    membrane is the triangle shell's triangulation and the same holds through coupling.fields.membranes.
     """
 
     def __init__(self, scene, quad, comm=MPI.COMM_WORLD):
         self.scene, self.quad, self.comm = typed(scene), quad, comm
+        self.membrane = (TriangleMembrane if self.scene.discretization.method == "fem" else NurbsMembrane)(quad)
         m = self.scene.field_mesh
         self.mesh_args = dict(box=tuple(m.box_um), membrane_size=m.membrane_size_um, growth=m.growth,
                               max_size=m.max_size_um, order=m.geometry_order)
@@ -89,7 +88,7 @@ class FieldSolver:
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
         uninterrupted one would have."""
         if self.motion == "move" and control_points is not None:
-            self._set_base(surface.with_control_points(control_points), count=False)
+            self._set_base(self.membrane.with_points(surface, control_points), count=False)
 
     def _mesh(self, surface, step_start, same_mesh):
         """A mesh conforming to surface and None, or None and why none could be made."""
@@ -98,7 +97,7 @@ class FieldSolver:
             limits = ((q * fresh.min_quality, q * fresh.min_jacobian_ratio, self.remesh_stretch) if step_start
                       else (MIN_QUALITY, 0.0, self.remesh_stretch ** 2))
             try:
-                mesh = self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1]), *limits)
+                mesh = self.mover.move(self.membrane.targets(surface, self.uv), *limits)
                 self.counts["moved_meshes"] += 1
                 return mesh, None
             except MeshQualityError:
@@ -107,7 +106,7 @@ class FieldSolver:
         if error is not None:
             return None, error
         try:  # onto the exact surface, from the rounded one gmsh meshed
-            return self.mover.move(surface.evaluate(self.uv[:, 0], self.uv[:, 1])), None
+            return self.mover.move(self.membrane.targets(surface, self.uv)), None
         except MeshQualityError:
             # a curved cell that gmsh left nearly flat can invert under even that move (seen once at 2.9 V): the
             # mesh of the rounded net is then the one, 1e-3 um off the membrane at most
@@ -121,15 +120,16 @@ class FieldSolver:
         # tractions. gmsh therefore meshes the net rounded to 1e-3 um, and the mesh is then moved onto the exact
         # surface (by at most that much): two nets that differ by 1e-9 um get one mesh but with a chance of ~1e-6
         # per control point.
-        rounded = surface.with_control_points(np.round(surface.control_points, MESH_INPUT_DECIMALS))
+        m = self.membrane
+        rounded = m.with_points(surface, np.round(m.control_points(surface), MESH_INPUT_DECIMALS))
         mesh, error = self._gmsh(rounded)
         if mesh is None:
             return error
         self.counts["gmsh_meshes"] += count
         self.generation += 1
         nodes = membrane_nodes(mesh)
-        self.mover, self.uv = MeshMover(mesh, nodes), closest_parameters(rounded, mesh.points[nodes])
-        self.base, self.anchors = np.array(rounded.control_points), {}
+        self.mover, self.uv = MeshMover(mesh, nodes), m.parameters(rounded, mesh, nodes)
+        self.base, self.anchors = np.array(m.control_points(rounded)), {}
         return None
 
     def _gmsh(self, surface):
@@ -139,7 +139,7 @@ class FieldSolver:
         for factor in MESH_RETRY_FACTORS:
             args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
             try:
-                mesh = build_octant_domain(surface, **args)
+                mesh = self.membrane.build(surface, **args)
             except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
                 error = str(err)
                 continue
@@ -148,18 +148,20 @@ class FieldSolver:
         return None, error
 
     def _anchors(self, uv):
-        """Per side (corners, barycentric) of the parameter points uv in the current gmsh mesh (rank 0), cached."""
-        key = np.ascontiguousarray(uv, dtype=float).tobytes()
+        """Per side (corners, barycentric) of the parameter points uv (None: the shell's quadrature points) in the
+        current gmsh mesh (rank 0), cached."""
+        key = None if uv is None else np.ascontiguousarray(uv, dtype=float).tobytes()
         if key not in self.anchors:
-            a = anchor(self.mover.mesh, self.mover.membrane, self.uv, uv)
-            self.anchors[key] = tuple(zip(a.corners, a.barycentric))
+            mesh, nodes = self.mover.mesh, self.mover.membrane
+            self.anchors[key] = (self.membrane.quadrature_anchors(mesh, nodes, self.uv) if uv is None
+                                 else self.membrane.anchors(mesh, nodes, self.uv, uv))
         return self.anchors[key]
 
     def sample(self, solution, surface, uv) -> dict:
         """membrane_traction at the surface points of parameters uv (n, 2) (a collective call; rank 0's data)."""
         points = normals = anchors = None
         if self.comm.rank == 0:
-            points, normals = points_and_normals(surface, uv[:, 0], uv[:, 1])
+            points, normals = self.membrane.sample_points(surface, uv)
             anchors = self._anchors(uv)
         return membrane_traction(solution, points, normals, anchors)
 
@@ -173,7 +175,7 @@ class FieldSolver:
         if self.comm.rank == 0:
             mesh_data, error = self._mesh(surface, step_start, same_mesh)
             if error is None:
-                anchors = self._anchors(self.quad.uv)
+                anchors = self._anchors(None)
         error, self.generation = self.comm.bcast((error, self.generation))
         if error is not None:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
@@ -200,13 +202,11 @@ class FieldSolver:
         t2 = time.perf_counter()
         self.counts["krylov_iterations"] += solution.iterations
         self.counts["pc_setups"] += solution.fresh_preconditioner
-        s = current_state(self.quad, surface.control_points.reshape(-1, 3))
-        normals, a = normal_and_area(s)
-        points = s[:, 0]
+        points, normals, area = self.membrane.quadrature_points(surface)
         sample = membrane_traction(solution, points, normals, anchors)
         t3 = time.perf_counter()
         stats = self.comm.bcast(None if mesh_data is None else mesh_data.stats)
-        return MembraneField(points, normals, a * self.quad.weight, sample["jump"], sample["traction"], solution,
+        return MembraneField(points, normals, area, sample["jump"], sample["traction"], solution,
                              {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2, **solution.timings},
                              {"n_dof": int(solution.n_dofs), "n_cells": int(stats.n_cells),
                               "krylov_iterations": int(solution.iterations),
