@@ -149,7 +149,7 @@ class FixedPoint:
     reason: str = ""
 
 
-def _shell(scene: Scene):
+def coupled_shell(scene: Scene):
     """(model, reference surface, fit error [um]) of the shell discretization.method names: the IGA shell on the
     scene's patch, or the triangle shell (shell_fem; its surface the reference nodes, which are on the exact cell)."""
     if scene.discretization.method == "fem":
@@ -181,7 +181,7 @@ class CoupledRun:
         # scheme reads only its settings
         scene = typed(scene)
         self.comm, self.root = comm, comm.rank == 0
-        self.model, self.surface, self.fit_error = _shell(scene)
+        self.model, self.surface, self.fit_error = coupled_shell(scene)
         self.field = make_field_solver(scene, self.model.quad, comm)
         settings = SchemeSettings.from_scene(scene)
         self.options, self.max_cuts = settings.newton, settings.max_cuts

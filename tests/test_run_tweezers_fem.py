@@ -39,9 +39,10 @@ def test_bad_fem_input_names_the_key(override, key):
         load_scene(SCENE, ["discretization.method=fem", override])
 
 
-def test_the_coupled_run_refuses_the_fem_shell():
+def test_the_field_around_a_fixed_membrane_refuses_the_fem_shell():
+    # the coupled run takes the triangle shell (tests/test_coupled_fem_shell.py); the field alone meshes the patch
     with pytest.raises(SceneError, match=r"discretization\.method = 'fem'"):
-        load_scene(ROOT / "scenes" / "electrodeformation.toml", ["discretization.method=fem"])
+        load_scene(ROOT / "scenes" / "rbc_field.toml", ["discretization.method=fem"])
 
 
 def test_fem_tweezers_run_writes_the_outputs_and_agrees_with_the_model(tmp_path):
