@@ -125,8 +125,8 @@ def test_the_scene_keys_of_the_coupled_fem_shell():
         load_scene(ROOT / "scenes" / "rbc_field.toml", ["discretization.method=fem"])
 
 
-def _coupled(folder, sets):
-    command = ["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", str(SCENE), "--out", str(folder), "--quiet",
+def _coupled(folder, sets, scene=SCENE):
+    command = ["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", str(scene), "--out", str(folder), "--quiet",
                *[a for s in sets for a in ("--set", s)]]
     out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, env=child_env(OPENBLAS_NUM_THREADS="1"),
                          timeout=900)
@@ -162,10 +162,19 @@ IGA_SHELL_2V = {"axial_um": 12.3464, "transverse_um": 5.4566, "polar_um": 2.5134
 @pytest.mark.slow
 @pytest.mark.mpi
 def test_the_2v_state_on_the_triangle_shell_is_the_iga_shells(tmp_path):
-    """Acceptance of issue 24 item 4: the coupled 2 V state on the triangle shell (n = 24, 16 steps, the default
-    field) within 1 % of the IGA shell's; about 10 minutes on two loaded cores."""
-    results = _coupled(tmp_path, ["discretization.method=fem", "discretization.fem_elements_per_edge=24"])
+    """Acceptance of issue 24 item 4: the coupled 2 V state of scenes/electrodeformation_fem_shell.toml (n = 32, 16
+    steps, the FEM field P2 at 0.4 um) within 1 % of the IGA shell's (measured 0.32 %); 9 minutes at load 10-15."""
+    results = _coupled(tmp_path, [], ROOT / "scenes" / "electrodeformation_fem_shell.toml")
     final = results["steps"][-1]
     assert final["load"] == 2.0
     for key, value in IGA_SHELL_2V.items():
         assert abs(final[key] / value - 1.0) < 0.01, (key, final[key], value)
+
+
+def test_the_fem_shell_scene_is_the_fem_field_scene_on_the_triangle_shell():
+    twin = load_scene(ROOT / "scenes" / "electrodeformation_fem_shell.toml")
+    fem = load_scene(SCENE, ["discretization.method=fem", "discretization.fem_elements_per_edge=32"])
+    assert twin["discretization"]["method"] == "fem" and twin["discretization"]["fem_elements_per_edge"] == 32
+    for s in (twin, fem):
+        s.pop("scene")
+    assert twin == fem
