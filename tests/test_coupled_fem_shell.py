@@ -15,6 +15,7 @@ from mpi4py import MPI
 from coupling.api import load_scene
 from coupling.fields.factory import make_field_solver
 from coupling.fields.membranes import TriangleMembrane
+from coupling.materials import parameter_set
 from coupling.scene import SceneError, typed
 from coupling.scheme import CoupledRun, coupled_shell
 from meshes.domain import CELL, FLUID, MEMBRANE
@@ -22,7 +23,8 @@ from meshes.moving import membrane_nodes
 from meshes.triangulated import build_triangulated_domain
 from shell_fem.element import bst_quadrature, meridian_directions
 from shell_fem.mesh import octant_mesh, surface_map
-from shell_fem.model import triangulation_volume
+from shell_fem.model import FemShellModel, triangulation_volume
+from shell_iga.loads import traction_loads
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "electrodeformation.toml"
@@ -178,3 +180,25 @@ def test_the_fem_shell_scene_is_the_fem_field_scene_on_the_triangle_shell():
     for s in (twin, fem):
         s.pop("scene")
     assert twin == fem
+
+
+def test_the_centroid_tractions_do_the_work_of_the_linear_triangles(octant):
+    """traction_loads on the BST quadrature, as the fixed point calls it: for a traction constant on each triangle,
+    q . u = int f . u_h dGamma exactly for any nodal displacement u (u_h linear on the flat triangles), the ghosts
+    get nothing, and the triangle shell takes the loads over nodes and ghosts as over the nodes."""
+    mesh, quad, _ = octant
+    rng = np.random.default_rng(24)
+    f = rng.normal(size=(len(mesh.triangles), 3))
+    q = traction_loads(quad, mesh.with_ghosts(mesh.X), f).reshape(-1, 3)
+    assert np.abs(q[mesh.n_nodes:]).max() == 0.0
+    u = rng.normal(size=(mesh.n_nodes, 3))
+    P = mesh.X[mesh.triangles]
+    area = 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+    work = np.einsum("tk,tk,t->", f, u[mesh.triangles].mean(axis=1), area)
+    assert np.einsum("nk,nk->", q[:mesh.n_nodes], u) == pytest.approx(work, rel=1e-13)
+    model = FemShellModel(mesh, "rbc", 3.91, parameter_set({"parameter_set": "set1"}))
+    a = model.with_load_pattern(q.ravel()).reduced_load
+    assert np.array_equal(a, model.with_load_pattern(q[:mesh.n_nodes].ravel()).reduced_load)
+    # the drag lumps each node's third of its triangles' area onto its free components
+    free = (mesh.lattice != 0).sum(axis=1)
+    assert model.drag_matrix().diagonal().sum() == pytest.approx(model.lumped_area() @ free, rel=1e-13)
