@@ -61,7 +61,8 @@ class NurbsMembrane:
 
 class TriangleMembrane:
     """The triangle shell's membrane, its current nodes (n, 3) the surface: the parameters of a mesh node are the
-    two shell nodes it is the midpoint of (a vertex: its own node twice)."""
+    two shell nodes it is the midpoint of (a vertex: its own node twice). It has no parameter grid, so no
+    `anchors` / `sample_points` for FieldSolver.sample (the coupled run's surfaces take no field samples)."""
 
     def __init__(self, quad):
         self.quad = quad
@@ -116,9 +117,3 @@ class TriangleMembrane:
             on_facet = (corners[:, :, None] == facets[:, None, :]).any(axis=2)
             sides.append((corners, on_facet / 3.0))
         return tuple(sides)
-
-    def anchors(self, mesh, nodes, parameters, uv):
-        raise NotImplementedError("the triangle shell's surfaces carry no parameter grid")
-
-    def sample_points(self, surface, uv):
-        raise NotImplementedError("the triangle shell's surfaces carry no parameter grid")
