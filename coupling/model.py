@@ -44,14 +44,25 @@ graded coarse net leaves the pole's region to one long knot span, and the fitted
 p = 2, 8 x 8, ratio [32, 64] misses the meridian by 0.31 um and the reference area by +5 %)."""
 
 
+# The fitted patches, kept (NurbsSurface is immutable): a run builds the patch for the shell and again for the IGA
+# field's frame, a study's field row after the study built it (measured: 0.066 s of the field study's 0.64 s CPU
+# IGA row rbc_iga_p2_f2). Keyed by (shape, R, degree, ctrl_per_dir, grading); a study alternates a few nets.
+_PATCHES: dict = {}
+PATCHES_KEPT = 8
+
+
 def membrane_patch(scene):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
     s = typed(scene)
     g, d = s.geometry, s.discretization
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)
-    if g.shape == "sphere":
-        return sphere_octant(g.radius_um, d.degree, d.ctrl_per_dir, grading), 0.0
-    patch, error = rbc_octant(d.degree, d.ctrl_per_dir, R=g.radius_um, grading=grading)
+    key = (g.shape, float(g.radius_um), int(d.degree), int(d.ctrl_per_dir), grading)
+    if key not in _PATCHES:
+        while len(_PATCHES) >= PATCHES_KEPT:
+            _PATCHES.pop(next(iter(_PATCHES)))
+        _PATCHES[key] = ((sphere_octant(g.radius_um, d.degree, d.ctrl_per_dir, grading), 0.0) if g.shape == "sphere"
+                         else rbc_octant(d.degree, d.ctrl_per_dir, R=g.radius_um, grading=grading))
+    patch, error = _PATCHES[key]
     if error > FIT_TOLERANCE * g.radius_um:
         ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
         raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "

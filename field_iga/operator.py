@@ -322,6 +322,7 @@ class FieldOperator:
         self.pattern = Pattern([self.volumes["interior"].dofs, self.volumes["fluid"].dofs, membrane_dofs,
                                 self.faces[("fluid", "top")].dofs], d.n_dof)
         self.linear = {}  # field_iga.potential's kept factorisations, one per free system
+        self.traces = {}  # field_iga.traction's MembraneTrace per sampled parameter set
 
     def stiffness(self, name, patch, stats=None):
         """Real CSR data of int grad N_a . grad N_b dOmega over one patch (its coefficient applied by the caller)."""

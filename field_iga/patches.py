@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from shell_iga.nurbs import NurbsSurface, insert_knots
+from shell_iga.nurbs import NurbsSurface, bspline_basis, insert_knots
 
 
 class DegenerateParametrisation(ValueError):
@@ -78,8 +78,11 @@ class FluidFrame:
     B: np.ndarray  # (n_u, n_v, 3)
     offset: float  # delta, um
     samples: tuple  # (u, v) of the least-squares fits, strictly inside the patch (normals defined)
-    fit: object  # sparse basis matrix A at the samples and the factorised A^T A of the refined space
+    # the refined space's basis at the samples, sparse, A and its derivatives A_u, A_v, and the factorised A^T A:
+    # (A, lu, A_u, A_v), kept for every membrane of the run (its knots and weights are the reference's, `space`)
+    fit: object
     gap: float  # R_mid - (reference extent + delta): the reference offset's least distance to the sphere, um
+    space: NurbsSurface  # the refined reference membrane, whose knots and weights the fit's basis is of
 
 
 @dataclass(frozen=True)
@@ -135,19 +138,35 @@ def box_face_map(u, v, box, corner_uv):
     return np.stack([x, np.where(u <= u1, s * y, y), np.where(u <= u1, s * z, z)], axis=-1)
 
 
+def _on_grid(surface, t):
+    """Surface points (n, n, 3) on the tensor grid t x t, from the univariate bases as dense tables: a few products
+    of (n, n_u) and (n, n_v) matrices where evaluate() forms the rational basis at n^2 points (0.033 s at n = 201)."""
+    tables = []
+    for d in range(2):
+        p = surface.degree[d]
+        span, ders = bspline_basis(surface.knots[d], p, t, 0)
+        N = np.zeros((len(t), surface.shape[d]))
+        N[np.arange(len(t))[:, None], span[:, None] - p + np.arange(p + 1)] = ders[:, 0]
+        tables.append(N)
+    w = surface.weights
+    Pw = np.concatenate([surface.control_points * w[..., None], w[..., None]], axis=-1)  # homogeneous (w P, w)
+    H = np.einsum("ua,abk,vb->uvk", tables[0], Pw, tables[1], optimize=True)
+    return H[..., :3] / H[..., 3:]
+
+
 def fluid_frame(reference, box, intermediate_radius=None, offset=None, n_grid=201):
     """Kink lines, box layer and the least-squares fit from the reference membrane (kept through deformation)."""
     box = tuple(float(L) for L in box)
     t = np.linspace(0.0, 1.0, n_grid)
-    uu, vv = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
-    extent = float(np.linalg.norm(reference.evaluate(uu, vv), axis=1).max())
+    X = _on_grid(reference, t)
+    extent = float(np.linalg.norm(X, axis=-1).max())
     R_mid = float(intermediate_radius or 0.5 * (extent + min(box)))
     if not extent < R_mid < min(box):
         raise DegenerateParametrisation(f"intermediate radius {R_mid:g} um must lie between the membrane "
                                         f"(out to {extent:.4g} um) and the nearest box face ({min(box):g} um)")
     # (u1, v1): the membrane point seen from the centre in the direction of the box corner
     uu, vv = (g.ravel() for g in np.meshgrid(t[1:-1], t[1:-1], indexing="ij"))
-    X = reference.evaluate(uu, vv)
+    X = X[1:-1, 1:-1].reshape(-1, 3)  # the grid's interior points
     best = np.argmax(X @ (np.array(box) / np.linalg.norm(box)) / np.linalg.norm(X, axis=1))
     corner = (float(uu[best]), float(vv[best]))
     insert = (_c0_insertions(reference, 0, corner[0]), _c0_insertions(reference, 1, corner[1]))
@@ -157,19 +176,20 @@ def fluid_frame(reference, box, intermediate_radius=None, offset=None, n_grid=20
     n_s = 4 * max(space.shape)
     s = (np.arange(n_s) + 0.5) / n_s
     su, sv = (g.ravel() for g in np.meshgrid(s, s, indexing="ij"))
-    ctrl, R, _, _ = space.basis(su, sv, nders=0)
-    A = sp.csr_matrix((R.ravel(), (np.repeat(np.arange(su.size), R.shape[1]), ctrl.ravel())),
-                      shape=(su.size, space.n_ctrl))
-    fit = (A, splu((A.T @ A).tocsc()))  # normal equations, factorised once for every membrane of the run
+    ctrl, R, dR, _ = space.basis(su, sv, nders=1)
+    rows = np.arange(0, ctrl.size + 1, ctrl.shape[1])  # CSR written directly: one row per sample, in order
+    A, A_u, A_v = (sp.csr_matrix((T.ravel(), ctrl.ravel(), rows), shape=(su.size, space.n_ctrl))
+                   for T in (R, dR[:, :, 0], dR[:, :, 1]))
+    fit = (A, splu((A.T @ A).tocsc()), A_u, A_v)  # normal equations, factorised once for every membrane of the run
     gu, gv = _greville(space.knots[0], pu), _greville(space.knots[1], pv)
     B = box_face_map(gu[:, None], gv[None, :], box, corner)
     B = _snap_symmetry(B, [box[0], 0.0, 0.0])
     delta = float(offset if offset is not None else 0.15 * (R_mid - extent))
-    return FluidFrame(box, corner, R_mid, insert, B, delta, (su, sv), fit, R_mid - extent - delta)
+    return FluidFrame(box, corner, R_mid, insert, B, delta, (su, sv), fit, R_mid - extent - delta, space)
 
 
 def _least_squares(fit, target, shape):
-    A, lu = fit
+    A, lu = fit[:2]
     return lu.solve(np.asarray(A.T @ target)).reshape(shape + (3,))
 
 
@@ -194,8 +214,12 @@ def offset_layers(frame: FluidFrame, space: NurbsSurface):
     sphere R = R_mid (beyond a stretched tip: intermediate_radius), both fitted in the refined space. Projecting O
     rather than S keeps the cells between them unfolded: (M - O) . n_O = (R / |O| - 1) O . n_O with
     O . n_O ~ S . n + delta > 0, where S . n alone is only 0.06 |S| on the RBC's dimple flank."""
-    su, sv = frame.samples
-    x, xu, xv = space.derivatives(su, sv)[:3]
+    if not (all(np.array_equal(a, b) for a, b in zip(space.knots, frame.space.knots))
+            and np.array_equal(space.weights, frame.space.weights)):
+        raise ValueError("offset_layers: the membrane's knots or weights are not the frame's reference membrane's")
+    A, _, A_u, A_v = frame.fit
+    P = space.control_points.reshape(-1, 3)
+    x, xu, xv = A @ P, A_u @ P, A_v @ P  # the membrane and its tangents at the samples
     n = np.cross(xu, xv)
     n /= np.linalg.norm(n, axis=1)[:, None]
     # the pole's normal is the x axis (the patch is symmetric about it)

@@ -41,6 +41,7 @@ class IgaPotential:
     coefficients: np.ndarray  # (n_dof,) complex, control values of Phi
     timings: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    operator: FieldOperator | None = None  # the run's operator it was assembled with (its traces are kept there)
 
     def values(self, side, u, v, w, gradient=False):
         """Phi (and its parametric gradient (n, 3)) on side "in" or "out" at patch parameters."""
@@ -180,7 +181,7 @@ def solve_potential(discretisation: Discretisation, media: Media, dirichlet=None
     free_key = (solver, np.sort(np.fromiter(fixed.keys(), int, len(fixed))).tobytes())
     x = _solve_fixed(A, rhs, fixed, n, solver, stats, op.linear.setdefault(free_key, {}))
     t2 = time.perf_counter()
-    return IgaPotential(d, media, x, {"assembly_s": t1 - t0, "operator_s": t_op - t0, "solve_s": t2 - t1}, stats)
+    return IgaPotential(d, media, x, {"assembly_s": t1 - t0, "operator_s": t_op - t0, "solve_s": t2 - t1}, stats, op)
 
 
 def _solve_fixed(A, rhs, fixed, n, solver, stats, kept=None):

@@ -260,3 +260,23 @@ def test_coupled_scene_runs_with_the_iga_field(tmp_path):
     assert ratio < 2e-3
     # the force reported is the last iterate's field, the state's own to the same tolerance (measured 1.1e-4)
     assert field.force_z_half() == pytest.approx(steps[-1]["force_z_half_pN"], rel=1e-3)
+
+
+def test_membrane_patch_is_fitted_once_per_net_and_a_bad_grading_is_refused_on_every_call():
+    from coupling.model import membrane_patch
+    from coupling.scene import SceneError, load_scene
+
+    scene = load_scene(ROOT / "scenes" / "rbc_field.toml", [])
+    patch, error = membrane_patch(scene)
+    d = scene["discretization"]
+    fitted, fit_error = rbc_octant(d["degree"], d["ctrl_per_dir"])  # the scene's net is uniform
+    assert membrane_patch(scene)[0] is patch and np.array_equal(patch.control_points, fitted.control_points)
+    assert error == fit_error
+    other = membrane_patch(load_scene(ROOT / "scenes" / "rbc_field.toml", ["discretization.ctrl_per_dir=12"]))[0]
+    assert other.shape == (12, 12)
+    # the optical tweezers scene's grading on p = 2, 8 x 8 fits the meridian to 0.31 um: refused, kept or not
+    bad = load_scene(ROOT / "scenes" / "optical_tweezers.toml", ["discretization.degree=2",
+                                                                 "discretization.ctrl_per_dir=8"])
+    for _ in range(2):
+        with pytest.raises(SceneError, match="discretization.grading_ratio"):
+            membrane_patch(bad)

@@ -2,8 +2,9 @@
 
 Truths: sum factorisation is the per-point triple sum reordered; with the former cells it gives the former matrix;
 constants are in the stiffness's kernel (partition of unity) and make no membrane jump; the interior patch's
-volume is the exact sphere octant's; a cached operator on a moved membrane gives a fresh operator's matrix;
-MUMPS's LDL^T and SuperLU solve the complex symmetric system alike.
+volume is the exact sphere octant's; a cached operator on a moved membrane gives a fresh operator's matrix, a kept
+membrane trace a fresh trace's tractions (and the trace is the trivariate spline on the face), the frame's kept fit
+basis the moved membrane's tangents; MUMPS's LDL^T and SuperLU solve the complex symmetric system alike.
 """
 import numpy as np
 import pytest
@@ -201,3 +202,49 @@ def test_coupled_iga_run_of_a_softer_cell_reaches_2_V(tmp_path, factor):
     assert results["field"]["scaled_jacobian_min_fluid"] > 0.1
     # softer cells stretch further: beyond the set-1 cell's 12.34 um
     assert results["steps"][-1]["axial_um"] > 12.9
+
+
+def test_kept_membrane_trace_gives_a_fresh_traces_tractions_and_is_the_trivariate_basis_on_the_face():
+    from dataclasses import replace
+
+    from field_iga.traction import membrane_traction
+    from shell_iga.quadrature import gauss_quadrature
+
+    membrane, frame, d = _sphere()
+    op_module._CACHE.clear()
+    _, media = _media(voltage=1.0)
+    uv = gauss_quadrature(membrane).uv
+    membrane_traction(solve_potential(d, media), uv)  # builds and keeps the trace at the shell's points
+    rng = np.random.default_rng(5)
+    moved = membrane.with_control_points(membrane.control_points * (1.0 + 0.03 * rng.random(membrane.shape)[..., None]))
+    solution = solve_potential(discretise(octant_patches(moved, frame), d.resolution), media)
+    kept = membrane_traction(solution, uv)
+    assert len(solution.operator.traces) == 1  # the moved membrane's sample took the kept trace
+    fresh = membrane_traction(replace(solution, operator=FieldOperator(solution.discretisation)), uv)
+    assert all(np.array_equal(kept[k], fresh[k]) for k in fresh)
+    # each side's trace is the patch's trivariate spline on its membrane face (interior w = 1, fluid w = 0), and the
+    # points are the moved membrane's
+    x, xu, xv = moved.derivatives(uv[:, 0], uv[:, 1])[:3]
+    assert np.abs(kept["points"] - x).max() < 1e-13 * np.abs(x).max()
+    for side, w in (("in", 1.0), ("out", 0.0)):
+        phi = solution.values(side, uv[:, 0], uv[:, 1], np.full(len(uv), w))
+        assert np.abs(kept[f"phi_{side}"] - phi).max() < 1e-13 * np.abs(phi).max()
+
+
+def test_kept_fit_basis_gives_the_moved_membranes_tangents_and_refuses_other_knots():
+    from field_iga.patches import _on_grid, _refined, offset_layers
+
+    membrane, frame, _ = _sphere()
+    rng = np.random.default_rng(7)
+    moved = _refined(membrane.with_control_points(
+        membrane.control_points * (1.0 + 0.05 * rng.random(membrane.shape)[..., None])), frame.insert)
+    A, _, A_u, A_v = frame.fit
+    su, sv = frame.samples
+    P = moved.control_points.reshape(-1, 3)
+    for kept, exact in zip((A @ P, A_u @ P, A_v @ P), moved.derivatives(su, sv)[:3]):
+        assert np.abs(kept - exact).max() < 1e-13 * np.abs(exact).max()
+    t = np.linspace(0.0, 1.0, 11)
+    uu, vv = (g.ravel() for g in np.meshgrid(t, t, indexing="ij"))
+    assert np.abs(_on_grid(moved, t).reshape(-1, 3) - moved.evaluate(uu, vv)).max() < 1e-13 * R
+    with pytest.raises(ValueError, match="knots or weights"):
+        offset_layers(frame, sphere_octant(R, 2, 7))
