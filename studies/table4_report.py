@@ -16,6 +16,11 @@ def stored_rows(data: dict) -> list[dict]:
     return [{k: (math.nan if v is None and k != "message" else v) for k, v in r.items()} for r in data["runs"]]
 
 
+def _load(rows: list[dict], label: str) -> str:
+    """The load average as run `label` ended: its wall time is comparable only with a run's at a like load."""
+    return next(_num(r["load_avg"], ".1f") for r in rows if r["label"] == label)
+
+
 def _num(value, fmt: str) -> str:
     return "—" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, fmt)
 
@@ -55,7 +60,8 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                      f"{errors[analysis['iga_default']]:.2e} against {ref}) is matched by {analysis['fem_match']} "
                      + ("(the reference itself: no coarser FEM run is that close to it)" if analysis["fem_match"] == ref
                         else "(the cheapest FEM run at most that error)")
-                     + f": IGA / FEM CPU time {analysis['cpu_ratio']:.3f}, wall time {analysis['wall_ratio']:.3f}, "
+                     + f": IGA / FEM CPU time {analysis['cpu_ratio']:.3f}, wall time {analysis['wall_ratio']:.3f} "
+                     f"(loads {_load(rows, analysis['iga_default'])} and {_load(rows, analysis['fem_match'])}), "
                      f"field unknowns {analysis['field_dof_ratio']:.3f}. "
                      + ("The reference's own error is not estimated (fewer than three runs on its path)."
                         if analysis["resolved"] is None else

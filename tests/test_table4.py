@@ -152,5 +152,6 @@ def test_the_refinement_report_sets_table4_json_beside_the_paper(tmp_path):
     assert lines == ["| t4_iga_default", "| t4_iga_fine (reference)", "| t4_fem_P2_h0.4", "| t4_fem_P2_h0.3",
                      "| t4_fem_P2_h0.2"]
     assert "matched by t4_fem_P2_h0.2" in section and f"CPU time {40.0 / 900.0:.3f}" in section
+    assert "(loads 3.0 and 3.0)" in section  # a wall ratio says at which loads it was measured
     assert "Richardson on t4_fem_P2_h0.4, t4_fem_P2_h0.3, t4_fem_P2_h0.2" in section
     assert "from the IGA default" in section
