@@ -16,6 +16,7 @@ from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_
 from coupling.outputs import DiametersPlotter, RunOutput
 from coupling.scene import Scene, typed
 from coupling.state import load_state, save_state
+from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
 from shell_iga.bead import RigidBeadModel, rigid_bead_model
 from shell_iga.model import ShellModel, tweezers_model
@@ -68,8 +69,9 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         now = time.perf_counter()
         record["wall_s"] = now - clock["t"]
         clock["t"] = now
-        output.add_step(record)
-        save_state(output.folder, step, load, a)
+        with step_commit():
+            output.add_step(record)
+            save_state(output.folder, step, load, a)
         if verbose:
             print(f"[tweezers] step {step:2d}/{tw.steps}  F = {load:7.2f} pN  axial {record['axial_um']:7.3f}  "
                   f"transverse {record['transverse_um']:6.3f}  polar {record['polar_um']:6.3f} um  "

@@ -25,6 +25,7 @@ from coupling.membrane_norms import relative_l2
 from coupling.measured import measured_diameters
 from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
 from coupling.state import load_state, save_state, saved_array, saved_arrays
+from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import RunOutput, plot_diameters
 from coupling.scene import Scene, typed
@@ -393,10 +394,11 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
                       "wall_s": time.perf_counter() - t_step}
             output.results["field"] = field_info(run.field, field, comm.size)
             output.results["timings"] = {k: sum(s[k] for s in output.steps + [record]) for k in work_before}
-            output.add_step(record)
             base = run.field.base
-            save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
-                       **run.acceleration.saved(), **run.saved_previous(), **run.spring.saved())
+            with step_commit():
+                output.add_step(record)
+                save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
+                           **run.acceleration.saved(), **run.saved_previous(), **run.spring.saved())
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  "
                       f"fixed-point {record['fixed_point_iterations']}  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "

@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 from coupling.outputs import RunOutput
@@ -21,6 +22,9 @@ from coupling.scene import typed
 
 INTERRUPTED = 130  # the shell's code for a process ended by SIGINT (128 + 2)
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# a converged step's commit in progress (depth) and a signal that came during it: see step_commit
+_COMMIT = {"depth": 0, "pending": False, "recorded": None}
+_COMMIT_LOCK = threading.RLock()  # held by the main thread while it commits; the recording thread waits for it
 
 
 def total_steps(scene) -> int:
@@ -51,23 +55,47 @@ def on_interrupt(scene, folder, rank: int) -> None:
 
     def record():
         number = os.read(read, 1)[0]
-        if rank == 0:
-            output = RunOutput.active
-            done = len(output.steps) if output is not None else 0
-            record_stop(scene, folder, f"interrupted ({signal.Signals(number).name}) after step {done}")
-            print(f"interrupted after step {done} of {total_steps(scene)}; continue with --resume {folder}",
-                  file=sys.stderr, flush=True)
+        with _COMMIT_LOCK:  # a step being committed is recorded as done
+            if rank == 0:
+                output = RunOutput.active
+                done = len(output.steps) if output is not None else 0
+                record_stop(scene, folder, f"interrupted ({signal.Signals(number).name}) after step {done}")
+                print(f"interrupted after step {done} of {total_steps(scene)}; continue with --resume {folder}",
+                      file=sys.stderr, flush=True)
         recorded.set()
 
     def handler(signum, frame):
         for sig in _SIGNALS:
             signal.signal(sig, signal.SIG_DFL)
+        if _COMMIT["depth"]:
+            _COMMIT["pending"] = True  # raised when the step's files are both written
+            return
         # the record on disk before anything (a finally's plot) runs; bounded, as the handler may run inside a
         # flush, whose lock the recording thread then waits for
         recorded.wait(2.0)
         raise KeyboardInterrupt
 
+    _COMMIT["recorded"] = recorded
     threading.Thread(target=record, daemon=True, name="record-interrupt").start()
     signal.set_wakeup_fd(write, warn_on_full_buffer=False)
     for sig in _SIGNALS:
         signal.signal(sig, handler)
+
+
+@contextmanager
+def step_commit():
+    """Write a converged step's results.json and state.npz inside this block: an interruption between the two left
+    a folder that --resume refuses (seen in the suite under load: results.json at step 3, state.npz at step 2). A
+    signal during the block is acted on at its end, and the recording thread waits for the block, so it records
+    the step as done, matching state.npz."""
+    with _COMMIT_LOCK:
+        _COMMIT["depth"] += 1
+        try:
+            yield
+        finally:
+            _COMMIT["depth"] -= 1
+    if not _COMMIT["depth"] and _COMMIT["pending"]:
+        _COMMIT["pending"] = False
+        if _COMMIT["recorded"] is not None:
+            _COMMIT["recorded"].wait(2.0)
+        raise KeyboardInterrupt

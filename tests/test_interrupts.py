@@ -94,3 +94,32 @@ def test_ctrl_c_of_one_process_field_run_while_it_meshes_is_recorded(tmp_path):
     assert "interrupted (SIGINT)" in results["stopped"] and results["remaining_steps"] == 4 - len(results["steps"])
     assert err.strip().splitlines() == [f"interrupted after step {len(results['steps'])} of 4; continue with "
                                         f"--resume {folder}"]
+
+
+def test_a_signal_while_a_step_is_committed_waits_for_both_files(tmp_path):
+    """A Ctrl-C between results.json and state.npz left a folder --resume refuses: inside step_commit the signal
+    is recorded after the block, with the step the block wrote counted as done."""
+    code = f"""
+import os, signal, sys, time
+from coupling.api import load_scene
+from coupling.outputs import RunOutput
+from coupling.stops import on_interrupt, step_commit
+scene = load_scene("scenes/optical_tweezers.toml")
+class Output:  # the run in progress, as record_stop finds it
+    folder, steps, results = __import__("pathlib").Path({str(tmp_path)!r}), [1, 2], {{}}
+    lock = __import__("threading").Lock()
+    def set(self, key, value): self.results[key] = value
+RunOutput.active = output = Output()
+on_interrupt(scene, output.folder, rank=0)
+try:
+    with step_commit():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.5)  # the recording thread and the handler have run by now, if they were going to
+        output.steps.append(3)
+        print("committed", flush=True)
+except KeyboardInterrupt:
+    print("raised after", output.results["stopped"], output.results["remaining_steps"], flush=True)
+"""
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+    assert out.stdout.split("\n")[:2] == ["committed", "raised after interrupted (SIGINT) after step 3 13"], out
+    assert out.stderr.strip().endswith("interrupted after step 3 of 16; continue with --resume " + str(tmp_path))
