@@ -11,17 +11,20 @@ from meshes.quality import MeshQualityError
 def polyline_self_intersects(points):
     """True if two non-adjacent segments of the planar polyline points (n, 2) cross (touching is not seen)."""
     a, b = points[:-1], points[1:]
-    i, j = np.triu_indices(len(a), 2)
-    closed = np.linalg.norm(points[0] - points[-1]) == 0.0
-    keep = ~(closed & (i == 0) & (j == len(a) - 1))  # first and last segments of a closed loop share a point
-    i, j = i[keep], j[keep]
+    n = len(a)
+    pairs = np.triu(np.ones((n, n), dtype=bool), 2)
+    if n > 1 and np.linalg.norm(points[0] - points[-1]) == 0.0:
+        pairs[0, n - 1] = False  # first and last segments of a closed loop share a point
 
-    def orientation(p, q, r):
-        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+    def side(r):
+        """sign((b_i - a_i) x (r_j - a_i)) for every segment i (rows) and point r_j (columns): the pairs' own
+        products and differences as broadcast tables (indexing 180k pairs out of (n, 2) arrays took 0.7 s for one
+        600-point trace)."""
+        return np.sign((b[:, :1] - a[:, :1]) * (r[None, :, 1] - a[:, 1:])
+                       - (b[:, 1:] - a[:, 1:]) * (r[None, :, 0] - a[:, :1]))
 
-    d1, d2 = orientation(a[i], b[i], a[j]), orientation(a[i], b[i], b[j])
-    d3, d4 = orientation(a[j], b[j], a[i]), orientation(a[j], b[j], b[i])
-    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
+    start, end = side(a), side(b)  # where segment j's ends lie against segment i's line; transposed: i's against j
+    return bool(np.any(pairs & (start * end < 0) & (start.T * end.T < 0)))
 
 
 def check_traces(surface, n_samples=600):

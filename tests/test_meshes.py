@@ -249,6 +249,29 @@ def test_polyline_self_intersection():
     assert polyline_self_intersects(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [1.0, -1.0]]))
 
 
+def test_polyline_self_intersection_is_the_pairwise_crossing_test():
+    # the broadcast tables against segment pairs one at a time (a proper crossing: each segment's ends strictly on
+    # both sides of the other's line), on random walks that cross themselves or not, open and closed
+    def crosses(p, q, r, s):
+        def side(u, v, w):
+            return np.sign((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
+        return side(p, q, r) * side(p, q, s) < 0 and side(r, s, p) * side(r, s, q) < 0
+
+    rng = np.random.default_rng(21)
+    seen = set()
+    for k in range(60):
+        points = np.cumsum(rng.normal(size=(int(rng.integers(3, 12)), 2)), axis=0)
+        if k % 3 == 0:
+            points = np.vstack([points, points[:1]])
+        n = len(points) - 1
+        closed = np.array_equal(points[0], points[-1])
+        expected = any(crosses(points[i], points[i + 1], points[j], points[j + 1])
+                       for i in range(n) for j in range(i + 2, n) if not (closed and i == 0 and j == n - 1))
+        assert polyline_self_intersects(points) == expected, points
+        seen.add(expected)
+    assert seen == {True, False}
+
+
 def test_refuses_a_self_intersecting_patch():
     with pytest.raises(MeshQualityError, match="crosses itself"):
         build_octant_domain(self_intersecting_patch(), BOX, membrane_size=0.8, order=1)
