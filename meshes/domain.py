@@ -87,11 +87,13 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
             gmsh.model.mesh.generate(3)
             gmsh.model.mesh.setOrder(order)
             mesh = _extract(volume_tags, face_tags)
-            if jacobian_ratio(mesh[0], mesh[1]).min() <= 0.0:
+            curvature = jacobian_ratio(mesh[0], mesh[1])  # once: 0.2-0.5 s a mesh
+            if curvature.min() <= 0.0:
                 # Curving mid-edge nodes onto a tightly curved membrane can invert thin cells: untangle them.
                 gmsh.model.mesh.optimize("HighOrderElastic")
                 gmsh.model.mesh.optimize("HighOrder")
                 mesh = _extract(volume_tags, face_tags)
+                curvature = jacobian_ratio(mesh[0], mesh[1])
         except Exception as error:
             if type(error) is not Exception:  # gmsh's API raises plain Exception; a programming error goes through
                 raise
@@ -101,7 +103,7 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
     finally:
         gmsh.finalize()
     points, cells, cell_tags, facets, facet_tags = mesh
-    shape, curvature = mean_ratio(points, cells), jacobian_ratio(points, cells)
+    shape = mean_ratio(points, cells)
     check_quality(shape, curvature, min_quality)
     stats = MeshStats(len(points), len(cells), float(shape.min()), float(shape.mean()), float(curvature.min()),
                       time.perf_counter() - t0)

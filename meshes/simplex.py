@@ -56,7 +56,9 @@ def jacobians(points, cells, xi):
     """Jacobians dx/dxi (n_c, n_q, 3, dim) of the isoparametric map of each cell at reference points xi."""
     dim = np.atleast_2d(xi).shape[1]
     _, dN = shape_functions(dim, simplex_order(dim, cells.shape[1]), xi)
-    return np.einsum("cai,qak->cqik", points[cells], dN)
+    # (c, 1, i, a) @ (q, a, k): batched matmul, 5-7x the einsum's speed (0.16 -> 0.03 s for 3198 P2 cells at 20
+    # points, the moving mesh's quality check at every move); the sums' order differs by rounding only
+    return np.matmul(points[cells].transpose(0, 2, 1)[:, None], dN)
 
 
 def tetrahedron_volumes(points, cells, n_gauss=3):
