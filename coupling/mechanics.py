@@ -17,7 +17,8 @@ from coupling.outputs import DiametersPlotter, RunOutput
 from coupling.scene import Scene, typed
 from coupling.state import load_state, save_state
 from coupling.surfaces import SurfaceWriter, write_rest
-from shell_iga.bead import RigidBeadModel, rigid_bead_model
+from shell_iga.bead import RigidBeadModel, bead_axis_bead_model, rigid_bead_model
+from shell_iga.bead_patch import edge_knot
 from shell_iga.model import ShellModel, tweezers_model
 from shell_iga.newton import LoadStepError, follow_load_path
 
@@ -29,9 +30,13 @@ def iga_tweezers_setup(scene: Scene) -> tuple:
     resolution for the log line)."""
     surface, fit_error = membrane_patch(scene)
     tw = scene.tweezers
-    build = rigid_bead_model if tw.contact == "rigid" else tweezers_model
-    model = build(surface, parameter_set(scene.material), energy_terms(scene),
-                  contact_diameter_um=tw.contact_diameter_um)
+    if scene.discretization.grade_toward == "contact_knot":  # the cap u <= u_e of the patch about the bead axis
+        model = bead_axis_bead_model(surface, parameter_set(scene.material), energy_terms(scene),
+                                     edge_knot(tw.contact_diameter_um, scene.geometry.radius_um))
+    else:
+        build = rigid_bead_model if tw.contact == "rigid" else tweezers_model
+        model = build(surface, parameter_set(scene.material), energy_terms(scene),
+                      contact_diameter_um=tw.contact_diameter_um)
     return (model, mechanics_info(scene, model, fit_error),
             lambda output: SurfaceWriter(output, surface, scene.output.surface_samples_per_element, model),
             f"p={scene.discretization.degree} n={surface.shape[0]}x{surface.shape[1]}")

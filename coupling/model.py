@@ -9,6 +9,7 @@ import numpy as np
 
 from coupling.materials import resolved_material
 from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, typed
+from shell_iga.bead_patch import bead_axis_octant
 from shell_iga.geometry import UNIFORM, contact_grading, rbc_octant, sphere_octant
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.model import ShellModel
@@ -48,16 +49,26 @@ def membrane_patch(scene):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
     s = typed(scene)
     g, d = s.geometry, s.discretization
+    if d.grade_toward == "contact_knot":
+        patch, _, error = bead_axis_octant(d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
+                                           s.tweezers.contact_diameter_um, float(np.ravel(d.grading_ratio)[0]),
+                                           R=g.radius_um)
+        _check_fit(d, error, g.radius_um, "surface")
+        return patch, error
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)
     if g.shape == "sphere":
         return sphere_octant(g.radius_um, d.degree, d.ctrl_per_dir, grading), 0.0
     patch, error = rbc_octant(d.degree, d.ctrl_per_dir, R=g.radius_um, grading=grading)
-    if error > FIT_TOLERANCE * g.radius_um:
+    _check_fit(d, error, g.radius_um, "meridian")
+    return patch, error
+
+
+def _check_fit(d, error: float, radius_um: float, curve: str) -> None:
+    if error > FIT_TOLERANCE * radius_um:
         ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
         raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "
-                         f"{d.ctrl_per_dir} control points per direction the Evans-Fung meridian is fitted to "
-                         f"{error:.3g} um (> {FIT_TOLERANCE * g.radius_um:.3g} um); grade less or add control points")
-    return patch, error
+                         f"{d.ctrl_per_dir} control points per direction the Evans-Fung {curve} is fitted to "
+                         f"{error:.3g} um (> {FIT_TOLERANCE * radius_um:.3g} um); grade less or add control points")
 
 
 def energy_terms(scene) -> tuple[str, ...]:

@@ -48,8 +48,11 @@ def _one_of(*options):
 
 
 # where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction;
-# contact_edge: equal spans over the bead contact's edge in u and v (shell_iga.nurbs.EdgeGrading), the tweezers' own
-GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None), "contact_edge": (None, None)}
+# contact_edge: equal spans over the bead contact's edge in u and v (shell_iga.nurbs.EdgeGrading), the tweezers' own;
+# contact_knot: the patch polar about the bead axis, the contact edge a C1 knot line, u graded away from it
+# (shell_iga.bead_patch; the rigid contact's)
+GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None), "contact_edge": (None, None),
+                "contact_knot": (None, None)}
 
 
 def _grading_ratio(v):
@@ -101,7 +104,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "grade_toward": Key(str, "z_tip", check=_one_of(*GRADE_TOWARD)),
         # the net (control points per direction) grading_ratio is meant for: a finer net keeps that net's smallest
         # span and lowers the ratio (0: the ratio applies to ctrl_per_dir itself); see coupling.model.knot_grading.
-        # Not read by grade_toward = contact_edge, whose contact zone refines with the net
+        # Not read by grade_toward = contact_edge or contact_knot, whose contact zone refines with the net
         "grading_ctrl": Key(int, 0, check=_non_negative),
     },
     "material": {
@@ -350,11 +353,14 @@ def _check_relations(s: dict) -> None:
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
     ratio, toward = s["discretization"]["grading_ratio"], s["discretization"]["grade_toward"]
-    if toward == "contact_edge":
+    if toward in ("contact_edge", "contact_knot"):
         if "tweezers" not in s or s["geometry"]["shape"] != "rbc":
             raise _complain("discretization.grade_toward", toward, "needs the tweezers effect on the rbc shape")
         if isinstance(ratio, list):
-            raise _complain("discretization.grading_ratio", ratio, "grade_toward = 'contact_edge' takes one ratio")
+            raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} takes one ratio")
+        if toward == "contact_knot" and s["tweezers"]["contact"] != "rigid":
+            raise _complain("discretization.grade_toward", toward, "is the rigid contact's patch (tweezers.contact "
+                            "= 'rigid')")
     elif isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
         raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} grades u only (v ratio 1)")
     held = s["discretization"]["grading_ctrl"]

@@ -17,8 +17,10 @@ follow, the solution is H^(3/2 - eps) there, the energy error h^(2 (1/2)) = h an
 import numpy as np
 import scipy.sparse as sp
 
+from shell_iga.bead_patch import bead_axis_symmetry, cap_contact
 from shell_iga.loads import tweezers_contact, tweezers_loads
 from shell_iga.model import ShellModel
+from shell_iga.symmetry import symmetry_reduction
 
 
 def rigid_control_points(contact):
@@ -56,8 +58,8 @@ class RigidBeadModel(ShellModel):
     """The tweezers octant with the glued rigid bead: ShellModel on the reduction T_rigid, the load F along the bead
     dof (the octant's F / 4 is the traction pattern's total, which lies on the rigid dofs only)."""
 
-    def __init__(self, surface, params, terms, contact, n_gauss=None):
-        super().__init__(surface, params, terms, None, n_gauss)
+    def __init__(self, surface, params, terms, contact, n_gauss=None, symmetry=symmetry_reduction):
+        super().__init__(surface, params, terms, None, n_gauss, symmetry)
         self.contact = contact
         self.rigid = rigid_control_points(contact)
         self.T, self.bead_dof = rigid_reduction(self.T, self.rigid)
@@ -85,3 +87,9 @@ class RigidBeadModel(ShellModel):
 def rigid_bead_model(surface, params, terms, contact_diameter_um=1.1, n_gauss=None):
     """RigidBeadModel on the contact region of shell_iga.loads.tweezers_contact."""
     return RigidBeadModel(surface, params, terms, tweezers_contact(surface, contact_diameter_um), n_gauss)
+
+
+def bead_axis_bead_model(surface, params, terms, u_e, n_gauss=None):
+    """RigidBeadModel on a patch polar about the bead axis (shell_iga.bead_patch): the contact region is the cap
+    u <= u_e, its edge a knot line, and the rigid set the cap's rows of control points."""
+    return RigidBeadModel(surface, params, terms, cap_contact(surface, u_e), n_gauss, bead_axis_symmetry)

@@ -29,12 +29,12 @@ class ShellModel:
     interface of shell_iga.newton: energy, residual, tangent and feasible at reduced dofs a.
     """
 
-    def __init__(self, surface, params, terms=TERMS, load_pattern=None, n_gauss=None):
+    def __init__(self, surface, params, terms=TERMS, load_pattern=None, n_gauss=None, symmetry=symmetry_reduction):
         self.surface = surface
         self.quad = gauss_quadrature(surface, n_gauss)
         self.X = surface.control_points.reshape(-1)
         self.shell = ShellEnergy(self.quad, self.X, params, terms, copies=8)
-        self.T = symmetry_reduction(*surface.shape, surface.control_points).tocsr()
+        self.T = symmetry(*surface.shape, surface.control_points).tocsr()  # the patch's own (bead_patch: pole on z)
         self.T_t = self.T.T.tocsr()
         self.n_dof = self.T.shape[1]
         self._cache = (None, None)
