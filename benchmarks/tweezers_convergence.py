@@ -17,6 +17,10 @@ ctrl_per_dir 7, 10, 14, 20, 28 that way, h shrinking by a different factor at ea
 grade_toward = 'contact_edge' (shell_iga.nurbs.EdgeGrading, ratio EDGE_RATIO): one fixed map from uniform to graded
 breaks, so m and 2m spans are nested at every degree; m0 = 8 spans for every degree. Writes
 benchmarks/out/tweezers_convergence_rigid.json.
+
+`--contact knot` runs the glued bead on the patch polar about the bead axis, whose contact edge is a C1 knot line
+(grade_toward = 'contact_knot', shell_iga.bead_patch): m outer spans and m spans about z, ctrl_per_dir = p + m.
+Writes benchmarks/out/tweezers_convergence_knot.json.
 """
 from __future__ import annotations
 
@@ -71,6 +75,15 @@ def rigid_rate(p: int) -> dict:
     return {"energy_functional": 1, "point_value": 1}
 
 
+def knot_rate(p: int) -> dict:
+    """The rate the glued contact allows on the patch whose contact edge is a C1 knot line (grade_toward =
+    'contact_knot', shell_iga.bead_patch): the solution is C1 but not C2 across the edge (H^(5/2 - eps), its
+    curvature jumps) and smooth on either side up to it, and a C1 knot lets the splines follow that exactly, so each
+    side is approximated at full order: the H^2 (bending energy) norm error h^(p - 1), that of the energy
+    functionals, w among them, h^(2 (p - 1)). Asymptotic once the bending layer at the edge is resolved."""
+    return {"energy_functional": 2 * (p - 1), "point_value": 2 * (p - 1)}
+
+
 def optimal_rate(p: int) -> dict:
     """The rates in h that a smooth solution would give for degree p.
 
@@ -108,10 +121,12 @@ def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float, contact:
     n = p + m
     overrides = [f"discretization.degree={p}", f"discretization.ctrl_per_dir={n}",
                  f"discretization.grading_ratio={ratio!r}", f"tweezers.steps={steps}",
-                 "output.surface_samples_per_element=0", f"tweezers.contact='{contact}'",
+                 "output.surface_samples_per_element=0", f"tweezers.contact='{'rigid' if contact == 'knot' else contact}'",
                  "discretization.grading_ctrl=0"]  # the ratio is this net's own: the levels are nested
     if contact == "rigid":
         overrides += ["discretization.grade_toward='contact_edge'"]
+    if contact == "knot":  # the glued bead on the patch about the bead axis
+        overrides += ["discretization.grade_toward='contact_knot'"]
     row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
     run = run_scene(overrides, timeout_s)
     results = run.pop("results")
@@ -163,18 +178,20 @@ def main(argv=None) -> int:
     # p = 2, 50 x 50 and p = 4, 36 x 36 reach 150 and 137.5 pN in 28 s and 175 s of wall (at load 6), then Newton
     # cuts the next step for as long as it is let (4 minutes and more, measured): the limit is what they cost
     p.add_argument("--timeout", type=float, default=300.0, help="wall-time limit per run [s]")
-    p.add_argument("--contact", choices=("traction", "rigid"), default="traction")
+    p.add_argument("--contact", choices=("traction", "rigid", "knot"), default="traction",
+                   help="knot: the rigid contact on the patch whose contact edge is a knot line")
     p.add_argument("--spans", type=int, nargs="+", help="rigid: these spans per direction instead of the levels "
                    "(every m is a level of the one EdgeGrading map)")
     p.add_argument("--out", type=Path, default=None, help="default benchmarks/out/tweezers_convergence[_rigid].json")
     p.add_argument("--keep", action="store_true", help="keep the runs already in --out and run only the others")
     args = p.parse_args(argv)
-    rigid = args.contact == "rigid"
+    rigid = args.contact in ("rigid", "knot")
     if args.spans and not rigid:
         p.error("--spans needs --contact rigid (the traction's nested levels are m0 2^k)")
     args.levels = len(args.spans) if args.spans else args.levels
-    args.out = args.out or OUT / ("tweezers_convergence_rigid.json" if rigid else "tweezers_convergence.json")
-    rate = rigid_rate if rigid else optimal_rate
+    args.out = args.out or OUT / ("tweezers_convergence.json" if not rigid else
+                                  f"tweezers_convergence_{args.contact}.json")
+    rate = knot_rate if args.contact == "knot" else rigid_rate if rigid else optimal_rate
     runs = json.loads(args.out.read_text())["runs"] if args.keep and args.out.exists() else []
     done = {(r["degree"], r["spans"]) for r in runs}
     for k in range(args.levels):  # coarse first: a timeout on a fine net still leaves the coarse levels

@@ -9,7 +9,7 @@ import numpy as np
 
 from coupling.materials import resolved_material
 from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, typed
-from shell_iga.bead_patch import bead_axis_octant
+from shell_iga.bead_patch import EDGE_ZONE, bead_axis_octant
 from shell_iga.geometry import UNIFORM, contact_grading, rbc_octant, sphere_octant
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.model import ShellModel
@@ -51,8 +51,7 @@ def membrane_patch(scene):
     g, d = s.geometry, s.discretization
     if d.grade_toward == "contact_knot":
         patch, _, error = bead_axis_octant(d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
-                                           s.tweezers.contact_diameter_um, float(np.ravel(d.grading_ratio)[0]),
-                                           R=g.radius_um)
+                                           s.tweezers.contact_diameter_um, R=g.radius_um, zone=EDGE_ZONE)
         _check_fit(d, error, g.radius_um, "surface")
         return patch, error
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)
@@ -64,11 +63,16 @@ def membrane_patch(scene):
 
 
 def _check_fit(d, error: float, radius_um: float, curve: str) -> None:
-    if error > FIT_TOLERANCE * radius_um:
-        ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
-        raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "
-                         f"{d.ctrl_per_dir} control points per direction the Evans-Fung {curve} is fitted to "
-                         f"{error:.3g} um (> {FIT_TOLERANCE * radius_um:.3g} um); grade less or add control points")
+    if error <= FIT_TOLERANCE * radius_um:
+        return
+    limit = f"{error:.3g} um (> {FIT_TOLERANCE * radius_um:.3g} um)"
+    if curve == "surface":  # contact_knot: its grading is fixed, only the net can change
+        raise SceneError(f"discretization.ctrl_per_dir = {d.ctrl_per_dir}: with degree {d.degree} the Evans-Fung "
+                         f"surface about the bead axis is fitted to {limit}; add control points")
+    ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
+    raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "
+                     f"{d.ctrl_per_dir} control points per direction the Evans-Fung {curve} is fitted to "
+                     f"{limit}; grade less or add control points")
 
 
 def energy_terms(scene) -> tuple[str, ...]:

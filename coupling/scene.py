@@ -50,7 +50,7 @@ def _one_of(*options):
 # where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction;
 # contact_edge: equal spans over the bead contact's edge in u and v (shell_iga.nurbs.EdgeGrading), the tweezers' own;
 # contact_knot: the patch polar about the bead axis, the contact edge a C1 knot line, u graded away from it
-# (shell_iga.bead_patch; the rigid contact's)
+# (shell_iga.bead_patch.EDGE_ZONE; the rigid contact's; grading_ratio is not read)
 GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None), "contact_edge": (None, None),
                 "contact_knot": (None, None)}
 
@@ -356,7 +356,7 @@ def _check_relations(s: dict) -> None:
     if toward in ("contact_edge", "contact_knot"):
         if "tweezers" not in s or s["geometry"]["shape"] != "rbc":
             raise _complain("discretization.grade_toward", toward, "needs the tweezers effect on the rbc shape")
-        if isinstance(ratio, list):
+        if isinstance(ratio, list) and toward == "contact_edge":
             raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} takes one ratio")
         if toward == "contact_knot" and s["tweezers"]["contact"] != "rigid":
             raise _complain("discretization.grade_toward", toward, "is the rigid contact's patch (tweezers.contact "

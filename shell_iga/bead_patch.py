@@ -29,6 +29,12 @@ from shell_iga.loads import ContactQuadrature, _gauss_cells
 from shell_iga.nurbs import NurbsSurface
 from shell_iga.symmetry import symmetry_reduction
 
+# The outer knots' zone over the contact edge (edge_zone_map): its width in u and the fraction of the outer spans on
+# it. The glued membrane turns by about 90 degrees within a bending layer at the edge (measured at 200 pN, set 1:
+# the deformed meridian bends over about 0.03 um, sqrt(k_c / T) = 0.045 um at T = 100 pN/um), about 0.005 in u;
+# the zone (0.02 in u, 0.1 um) holds it, with 4 spans at 16 outer spans and 8 at 32.
+EDGE_ZONE = (0.02, 0.25)
+
 # component of the symmetry module's frame (X, Y, Z) that each of (x, y, z) is
 _FRAME = np.array([1, 2, 0])
 
@@ -91,7 +97,18 @@ def bead_axis_map(u, v, contact_diameter_um, R=RBC_RADIUS, coefficients=RBC_SHAP
     return cell_point(0.5 * np.pi * u + k * u * (1.0 - u), psi, R, coefficients)
 
 
-def bead_axis_knots(degree, n_outer, n_v, u_e, ratio=1.0, n_cap=None, power=1.0):
+def edge_zone_map(s, width, fraction):
+    """The C1 map [0, 1] -> [0, 1] of the outer knots: linear on [0, fraction] onto [0, width] (equal spans over
+    the edge's boundary layer), then quadratic to 1 with a continuous slope (spans growing linearly away from it)."""
+    slope = width / fraction
+    curve = (1.0 - width - slope * (1.0 - fraction)) / (1.0 - fraction) ** 2
+    if not (0.0 < width < 1.0 and 0.0 < fraction < 1.0 and curve >= 0.0):
+        raise ValueError(f"zone: width {width} and fraction {fraction} must lie in (0, 1), width <= fraction")
+    s = np.asarray(s, dtype=float)
+    return np.where(s <= fraction, slope * s, width + slope * (s - fraction) + curve * (s - fraction) ** 2)
+
+
+def bead_axis_knots(degree, n_outer, n_v, u_e, ratio=1.0, n_cap=None, power=1.0, zone=None):
     """Knot vectors (u, v): n_cap equal spans on the cap [0, u_e], the knot u_e of multiplicity p - 1 (C1 across the
     edge), n_outer spans on [u_e, 1] growing geometrically away from the edge, the last `ratio` times the first
     (breaks u_e + (1 - u_e) phi(i / n_outer) of the one analytic map phi(s) = expm1(beta s) / expm1(beta),
@@ -108,6 +125,8 @@ def bead_axis_knots(degree, n_outer, n_v, u_e, ratio=1.0, n_cap=None, power=1.0)
     phi = np.expm1(beta * s) / np.expm1(beta) if beta > 0 else s
     if power != 1.0:
         phi = s ** power
+    if zone is not None:
+        phi = edge_zone_map(s, zone[0] / (1.0 - u_e), zone[1])
     cap = np.linspace(0.0, u_e, int(n_cap) + 1)
     u = np.concatenate([np.zeros(p + 1), cap[1:-1], np.full(p - 1, u_e), u_e + (1.0 - u_e) * phi[1:-1],
                         np.ones(p + 1)])
@@ -132,19 +151,20 @@ def cap_spans(n_outer):
 
 
 def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, ratio=1.0, n_cap=None, R=RBC_RADIUS,
-                     coefficients=RBC_SHAPE, n_samples=None, power=1.0):
+                     coefficients=RBC_SHAPE, n_samples=None, power=1.0, zone=None):
     """The Evans-Fung octant as a B-spline patch polar about the bead axis z, its contact edge the knot line u_e.
 
     The control net is the least-squares fit (Gauss samples, weighted as the parametric L2 norm) of bead_axis_map
     within the nets the symmetry reduction admits (bead_axis_symmetry without the pole's ring: the planes x, y, z = 0
-    and the tangent planes perpendicular to them, the pole on z with its tangent plane horizontal). Returns
+    and the tangent planes perpendicular to them, the pole on z with its tangent plane horizontal), the pole at the
+    tip (0, 0, R) exactly. Returns
     (surface, u_e, fit_error): fit_error the largest distance [um] between fitted and exact points of the same
     parameters, on a grid 8 times finer than the knots (an upper bound of the geometric distance)."""
     p = int(degree)
     if p < 2:
         raise ValueError(f"degree must be an integer >= 2 (the shell needs C1 continuity), got {degree}")
     u_e = edge_knot(contact_diameter_um, R, coefficients)
-    knots = bead_axis_knots(p, n_outer, n_v, u_e, ratio, n_cap, power)
+    knots = bead_axis_knots(p, n_outer, n_v, u_e, ratio, n_cap, power, zone)
     shape = (len(knots[0]) - p - 1, len(knots[1]) - p - 1)
     patch = NurbsSurface((p, p), knots, np.zeros(shape + (3,)), np.ones(shape))
     x, w = np.polynomial.legendre.leggauss(n_samples or p + 2)
@@ -160,10 +180,18 @@ def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, ratio=1.0, n
     ctrl, Rb = patch.basis(U, V, nders=0)[:2]
     rows = np.repeat(np.arange(len(U)), ctrl.shape[1])
     B = sp.csr_matrix(((Rb * np.sqrt(weight)[:, None]).ravel(), (rows, ctrl.ravel())), shape=(len(U), patch.n_ctrl))
-    T = bead_axis_symmetry(*shape)
-    A = sp.kron(B, sp.eye(3), format="csr") @ T
+    T = bead_axis_symmetry(*shape).tocsc()
+    A = (sp.kron(B, sp.eye(3), format="csr") @ T).tocsc()
     target = (bead_axis_map(U, V, contact_diameter_um, R, coefficients, u_e) * np.sqrt(weight)[:, None]).ravel()
-    reduced = spla.spsolve((A.T @ A).tocsc(), A.T @ target)
+    # the tip, the pole, exactly at z = R (the pole's z and its ring's are one reduced column): the axial diameter
+    # is 2 (R + w) on every net
+    tip = T[2].indices[0]
+    free = np.delete(np.arange(T.shape[1]), tip)
+    reduced = np.empty(T.shape[1])
+    reduced[tip] = R
+    rhs = target - A[:, tip].toarray().ravel() * R
+    A_free = A[:, free]
+    reduced[free] = spla.spsolve((A_free.T @ A_free).tocsc(), A_free.T @ rhs)
     surface = patch.with_control_points((T @ reduced).reshape(shape + (3,)))
     cu, cv = (np.linspace(0.0, 1.0, 8 * (len(b) - 1) + 1) for b in (bu, bv))
     cu = np.unique(np.concatenate([cu, samples(bu, np.linspace(0, 1, 9))]))

@@ -2,6 +2,8 @@
 the contact edge on the knot line u = u_e, the fit converges at the spline's order, the symmetry reduction keeps
 the octant on its planes, the glued cap is exactly the cap's rows (no band beyond the edge) and the membrane is
 clamped there, the reduced residual and tangent are the energy's derivatives."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from shell_iga.newton import NewtonOptions, follow_load_path
 
 SET1 = PARAMETER_SETS["set1"]
 D = 1.1
+SCENE = Path(__file__).resolve().parent.parent / "scenes" / "optical_tweezers.toml"
 
 
 @pytest.mark.parametrize("diameter", [1.1, 2.0])
@@ -64,6 +67,7 @@ def test_the_symmetry_keeps_the_octant_on_its_planes_and_perpendicular_to_them(p
             assert np.abs(across[:, others]).max() < 1e-12 * np.abs(across).max()
         pole, pu, pv = s.derivatives(0 * t, t)[:3]
         assert np.abs(pole[:, :2]).max() < 1e-13 and np.ptp(pole[:, 2]) < 1e-13  # one point on the z axis
+        assert s is moved or np.abs(pole[:, 2] - RBC_RADIUS).max() < 1e-13  # the tip, exactly
         assert np.abs(pu[:, 2]).max() < 1e-12  # its tangent plane horizontal
 
 
@@ -149,3 +153,33 @@ def test_the_reaction_equals_the_force_and_the_cap_is_rigid_at_equilibrium(model
     r = r[r > 1e-9 * r[0]]
     orders = np.log(r[2:] / r[0]) / np.log(r[1:-1] / r[0])
     assert orders[-1] > 1.8  # Newton quadratic on the reduction
+
+
+def test_contact_knot_is_the_rigid_contacts_and_a_coarse_fit_names_the_net():
+    from coupling.model import membrane_patch
+    from coupling.scene import SceneError, load_scene
+
+    with pytest.raises(SceneError, match=r"^discretization\.grade_toward = 'contact_knot': is the rigid contact's"):
+        load_scene(SCENE, ["discretization.grade_toward='contact_knot'"])
+    s = load_scene(SCENE, ["tweezers.contact='rigid'", "discretization.grade_toward='contact_knot'",
+                           "discretization.ctrl_per_dir=7"])
+    with pytest.raises(SceneError, match=r"^discretization\.ctrl_per_dir = 7: with degree 3 the Evans-Fung surface"):
+        membrane_patch(s)
+
+
+def test_a_contact_knot_run_moves_the_cap_with_the_bead(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "coupling.run", str(SCENE), "--set", "tweezers.contact='rigid'",
+                          "--set", "discretization.grade_toward='contact_knot'", "--set",
+                          "discretization.ctrl_per_dir=9", "--set", "tweezers.steps=2", "--set",
+                          "tweezers.force_pN=50", "--set", "output.surface_samples_per_element=0", "--out",
+                          str(tmp_path), "--quiet"], capture_output=True, text=True, cwd=SCENE.parent.parent)
+    assert out.returncode == 0, out.stderr
+    results = json.loads((tmp_path / "results.json").read_text())
+    for step in results["steps"]:
+        # the tip is the pole, in the cap: the axial diameter is twice the rim radius plus the bead's travel
+        assert step["axial_um"] == pytest.approx(2 * (RBC_RADIUS + step["bead_displacement_um"]), abs=1e-9)
+        assert step["contact_reaction_pN"] == pytest.approx(step["load"], rel=1e-6)
