@@ -80,7 +80,8 @@ def knot_rate(p: int) -> dict:
     'contact_knot', shell_iga.bead_patch): the solution is C1 but not C2 across the edge (H^(5/2 - eps), its
     curvature jumps) and smooth on either side up to it, and a C1 knot lets the splines follow that exactly, so each
     side is approximated at full order: the H^2 (bending energy) norm error h^(p - 1), that of the energy
-    functionals, w among them, h^(2 (p - 1)). Asymptotic once the bending layer at the edge is resolved."""
+    functionals, w among them, h^(2 (p - 1)), if the solution is regular at the edge. Measured, it is not: the
+    membrane there collapses as the edge's spans shrink, and the rate is below 1 (docs/bead_contact.md)."""
     return {"energy_functional": 2 * (p - 1), "point_value": 2 * (p - 1)}
 
 

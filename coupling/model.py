@@ -9,7 +9,7 @@ import numpy as np
 
 from coupling.materials import resolved_material
 from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, typed
-from shell_iga.bead_patch import EDGE_ZONE, bead_axis_octant
+from shell_iga.bead_patch import bead_axis_octant
 from shell_iga.geometry import UNIFORM, contact_grading, rbc_octant, sphere_octant
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.model import ShellModel
@@ -51,7 +51,7 @@ def membrane_patch(scene):
     g, d = s.geometry, s.discretization
     if d.grade_toward == "contact_knot":
         patch, _, error = bead_axis_octant(d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
-                                           s.tweezers.contact_diameter_um, R=g.radius_um, zone=EDGE_ZONE)
+                                           s.tweezers.contact_diameter_um, R=g.radius_um)
         _check_fit(d, error, g.radius_um, "surface")
         return patch, error
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)

@@ -7,8 +7,12 @@ the tip (0, 0, z_tip), where the z axis pierces the membrane: u runs from it to 
 from the plane y = 0 (v = 0) to the plane x = 0 (v = 1), and the contact edge is the knot line u = u_e, of
 multiplicity p - 1. The glued membrane's displacement is C1 across the edge (H^2: the bending energy is finite) but
 not C2 (its curvature jumps): a C1 knot line is what the solution allows, and on either side it is smooth up to the
-edge (a clamped shell on a smooth domain; the symmetry planes are mirrors), so the spline spaces approximate it at
-their full order. The rigid set is exactly the control points of the cap's rows (shell_iga.bead): no band.
+edge (a clamped shell on a smooth domain; the symmetry planes are mirrors), so the spline spaces would approximate it
+at their full order. The rigid set is exactly the control points of the cap's rows (shell_iga.bead): no band.
+Measured, the solution is not regular there: the membrane just outside the glued edge is compressed and collapses
+as the edge's spans shrink (p = 3, set 1, 200 pN: smallest area ratio 0.73, 0.33, 0.21 and smallest principal
+tension -126, -342, -457 pN/um at 8, 16, 32 outer spans), the traction tip's collapse (docs/graded_knots.md) moved to
+the contact's edge, and the bead displacement converges at rate 0.8 only (docs/bead_contact.md).
 
 The reference map. The Evans-Fung cell is the image of the unit sphere under F(s) = R (a(s_1), s_2, s_3),
 a(s_1) = s_1 (c0 + c1 (1 - s_1^2) + c2 (1 - s_1^2)^2) / 2 (eq. 52 with s_1 = cos t, (s_2, s_3) = sin t (cos phi,
@@ -30,9 +34,11 @@ from shell_iga.nurbs import NurbsSurface
 from shell_iga.symmetry import symmetry_reduction
 
 # The outer knots' zone over the contact edge (edge_zone_map): its width in u and the fraction of the outer spans on
-# it. The glued membrane turns by about 90 degrees within a bending layer at the edge (measured at 200 pN, set 1:
-# the deformed meridian bends over about 0.03 um, sqrt(k_c / T) = 0.045 um at T = 100 pN/um), about 0.005 in u;
-# the zone (0.02 in u, 0.1 um) holds it, with 4 spans at 16 outer spans and 8 at 32.
+# it. The glued membrane turns by about 90 degrees within a layer at the edge (measured at 200 pN, set 1: the
+# deformed meridian bends over about 0.03 um, sqrt(k_c / T) = 0.045 um at T = 100 pN/um), about 0.005 in u; the zone
+# (0.02 in u, 0.1 um) holds it, with 4 spans at 16 outer spans and 8 at 32. Measured at p = 3, 8 and 16 outer spans
+# (axial um): zone 14.728, 14.777; uniform spans growing geometrically (ratio 8) 14.686, 14.720, ratio 64 14.722,
+# 14.784; breaks (i / m)^2 14.721, 14.772; (i / m)^3 14.788 at 8 and a Newton failure at 66 pN at 16.
 EDGE_ZONE = (0.02, 0.25)
 
 # component of the symmetry module's frame (X, Y, Z) that each of (x, y, z) is
@@ -108,25 +114,18 @@ def edge_zone_map(s, width, fraction):
     return np.where(s <= fraction, slope * s, width + slope * (s - fraction) + curve * (s - fraction) ** 2)
 
 
-def bead_axis_knots(degree, n_outer, n_v, u_e, ratio=1.0, n_cap=None, power=1.0, zone=None):
+def bead_axis_knots(degree, n_outer, n_v, u_e, n_cap=None, zone=EDGE_ZONE):
     """Knot vectors (u, v): n_cap equal spans on the cap [0, u_e], the knot u_e of multiplicity p - 1 (C1 across the
-    edge), n_outer spans on [u_e, 1] growing geometrically away from the edge, the last `ratio` times the first
-    (breaks u_e + (1 - u_e) phi(i / n_outer) of the one analytic map phi(s) = expm1(beta s) / expm1(beta),
-    beta = ln(ratio), so h = 1 / n_outer is a true refinement parameter at every n_outer); n_v equal spans in v."""
+    edge), n_outer spans on [u_e, 1] at the breaks u_e + (1 - u_e) phi(i / n_outer) of the one C1 map
+    phi = edge_zone_map(., zone) (uniform for zone None), so h = 1 / n_outer is a true refinement parameter and the
+    levels m, 2m are nested; n_v equal spans in v."""
     p = int(degree)
     n_cap = cap_spans(n_outer) if n_cap is None else n_cap
     for name, value, least in (("n_outer", n_outer, 1), ("n_v", n_v, 1), ("n_cap", n_cap, 1)):
         if int(value) != value or value < least:
             raise ValueError(f"{name} must be an integer >= {least}, got {value}")
-    if not ratio >= 1.0:
-        raise ValueError(f"ratio must be >= 1, got {ratio}")
     s = np.linspace(0.0, 1.0, int(n_outer) + 1)
-    beta = np.log(ratio)
-    phi = np.expm1(beta * s) / np.expm1(beta) if beta > 0 else s
-    if power != 1.0:
-        phi = s ** power
-    if zone is not None:
-        phi = edge_zone_map(s, zone[0] / (1.0 - u_e), zone[1])
+    phi = s if zone is None else edge_zone_map(s, zone[0] / (1.0 - u_e), zone[1])
     cap = np.linspace(0.0, u_e, int(n_cap) + 1)
     u = np.concatenate([np.zeros(p + 1), cap[1:-1], np.full(p - 1, u_e), u_e + (1.0 - u_e) * phi[1:-1],
                         np.ones(p + 1)])
@@ -150,8 +149,8 @@ def cap_spans(n_outer):
     return max(1, -(-int(n_outer) // 8))
 
 
-def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, ratio=1.0, n_cap=None, R=RBC_RADIUS,
-                     coefficients=RBC_SHAPE, n_samples=None, power=1.0, zone=None):
+def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, n_cap=None, zone=EDGE_ZONE, R=RBC_RADIUS,
+                     coefficients=RBC_SHAPE, n_samples=None):
     """The Evans-Fung octant as a B-spline patch polar about the bead axis z, its contact edge the knot line u_e.
 
     The control net is the least-squares fit (Gauss samples, weighted as the parametric L2 norm) of bead_axis_map
@@ -164,7 +163,7 @@ def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, ratio=1.0, n
     if p < 2:
         raise ValueError(f"degree must be an integer >= 2 (the shell needs C1 continuity), got {degree}")
     u_e = edge_knot(contact_diameter_um, R, coefficients)
-    knots = bead_axis_knots(p, n_outer, n_v, u_e, ratio, n_cap, power, zone)
+    knots = bead_axis_knots(p, n_outer, n_v, u_e, n_cap, zone)
     shape = (len(knots[0]) - p - 1, len(knots[1]) - p - 1)
     patch = NurbsSurface((p, p), knots, np.zeros(shape + (3,)), np.ones(shape))
     x, w = np.polynomial.legendre.leggauss(n_samples or p + 2)

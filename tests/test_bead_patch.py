@@ -41,14 +41,14 @@ def test_the_edge_angle_is_the_first_crossing():
 
 @pytest.mark.parametrize("p", [3, 4])
 def test_the_fit_converges_at_the_spline_order(p):
-    errors = [bead_axis_octant(p, m, m, D, power=2.0)[2] for m in (8, 16, 32)]
+    errors = [bead_axis_octant(p, m, m, D)[2] for m in (8, 16, 32)]
     rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     assert np.all(rates > p + 1 - 0.5), (errors, rates)
 
 
 @pytest.fixture(scope="module")
 def patch():
-    surface, u_e, error = bead_axis_octant(3, 6, 6, D, n_cap=2, power=2.0)
+    surface, u_e, error = bead_axis_octant(3, 6, 6, D, n_cap=2)
     return surface, u_e
 
 
@@ -150,7 +150,7 @@ def test_the_reaction_equals_the_force_and_the_cap_is_rigid_at_equilibrium(model
     assert np.ptp(dz) < 1e-10 and model.bead_displacement(a) > 0.1
     (_, _, info), = follow_load_path(model, np.zeros(model.n_dof), [12.5], options=options)
     r = np.array(info.residual_history)
-    r = r[r > 1e-9 * r[0]]
+    r = r[r > 1e-11 * r[0]]  # above round-off (about 1e-13 relative here)
     orders = np.log(r[2:] / r[0]) / np.log(r[1:-1] / r[0])
     assert orders[-1] > 1.8  # Newton quadratic on the reduction
 
