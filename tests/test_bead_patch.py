@@ -127,16 +127,8 @@ from test_model import (test_reduced_residual_is_minus_the_energy_gradient,  # n
                         test_reduced_tangent_is_the_residual_derivative, test_reduced_tangent_is_symmetric)
 
 
-def test_the_bead_dof_is_the_work_conjugate_of_its_force(model, deformed):
-    h, load = 1e-6, 40.0
-    d = np.zeros(model.n_dof)
-    d[model.bead_dof] = 1.0
-    fd = (model.energy(deformed + h * d, load) - model.energy(deformed - h * d, load)) / (2 * h)
-    assert -model.residual(deformed, load) @ d == pytest.approx(fd, rel=1e-6)
-    K = model.tangent(deformed, load)
-    fd = -(model.residual(deformed + h * d, load) - model.residual(deformed - h * d, load)) / (2 * h)
-    Kd = K.sparse @ d + sum(c * v * (v @ d) for c, v in K.rank_one)
-    assert np.linalg.norm(Kd - fd) < 1e-6 * np.linalg.norm(fd)
+# and the bead dof's own check (fixtures model, deformed here)
+from test_bead import test_the_bead_dof_is_the_work_conjugate_of_its_force  # noqa: E402, F401
 
 
 def test_the_reaction_equals_the_force_and_the_cap_is_rigid_at_equilibrium(model, patch):
