@@ -199,7 +199,8 @@ def main(argv=None) -> int:
         for deg in args.degrees:
             m0 = 8 if rigid else BASE_SPANS[deg]
             spans = args.spans[k] if args.spans else m0 * 2 ** k
-            ratio = EDGE_RATIO if rigid else RATIO if args.fixed_ratio else nested_ratio(spans, m0)
+            ratio = (1.0 if args.contact == "knot" else EDGE_RATIO) if rigid else RATIO if args.fixed_ratio else \
+                nested_ratio(spans, m0)  # contact_knot's knots are its own (not read)
             if (deg, spans) in done:
                 continue
             runs.append(one_run(deg, spans, ratio, args.steps, args.timeout, args.contact))
