@@ -38,7 +38,7 @@ from shell_iga.symmetry import symmetry_reduction
 # deformed meridian bends over about 0.03 um, sqrt(k_c / T) = 0.045 um at T = 100 pN/um), about 0.005 in u; the zone
 # (0.02 in u, 0.1 um) holds it, with 4 spans at 16 outer spans and 8 at 32. Measured at p = 3, 8 and 16 outer spans
 # (axial um): zone 14.728, 14.777; uniform spans growing geometrically (ratio 8) 14.686, 14.720, ratio 64 14.722,
-# 14.784; breaks (i / m)^2 14.721, 14.772; (i / m)^3 14.788 at 8 and a Newton failure at 66 pN at 16.
+# 14.784; breaks (i / m)^2 14.721, 14.772; (i / m)^3 14.788 at 8, and at 16 Newton fails at 75 pN.
 EDGE_ZONE = (0.02, 0.25)
 
 # component of the symmetry module's frame (X, Y, Z) that each of (x, y, z) is
