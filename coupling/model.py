@@ -9,6 +9,7 @@ import numpy as np
 
 from coupling.materials import resolved_material
 from coupling.scene import GRADE_TOWARD, MECHANICS, SceneError, typed
+from shell_iga.bead_patch import bead_axis_octant
 from shell_iga.geometry import UNIFORM, contact_grading, rbc_octant, sphere_octant
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.model import ShellModel
@@ -55,6 +56,11 @@ def membrane_patch(scene):
     """The reference octant patch of the scene and its geometric fit error [um] (0 for the exact sphere)."""
     s = typed(scene)
     g, d = s.geometry, s.discretization
+    if d.grade_toward == "contact_knot":
+        patch, _, error = bead_axis_octant(d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
+                                           s.tweezers.contact_diameter_um, R=g.radius_um)
+        _check_fit(d, error, g.radius_um, "surface")
+        return patch, error
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)
     key = (g.shape, float(g.radius_um), int(d.degree), int(d.ctrl_per_dir), grading)
     if key not in _PATCHES:
@@ -63,12 +69,21 @@ def membrane_patch(scene):
         _PATCHES[key] = ((sphere_octant(g.radius_um, d.degree, d.ctrl_per_dir, grading), 0.0) if g.shape == "sphere"
                          else rbc_octant(d.degree, d.ctrl_per_dir, R=g.radius_um, grading=grading))
     patch, error = _PATCHES[key]
-    if error > FIT_TOLERANCE * g.radius_um:
-        ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
-        raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "
-                         f"{d.ctrl_per_dir} control points per direction the Evans-Fung meridian is fitted to "
-                         f"{error:.3g} um (> {FIT_TOLERANCE * g.radius_um:.3g} um); grade less or add control points")
+    _check_fit(d, error, g.radius_um, "meridian")
     return patch, error
+
+
+def _check_fit(d, error: float, radius_um: float, curve: str) -> None:
+    if error <= FIT_TOLERANCE * radius_um:
+        return
+    limit = f"{error:.3g} um (> {FIT_TOLERANCE * radius_um:.3g} um)"
+    if curve == "surface":  # contact_knot: its grading is fixed, only the net can change
+        raise SceneError(f"discretization.ctrl_per_dir = {d.ctrl_per_dir}: with degree {d.degree} the Evans-Fung "
+                         f"surface about the bead axis is fitted to {limit}; add control points")
+    ratio = list(d.grading_ratio) if isinstance(d.grading_ratio, tuple) else d.grading_ratio  # as the TOML
+    raise SceneError(f"discretization.grading_ratio = {ratio!r}: with degree {d.degree} and "
+                     f"{d.ctrl_per_dir} control points per direction the Evans-Fung {curve} is fitted to "
+                     f"{limit}; grade less or add control points")
 
 
 def energy_terms(scene) -> tuple[str, ...]:
