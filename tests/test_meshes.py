@@ -486,7 +486,7 @@ def test_the_field_solver_records_the_membrane_size_a_retry_used(monkeypatch):
             raise MeshQualityError("untangling gave up")
         return "mesh"
 
-    monkeypatch.setattr(ffs, "build_octant_domain", first_fails)
+    monkeypatch.setattr(solver.membrane, "build", first_fails)  # the mesher behind either shell's membrane
     assert solver._gmsh(surface) == ("mesh", None)
     assert sizes == [1.0, 0.8] and solver.membrane_sizes == [0.8]
     info = solver.info(SimpleNamespace(stats={"krylov_iterations": 3, "min_quality": 0.2}))
