@@ -21,6 +21,10 @@ benchmarks/out/tweezers_convergence_rigid.json.
 `--contact knot` runs the glued bead on the patch polar about the bead axis, whose contact edge is a C1 knot line
 (grade_toward = 'contact_knot', shell_iga.bead_patch): m outer spans and m spans about z, ctrl_per_dir = p + m.
 Writes benchmarks/out/tweezers_convergence_knot.json.
+
+`--contact hinged` runs the same patch with the edge a C0 knot line (tweezers.contact = 'hinged'): the cap glued, the
+membrane free to turn about the contact edge. Writes benchmarks/out/tweezers_convergence_hinged.json. Both knot-line
+variants record the edge's smallest area ratio and its kink angle (shell_iga.bead.edge_measures) of the last state.
 """
 from __future__ import annotations
 
@@ -85,6 +89,16 @@ def knot_rate(p: int) -> dict:
     return {"energy_functional": 2 * (p - 1), "point_value": 2 * (p - 1)}
 
 
+def hinged_rate(p: int) -> dict:
+    """The rate the hinged contact allows (tweezers.contact = 'hinged', the edge a C0 knot line): outside the cap the
+    membrane is a shell on a smooth domain with its edge held in place and free to turn (a simply supported edge,
+    whose boundary conditions satisfy the complementing condition; the symmetry planes are mirrors, no corners), so
+    its solution is smooth up to the edge, and with the edge a knot line the splines on the outer side are the full
+    space of degree p: the bending (H^2) error h^(p - 1), the energy functionals' (w) h^(2 (p - 1)) once the edge's
+    layer (width sqrt(k_c / T), weaker than the clamped one: no slope is imposed) is resolved."""
+    return {"energy_functional": 2 * (p - 1), "point_value": 2 * (p - 1)}
+
+
 def optimal_rate(p: int) -> dict:
     """The rates in h that a smooth solution would give for degree p.
 
@@ -97,9 +111,10 @@ def optimal_rate(p: int) -> dict:
     return {"point_value": p + 1, "energy_functional": 2 * p}
 
 
-def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_") -> dict:
+def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_", inspect=None) -> dict:
     """The tweezers scene with these overrides in its own `coupling.run` process, with a time limit: its
-    results.json ({} when none), the last line of its error output ("" on success), wall and CPU time."""
+    results.json ({} when none), the last line of its error output ("" on success), wall and CPU time, and
+    inspect(run folder)'s entries (a dict) when given."""
     row = {}
     with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
         usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -114,7 +129,25 @@ def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_") 
         row["cpu_s"] = usage.ru_utime + usage.ru_stime - usage0.ru_utime - usage0.ru_stime
         path = Path(tmp) / "run" / "results.json"
         row["results"] = json.loads(path.read_text()) if path.exists() else {}
+        if inspect is not None and (Path(tmp) / "run" / "state.npz").exists():
+            row.update(inspect(Path(tmp) / "run"))
     return row
+
+
+def edge_inspector(overrides: list[str]):
+    """inspect for run_scene: shell_iga.bead.edge_measures of the run's last state on the knot-line patch."""
+    def inspect(folder: Path) -> dict:
+        from coupling.mechanics import iga_tweezers_setup
+        from coupling.scene import typed
+        from shell_iga.bead import edge_measures
+        from shell_iga.bead_patch import edge_knot
+
+        scene = typed(api.load_scene(SCENE, overrides))
+        model = iga_tweezers_setup(scene)[0]
+        with np.load(folder / "state.npz") as data:
+            a = data["a"]
+        return edge_measures(model, a, edge_knot(scene.tweezers.contact_diameter_um, scene.geometry.radius_um))
+    return inspect
 
 
 def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float, contact: str = "traction") -> dict:
@@ -126,10 +159,11 @@ def one_run(p: int, m: int, ratio: float, steps: int, timeout_s: float, contact:
                  "discretization.grading_ctrl=0"]  # the ratio is this net's own: the levels are nested
     if contact == "rigid":
         overrides += ["discretization.grade_toward='contact_edge'"]
-    if contact == "knot":  # the glued bead on the patch about the bead axis
+    knot_line = contact in ("knot", "hinged")  # the glued bead on the patch about the bead axis
+    if knot_line:
         overrides += ["discretization.grade_toward='contact_knot'"]
     row = {"degree": p, "spans": m, "ctrl_per_dir": n, "grading_ratio": ratio, "steps": steps, "status": "failed"}
-    run = run_scene(overrides, timeout_s)
+    run = run_scene(overrides, timeout_s, inspect=edge_inspector(overrides) if knot_line else None)
     results = run.pop("results")
     row.update(run)
     steps_done = results.get("steps", [])
@@ -179,27 +213,28 @@ def main(argv=None) -> int:
     # p = 2, 50 x 50 and p = 4, 36 x 36 reach 150 and 137.5 pN in 28 s and 175 s of wall (at load 6), then Newton
     # cuts the next step for as long as it is let (4 minutes and more, measured): the limit is what they cost
     p.add_argument("--timeout", type=float, default=300.0, help="wall-time limit per run [s]")
-    p.add_argument("--contact", choices=("traction", "rigid", "knot"), default="traction",
-                   help="knot: the rigid contact on the patch whose contact edge is a knot line")
+    p.add_argument("--contact", choices=("traction", "rigid", "knot", "hinged"), default="traction",
+                   help="knot: the rigid contact on the patch whose contact edge is a knot line (C1: clamped); "
+                   "hinged: the same patch with a C0 edge (the membrane free to turn about it)")
     p.add_argument("--spans", type=int, nargs="+", help="rigid: these spans per direction instead of the levels "
                    "(every m is a level of the one EdgeGrading map)")
     p.add_argument("--out", type=Path, default=None, help="default benchmarks/out/tweezers_convergence[_rigid].json")
     p.add_argument("--keep", action="store_true", help="keep the runs already in --out and run only the others")
     args = p.parse_args(argv)
-    rigid = args.contact in ("rigid", "knot")
+    rigid = args.contact in ("rigid", "knot", "hinged")
     if args.spans and not rigid:
         p.error("--spans needs --contact rigid (the traction's nested levels are m0 2^k)")
     args.levels = len(args.spans) if args.spans else args.levels
     args.out = args.out or OUT / ("tweezers_convergence.json" if not rigid else
                                   f"tweezers_convergence_{args.contact}.json")
-    rate = knot_rate if args.contact == "knot" else rigid_rate if rigid else optimal_rate
+    rate = {"knot": knot_rate, "hinged": hinged_rate}.get(args.contact, rigid_rate if rigid else optimal_rate)
     runs = json.loads(args.out.read_text())["runs"] if args.keep and args.out.exists() else []
     done = {(r["degree"], r["spans"]) for r in runs}
     for k in range(args.levels):  # coarse first: a timeout on a fine net still leaves the coarse levels
         for deg in args.degrees:
             m0 = 8 if rigid else BASE_SPANS[deg]
             spans = args.spans[k] if args.spans else m0 * 2 ** k
-            ratio = (1.0 if args.contact == "knot" else EDGE_RATIO) if rigid else RATIO if args.fixed_ratio else \
+            ratio = (1.0 if args.contact in ("knot", "hinged") else EDGE_RATIO) if rigid else RATIO if args.fixed_ratio else \
                 nested_ratio(spans, m0)  # contact_knot's knots are its own (not read)
             if (deg, spans) in done:
                 continue
@@ -207,7 +242,8 @@ def main(argv=None) -> int:
             r = runs[-1]
             print(f"[convergence] p={deg} m={r['spans']:3d} n={r['ctrl_per_dir']:3d} ratio {ratio:7.4f} "
                   f"{r['status']:6s} axial {r.get('axial_um', math.nan):.5f} um  wall {r['wall_s']:6.1f} s  "
-                  f"cpu {r['cpu_s']:6.1f} s  newton {r['newton_iterations']}  {r.get('message', '')}", flush=True)
+                  f"cpu {r['cpu_s']:6.1f} s  newton {r['newton_iterations']}  edge a/A {r.get('edge_min_area_ratio', math.nan):.3f} "
+                  f"kink {r.get('edge_kink_deg', math.nan):.1f} deg  {r.get('message', '')}", flush=True)
             write_report(args.out, {"contact": args.contact, "nested": rigid or not args.fixed_ratio,
                                     "base_ratio": EDGE_RATIO if rigid else RATIO, "runs": runs, **analyse(runs, rate)},
                          command_line("benchmarks.tweezers_convergence", argv))

@@ -58,7 +58,8 @@ def membrane_patch(scene):
     g, d = s.geometry, s.discretization
     if d.grade_toward == "contact_knot":
         patch, _, error = bead_axis_octant(d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
-                                           s.tweezers.contact_diameter_um, R=g.radius_um)
+                                           s.tweezers.contact_diameter_um, R=g.radius_um,
+                                           hinged=s.tweezers.contact == "hinged")
         _check_fit(d, error, g.radius_um, "surface")
         return patch, error
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)

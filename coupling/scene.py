@@ -49,7 +49,8 @@ def _one_of(*options):
 
 # where a grading points: (toward) of u, v in shell_iga.nurbs.graded_breaks, None for a uniform direction;
 # contact_edge: equal spans over the bead contact's edge in u and v (shell_iga.nurbs.EdgeGrading), the tweezers' own;
-# contact_knot: the patch polar about the bead axis, the contact edge a C1 knot line, u graded away from it
+# contact_knot: the patch polar about the bead axis, the contact edge a C1 knot line (C0 for tweezers.contact =
+# hinged), u graded away from it
 # (shell_iga.bead_patch.EDGE_ZONE; the rigid contact's; grading_ratio is not read)
 GRADE_TOWARD = {"z_tip": (1, 1), "rim": (1, None), "pole": (0, None), "contact_edge": (None, None),
                 "contact_knot": (None, None)}
@@ -126,8 +127,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "steps": Key(int, 16, ("tweezers",), _at_least(1)),
         "contact_diameter_um": Key(_NUM, 1.1, ("tweezers",), _positive),
         # traction: the paper's dead load, uniform per reference area on the contact region; rigid: the membrane
-        # glued to a rigid bead, the contact region moving as one body (shell_iga.bead)
-        "contact": Key(str, "traction", ("tweezers",), _one_of("traction", "rigid")),
+        # glued to a rigid bead, the contact region moving as one body (shell_iga.bead); hinged: glued the same, on
+        # grade_toward = contact_knot's patch with a C0 edge, the membrane free to turn about the contact edge
+        "contact": Key(str, "traction", ("tweezers",), _one_of("traction", "rigid", "hinged")),
     },
     "electric": {
         "applied": Key(str, "electrodes", _ELECTRIC, _one_of("electrodes", "uniform")),
@@ -353,9 +355,13 @@ def _check_method(s: dict) -> None:
 
 def _check_relations(s: dict) -> None:
     _check_method(s)
-    if "tweezers" in s and s["tweezers"]["contact"] == "rigid" and s["discretization"]["method"] != "iga":
-        raise _complain("tweezers.contact", "rigid", "the glued bead is built on the IGA shell only "
+    contact = s["tweezers"]["contact"] if "tweezers" in s else None
+    if contact in ("rigid", "hinged") and s["discretization"]["method"] != "iga":
+        raise _complain("tweezers.contact", contact, "the glued bead is built on the IGA shell only "
                         "(discretization.method = 'iga')")
+    if contact == "hinged" and s["discretization"]["grade_toward"] != "contact_knot":
+        raise _complain("tweezers.contact", contact, "needs discretization.grade_toward = 'contact_knot' (its hinge "
+                        "is the C0 knot line at the contact edge)")
     p, n = s["discretization"]["degree"], s["discretization"]["ctrl_per_dir"]
     if n < p + 1:
         raise _complain("discretization.ctrl_per_dir", n, f"too few control points for degree {p} (need >= {p + 1})")
@@ -365,9 +371,9 @@ def _check_relations(s: dict) -> None:
             raise _complain("discretization.grade_toward", toward, "needs the tweezers effect on the rbc shape")
         if isinstance(ratio, list) and toward == "contact_edge":
             raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} takes one ratio")
-        if toward == "contact_knot" and s["tweezers"]["contact"] != "rigid":
+        if toward == "contact_knot" and s["tweezers"]["contact"] not in ("rigid", "hinged"):
             raise _complain("discretization.grade_toward", toward, "is the rigid contact's patch (tweezers.contact "
-                            "= 'rigid')")
+                            "= 'rigid' or 'hinged')")
     elif isinstance(ratio, list) and len(ratio) == 2 and ratio[1] != 1 and GRADE_TOWARD[toward][1] is None:
         raise _complain("discretization.grading_ratio", ratio, f"grade_toward = {toward!r} grades u only (v ratio 1)")
     held = s["discretization"]["grading_ctrl"]

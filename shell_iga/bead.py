@@ -93,3 +93,28 @@ def bead_axis_bead_model(surface, params, terms, u_e, n_gauss=None):
     """RigidBeadModel on a patch polar about the bead axis (shell_iga.bead_patch): the contact region is the cap
     u <= u_e, its edge a knot line, and the rigid set the cap's rows of control points."""
     return RigidBeadModel(surface, params, terms, cap_contact(surface, u_e), n_gauss, bead_axis_symmetry)
+
+
+def edge_measures(model, a, u_e, width=0.02, per_span=8, n_v=41):
+    """The membrane just outside the contact edge of a bead-axis model: the smallest area ratio a / A on the strip
+    u_e < u <= u_e + width (the edge zone of shell_iga.bead_patch.EDGE_ZONE; per_span points in each knot span of it,
+    n_v about z), where the clamped edge collapses (docs/bead_contact.md), and the largest angle [degrees] between the
+    deformed meridian tangents x_u on either side of the edge: 0 when clamped (C1), the hinge's turn when hinged."""
+    breaks = np.unique(model.surface.knots[0])
+    strip = breaks[(breaks > u_e) & (breaks <= u_e + width * (1 + 1e-12))]
+    spans = np.concatenate([[u_e], strip])
+    t = (np.arange(per_span) + 0.5) / per_span
+    u = (spans[:-1, None] + np.diff(spans)[:, None] * t).ravel()
+    U, V = (g.ravel() for g in np.meshgrid(u, np.linspace(0.0, 1.0, n_v), indexing="ij"))
+    current = model.current_surface(a)
+
+    def area(surface, u, v):
+        _, xu, xv = surface.derivatives(u, v)[:3]
+        return np.linalg.norm(np.cross(xu, xv), axis=1)
+
+    ratio = area(current, U, V) / area(model.surface, U, V)
+    v = np.linspace(0.0, 1.0, n_v)
+    inside, outside = (current.derivatives(np.full(n_v, u), v)[1] for u in (u_e * (1 - 1e-13), u_e * (1 + 1e-13)))
+    cosine = np.einsum("nk,nk->n", inside, outside) / (np.linalg.norm(inside, axis=1) * np.linalg.norm(outside, axis=1))
+    return {"edge_min_area_ratio": float(ratio.min()),
+            "edge_kink_deg": float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))).max())}

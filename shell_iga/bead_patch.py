@@ -114,12 +114,13 @@ def edge_zone_map(s, width, fraction):
     return np.where(s <= fraction, slope * s, width + slope * (s - fraction) + curve * (s - fraction) ** 2)
 
 
-def bead_axis_knots(degree, n_outer, n_v, u_e, n_cap=None, zone=EDGE_ZONE):
+def bead_axis_knots(degree, n_outer, n_v, u_e, n_cap=None, zone=EDGE_ZONE, hinged=False):
     """Knot vectors (u, v): n_cap equal spans on the cap [0, u_e], the knot u_e of multiplicity p - 1 (C1 across the
-    edge), n_outer spans on [u_e, 1] at the breaks u_e + (1 - u_e) phi(i / n_outer) of the one C1 map
-    phi = edge_zone_map(., zone) (uniform for zone None), so h = 1 / n_outer is a true refinement parameter and the
-    levels m, 2m are nested; n_v equal spans in v."""
+    edge: the glued membrane clamped) or p when hinged (C0: free to turn about the edge), n_outer spans on [u_e, 1]
+    at the breaks u_e + (1 - u_e) phi(i / n_outer) of the one C1 map phi = edge_zone_map(., zone) (uniform for zone
+    None), so h = 1 / n_outer is a true refinement parameter and the levels m, 2m are nested; n_v equal spans in v."""
     p = int(degree)
+    multiplicity = p if hinged else p - 1
     n_cap = cap_spans(n_outer) if n_cap is None else n_cap
     for name, value, least in (("n_outer", n_outer, 1), ("n_v", n_v, 1), ("n_cap", n_cap, 1)):
         if int(value) != value or value < least:
@@ -127,7 +128,7 @@ def bead_axis_knots(degree, n_outer, n_v, u_e, n_cap=None, zone=EDGE_ZONE):
     s = np.linspace(0.0, 1.0, int(n_outer) + 1)
     phi = s if zone is None else edge_zone_map(s, zone[0] / (1.0 - u_e), zone[1])
     cap = np.linspace(0.0, u_e, int(n_cap) + 1)
-    u = np.concatenate([np.zeros(p + 1), cap[1:-1], np.full(p - 1, u_e), u_e + (1.0 - u_e) * phi[1:-1],
+    u = np.concatenate([np.zeros(p + 1), cap[1:-1], np.full(multiplicity, u_e), u_e + (1.0 - u_e) * phi[1:-1],
                         np.ones(p + 1)])
     v = np.concatenate([np.zeros(p + 1), np.linspace(0.0, 1.0, int(n_v) + 1)[1:-1], np.ones(p + 1)])
     return u, v
@@ -150,8 +151,9 @@ def cap_spans(n_outer):
 
 
 def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, n_cap=None, zone=EDGE_ZONE, R=RBC_RADIUS,
-                     coefficients=RBC_SHAPE, n_samples=None):
-    """The Evans-Fung octant as a B-spline patch polar about the bead axis z, its contact edge the knot line u_e.
+                     coefficients=RBC_SHAPE, n_samples=None, hinged=False):
+    """The Evans-Fung octant as a B-spline patch polar about the bead axis z, its contact edge the knot line u_e
+    (C1, or C0 when hinged: bead_axis_knots).
 
     The control net is the least-squares fit (Gauss samples, weighted as the parametric L2 norm) of bead_axis_map
     within the nets the symmetry reduction admits (bead_axis_symmetry without the pole's ring: the planes x, y, z = 0
@@ -163,7 +165,7 @@ def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, n_cap=None, 
     if p < 2:
         raise ValueError(f"degree must be an integer >= 2 (the shell needs C1 continuity), got {degree}")
     u_e = edge_knot(contact_diameter_um, R, coefficients)
-    knots = bead_axis_knots(p, n_outer, n_v, u_e, n_cap, zone)
+    knots = bead_axis_knots(p, n_outer, n_v, u_e, n_cap, zone, hinged)
     shape = (len(knots[0]) - p - 1, len(knots[1]) - p - 1)
     patch = NurbsSurface((p, p), knots, np.zeros(shape + (3,)), np.ones(shape))
     x, w = np.polynomial.legendre.leggauss(n_samples or p + 2)
