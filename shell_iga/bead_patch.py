@@ -12,7 +12,11 @@ at their full order. The rigid set is exactly the control points of the cap's ro
 Measured, the solution is not regular there: the membrane just outside the glued edge is compressed and collapses
 as the edge's spans shrink (p = 3, set 1, 200 pN: smallest area ratio 0.73, 0.33, 0.21 and smallest principal
 tension -126, -342, -457 pN/um at 8, 16, 32 outer spans), the traction tip's collapse (docs/graded_knots.md) moved to
-the contact's edge, and the bead displacement converges at rate 0.8 only (docs/bead_contact.md).
+the contact's edge, and the bead displacement converges at rate 0.8 only (docs/bead_contact.md). With hinged=True
+the knot u_e has multiplicity p (C0): the edge row is glued with the cap, the slope across the edge is free, and the
+element-wise bending energy charges nothing for the kink, a hinge along the contact line (tweezers.contact =
+'hinged'); the membrane leaves the cap at its own angle and the edge stays stretched, not collapsed
+(docs/bead_contact.md section 2c).
 
 The reference map. The Evans-Fung cell is the image of the unit sphere under F(s) = R (a(s_1), s_2, s_3),
 a(s_1) = s_1 (c0 + c1 (1 - s_1^2) + c2 (1 - s_1^2)^2) / 2 (eq. 52 with s_1 = cos t, (s_2, s_3) = sin t (cos phi,
