@@ -26,17 +26,8 @@ def patch():
     return surface, u_e
 
 
-@pytest.fixture(scope="module")
-def model(patch):
-    surface, u_e = patch
-    return bead_axis_bead_model(surface, SET1, TERMS, u_e)
-
-
-@pytest.fixture(scope="module")
-def deformed(model):
-    a = 0.02 * np.random.default_rng(3).normal(size=model.n_dof)
-    assert model.feasible(a)
-    return a
+# the bead model on it and a random state (test_bead_patch's fixtures, resolved against the hinged patch above)
+from test_bead_patch import deformed, model  # noqa: E402, F401
 
 
 def test_the_edge_knot_has_multiplicity_p():
@@ -80,26 +71,19 @@ def test_the_edge_keeps_its_position_but_not_its_slope(model, patch, deformed):
     assert np.abs(xu).max() > 1e-3  # across it: the membrane's own (the clamped edge's is 0, test_bead_patch)
 
 
-def test_the_bead_carries_a_quarter_of_the_force(model):
-    expected = np.zeros(model.n_dof)
-    expected[model.bead_dof] = 0.25
-    assert np.abs(model.reduced_load - expected).max() < 1e-15
-
-
-# the reduced model's finite-difference checks of test_model and the bead dof's of test_bead, on the hinged patch
+# the reduced model's finite-difference checks of test_model and the bead dof's of test_bead, and the bead's load,
+# reaction, rigid cap at equilibrium and Newton's order of test_bead_patch, on the hinged patch (fixtures model,
+# deformed, patch here)
 from test_model import (test_reduced_residual_is_minus_the_energy_gradient,  # noqa: E402, F401
                         test_reduced_tangent_is_the_residual_derivative, test_reduced_tangent_is_symmetric)
 from test_bead import test_the_bead_dof_is_the_work_conjugate_of_its_force  # noqa: E402, F401
+from test_bead_patch import (test_the_bead_carries_a_quarter_of_the_force,  # noqa: E402, F401
+                             test_the_reaction_equals_the_force_and_the_cap_is_rigid_at_equilibrium)
 
 
-def test_at_equilibrium_the_reaction_is_the_force_and_the_edge_turns(model, patch):
+def test_at_equilibrium_the_membrane_turns_about_the_hinge(model, patch):
     surface, u_e = patch
-    (load, a, _), = follow_load_path(model, np.zeros(model.n_dof), [40.0], options=OPTIONS)
-    assert 4 * model.reaction_resultant(a) == pytest.approx(load, rel=1e-12)
-    rng = np.random.default_rng(5)
-    u, v = rng.uniform(0, u_e, 1000), rng.uniform(0, 1, 1000)
-    dz = (model.current_surface(a).evaluate(u, v) - surface.evaluate(u, v))[:, 2]
-    assert np.ptp(dz) < 1e-10 and model.bead_displacement(a) > 0.1
+    (_, a, _), = follow_load_path(model, np.zeros(model.n_dof), [40.0], options=OPTIONS)
     # the hinge is used: the pulled membrane leaves the cap at an angle; the clamped patch's leaves it tangentially
     assert edge_measures(model, a, u_e)["edge_kink_deg"] > 10.0
     clamped_surface, _, _ = bead_axis_octant(P, 6, 6, D, n_cap=N_CAP)
