@@ -15,6 +15,7 @@ import scipy.sparse as sp
 
 from field_fem import maxwell
 from field_iga.operator import operator_for
+from field_iga.space import basis_at
 
 TRACES_KEPT = 4  # parameter sets per operator: the shell's quadrature points, the ParaView grid, a few more
 
@@ -28,22 +29,13 @@ def _rows(dofs, tables, n_columns):
                           np.arange(0, k * n * n_loc + 1, n_loc)), shape=(k * n, n_columns))
 
 
-def _face_tables(ps, u, v, w):
-    """Unknowns and (Phi, Phi_,u, Phi_,v) tables (n, n_loc) of a patch's basis at (u, v) on the surface w = const:
-    tensor products of the univariate bases, each evaluated once per distinct coordinate; the w functions that
-    vanish there (all but one on a patch face) are left out."""
-    tables, index = [], []
-    for space, x in zip(ps.spaces, (u, v, np.array([w]))):
-        unique, inverse = np.unique(x, return_inverse=True)
-        span, ders = space.basis(unique, 1)
-        tables.append(ders[inverse])
-        index.append(span[inverse][:, None] - space.degree + np.arange(space.degree + 1))
-    (Bu, Bv, Bw), n = tables, len(u)
-    live = np.flatnonzero(Bw[0, 0])
-    iu, iv, iw = index[0], index[1], index[2][0, live]
-    dofs = ps.dofs[iu[:, :, None, None], iv[:, None, :, None], iw[None, None, None, :]].reshape(n, -1)
-    product = lambda a, b: np.einsum("na,nb,c->nabc", a, b, Bw[0, 0, live]).reshape(n, -1)  # noqa: E731
-    return dofs, [product(Bu[:, 0], Bv[:, 0]), product(Bu[:, 1], Bv[:, 0]), product(Bu[:, 0], Bv[:, 1])]
+def _face_rows(ps, u, v, w, n_columns):
+    """(Phi, Phi_,u, Phi_,v) rows of a patch's basis at (u, v) on its face w (field_iga.space.basis_at); the w
+    functions that vanish on the face (all but one) are dropped from the rows."""
+    dofs, N, dN = basis_at(ps, u, v, np.full(len(u), w))
+    rows = _rows(dofs, [N, dN[:, :, 0], dN[:, :, 1]], n_columns)
+    rows.eliminate_zeros()
+    return rows
 
 
 class MembraneTrace:
@@ -55,8 +47,7 @@ class MembraneTrace:
         ctrl, R, dR, _ = membrane.basis(u, v, nders=1)
         self.n = len(u)
         self.geometry = _rows(ctrl, [R, dR[:, :, 0], dR[:, :, 1]], membrane.n_ctrl)
-        self.sides = {side: _rows(*_face_tables(d.sides[side], u, v, w), d.n_dof)
-                      for side, w in (("in", 1.0), ("out", 0.0))}
+        self.sides = {side: _face_rows(d.sides[side], u, v, w, d.n_dof) for side, w in (("in", 1.0), ("out", 0.0))}
 
     def geometry_at(self, membrane):
         """x, x_,u, x_,v (n, 3) of this membrane (the run's knots and weights, any control points)."""
