@@ -66,14 +66,13 @@ def edge_angle(psi, contact_diameter_um, R=RBC_RADIUS, coefficients=RBC_SHAPE):
     psi = np.atleast_1d(np.asarray(psi, dtype=float))
     delta2 = (0.5 * contact_diameter_um / R) ** 2
 
-    def excess(theta):
+    def excess(theta, psi):
         s1, s2 = np.sin(theta) * np.cos(psi), np.sin(theta) * np.sin(psi)
         return _a(s1, coefficients) ** 2 + s2 ** 2 - delta2
 
     # the first sign change on a grid of 201 angles (psi along the first axis), then bisection to round-off
     grid = np.linspace(0.0, 0.5 * np.pi, 201)
-    s1, s2 = np.sin(grid) * np.cos(psi)[:, None], np.sin(grid) * np.sin(psi)[:, None]
-    above = _a(s1, coefficients) ** 2 + s2 ** 2 - delta2 >= 0
+    above = excess(grid, psi[:, None]) >= 0
     if not above.any(axis=1).all():
         raise ValueError(f"contact_diameter_um = {contact_diameter_um}: the cylinder does not leave the cell's "
                          "thickness (no contact edge)")
@@ -81,7 +80,7 @@ def edge_angle(psi, contact_diameter_um, R=RBC_RADIUS, coefficients=RBC_SHAPE):
     low, high = grid[first - 1], grid[first]
     for _ in range(52):
         mid = 0.5 * (low + high)
-        inside = excess(mid) < 0
+        inside = excess(mid, psi) < 0
         low, high = np.where(inside, mid, low), np.where(inside, high, mid)
     return 0.5 * (low + high)
 
