@@ -28,6 +28,7 @@ def patch():
 
 # the bead model on it and a random state (test_bead_patch's fixtures, resolved against the hinged patch above)
 from test_bead_patch import deformed, model  # noqa: E402, F401
+from test_bead_patch import displacement_at_the_edge, displacement_beyond_the_edge  # noqa: E402
 
 
 def test_the_edge_knot_has_multiplicity_p():
@@ -52,20 +53,13 @@ def test_the_cap_moves_rigidly_and_nothing_beyond_it(model, patch, deformed):
     ctrl, R = surface.basis(np.full(n_v, u_e), np.linspace(0, 1, n_v), nders=0)[:2]
     assert np.all(ctrl[R > 1e-14] // n_v == N_CAP + P - 1)
     # nothing beyond: inside the first outer span the membrane moves on its own
-    first = np.unique(surface.knots[0])
-    u_out = np.full(50, u_e + 0.3 * (first[first > u_e][0] - u_e))
-    beyond = model.current_surface(deformed).evaluate(u_out, np.linspace(0, 1, 50)) - \
-        surface.evaluate(u_out, np.linspace(0, 1, 50))
-    assert np.ptp(beyond[:, 2]) > 1e-4
+    assert np.ptp(displacement_beyond_the_edge(model, surface, u_e, deformed)[:, 2]) > 1e-4
 
 
 def test_the_edge_keeps_its_position_but_not_its_slope(model, patch, deformed):
     """C0 across u_e: from outside the displacement is the bead's, its derivative across the edge is not."""
     surface, u_e = patch
-    v = np.linspace(0, 1, 41)
-    u = np.full(41, u_e * (1 + 1e-13))
-    x, xu, xv = (a - b for a, b in zip(model.current_surface(deformed).derivatives(u, v)[:3],
-                                       surface.derivatives(u, v)[:3]))
+    x, xu, xv = displacement_at_the_edge(model, surface, u_e, deformed)
     w = model.bead_displacement(deformed)
     assert np.abs(x - [0.0, 0.0, w]).max() < 1e-10 and np.abs(xv).max() < 1e-9  # along the edge: the bead's
     assert np.abs(xu).max() > 1e-3  # across it: the membrane's own (the clamped edge's is 0, test_bead_patch)

@@ -71,6 +71,20 @@ def test_the_symmetry_keeps_the_octant_on_its_planes_and_perpendicular_to_them(p
         assert np.abs(pu[:, 2]).max() < 1e-12  # its tangent plane horizontal
 
 
+def displacement_at_the_edge(model, surface, u_e, a):
+    """The displacement and its derivatives along u and v just outside the contact edge, at 41 points along it."""
+    v = np.linspace(0, 1, 41)
+    u = np.full(41, u_e * (1 + 1e-13))
+    return tuple(x - X for x, X in zip(model.current_surface(a).derivatives(u, v)[:3], surface.derivatives(u, v)[:3]))
+
+
+def displacement_beyond_the_edge(model, surface, u_e, a):
+    """The displacement at 50 points along the edge inside the first knot span beyond it."""
+    breaks = np.unique(surface.knots[0])
+    u, v = np.full(50, u_e + 0.3 * (breaks[breaks > u_e][0] - u_e)), np.linspace(0, 1, 50)
+    return model.current_surface(a).evaluate(u, v) - surface.evaluate(u, v)
+
+
 @pytest.fixture(scope="module")
 def model(patch):
     surface, u_e = patch
@@ -99,20 +113,13 @@ def test_the_cap_moves_rigidly_and_nothing_beyond_it(model, patch, deformed):
     assert np.array_equal(rows, np.arange(2 + 3))
     assert np.array_equal(model.rigid, np.arange(5 * n_v))
     # no band: just beyond the edge the membrane moves on its own
-    first = np.unique(surface.knots[0])
-    first = first[first > u_e][0]
-    beyond = model.current_surface(deformed).evaluate(np.full(50, u_e + 0.3 * (first - u_e)), np.linspace(0, 1, 50))
-    assert np.ptp(beyond[:, 2] - surface.evaluate(np.full(50, u_e + 0.3 * (first - u_e)),
-                                                  np.linspace(0, 1, 50))[:, 2]) > 1e-4
+    assert np.ptp(displacement_beyond_the_edge(model, surface, u_e, deformed)[:, 2]) > 1e-4
 
 
 def test_the_membrane_is_clamped_at_the_contact_edge(model, patch, deformed):
     """C1 across the knot u_e: from outside, the displacement and its derivative across the edge are the bead's."""
     surface, u_e = patch
-    v = np.linspace(0, 1, 41)
-    u = np.full(41, u_e * (1 + 1e-13))
-    _, xu, xv = (a - b for a, b in zip(model.current_surface(deformed).derivatives(u, v)[:3],
-                                       surface.derivatives(u, v)[:3]))
+    _, xu, xv = displacement_at_the_edge(model, surface, u_e, deformed)
     assert np.abs(xu).max() < 1e-9 and np.abs(xv).max() < 1e-9
 
 
