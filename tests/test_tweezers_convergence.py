@@ -39,3 +39,16 @@ def test_nested_ratio_keeps_every_coarser_break(m0):
         assert np.allclose(fine[:: 2 ** k], coarse, rtol=0, atol=1e-15)
         spans = np.diff(fine)  # each coarse span split into 2^k spans of the finer geometric sequence
         assert np.allclose(spans[1:] / spans[:-1], (spans[1] / spans[0]), rtol=1e-12)
+
+
+def test_the_knot_line_runs_record_the_edge_the_hinge_turns_and_the_clamp_does_not():
+    """`--contact hinged` / `knot` on the cheapest net (p = 2, 8 outer spans): both reach 200 pN; the hinged edge
+    turns (a kink) and stays stretched, within 0.1 % of the value the fine hinged nets converge to (14.83224 um,
+    p = 3 and 4 at 32 and 64 spans, docs/bead_contact.md section 2c); the clamped edge keeps the cap's slope."""
+    from benchmarks.tweezers_convergence import one_run
+
+    hinged, clamped = (one_run(2, 8, 1.0, 16, 300.0, contact=c) for c in ("hinged", "knot"))
+    assert hinged["status"] == clamped["status"] == "ok", (hinged["message"], clamped["message"])
+    assert hinged["edge_kink_deg"] > 10.0 and hinged["edge_min_area_ratio"] > 1.0
+    assert abs(hinged["axial_um"] / 14.83224 - 1.0) < 1e-3
+    assert clamped["edge_kink_deg"] < 1e-3
