@@ -333,8 +333,8 @@ FEM_EDGE = 48
 
 def _check_method(s: dict) -> None:
     """The FEM resolution keys only under method = "fem"; the triangle shell in an electric scene only coupled (the
-    field around a fixed membrane meshes the NURBS patch) and with the FEM field (the IGA field's patches share the
-    membrane's NURBS patch)."""
+    field around a fixed membrane meshes the NURBS patch). Under the IGA field its nodes are fitted by a NURBS patch
+    (coupling.fields.fitted)."""
     d, effects = s["discretization"], s["scene"]["effects"]
     fem_keys = ("fem_elements_per_edge", "fem_tip_grading")
     if d["method"] == "iga":
@@ -345,9 +345,6 @@ def _check_method(s: dict) -> None:
     if "electric" in effects and not set(MECHANICS) & set(effects):
         raise _complain("discretization.method", d["method"], "the field around a fixed membrane has the IGA "
                         "shell's patch only (the triangle shell runs coupled, with mechanics effects)")
-    if "electric" in effects and s["electric"]["method"] != "fem":
-        raise _complain("electric.method", s["electric"]["method"], 'the IGA field is built on the NURBS patch of '
-                        'the IGA shell: discretization.method = "fem" takes electric.method = "fem"')
     for key, default in zip(fem_keys, (FEM_EDGE, 1.0)):
         if d[key] is None:
             d[key] = default

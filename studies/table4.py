@@ -41,6 +41,12 @@ QUICK_SHELL = ("discretization.degree=2", "discretization.ctrl_per_dir=8", "elec
                "electric.steps=1")
 QUICK_IGA = {"default": (4, 2, 1, 2, 2), "fine": (6, 3, 2, 3, 3)}
 QUICK_FEM = (0.8, 0.6)
+# The triangle shell (shell_fem, docs/fem_shell.md section 5) with each field method at its default: the scenes
+# the IGA shell's t4_iga_default and t4_fem_P2_h0.4 are twins of, so that the four rows shell x field are measured.
+# Not on the field methods' paths (match): their states differ by the shell's discretisation, not the field's.
+FEM_SHELL_ROWS = {"t4_femshell_iga": ("electrodeformation_fem_shell_iga.toml", "iga"),
+                  "t4_femshell_fem_P2_h0.4": ("electrodeformation_fem_shell.toml", "fem")}
+QUICK_FEM_SHELL = ("discretization.fem_elements_per_edge=8",)
 
 
 def _iga(level: str, elements: tuple[int, ...], extra: tuple[str, ...] = ()) -> RunSpec:
@@ -57,9 +63,23 @@ def table4_specs(quick: bool) -> list[RunSpec]:
     """IGA default and fine, then FEM coarse to fine (the default first, so an interrupted study has both methods)."""
     if quick:
         fem_quick = QUICK_SHELL + ("field_mesh.geometry_order=1", "field_mesh.max_size_um=5.0")
+        shells = {"iga": QUICK_SHELL + QUICK_FEM_SHELL + tuple(f"field_iga.{k}={n}" for k, n in zip(
+            ("elements_uv", "elements_interior", "elements_offset", "elements_near", "elements_far"),
+            QUICK_IGA["default"])) + ("field_iga.degree=2",),
+                  "fem": fem_quick + QUICK_FEM_SHELL + (f"field_mesh.membrane_size_um={QUICK_FEM[0]}",)}
         return [_iga(k, e, QUICK_SHELL + ("field_iga.degree=2",)) for k, e in QUICK_IGA.items()] + \
-               [_fem(h, fem_quick) for h in QUICK_FEM]
-    return [_iga(k, e) for k, e in IGA_LEVELS.items()] + [_fem(h) for h in FEM_SIZES]
+               [_fem(h, fem_quick) for h in QUICK_FEM] + _fem_shell(shells)
+    return [_iga(k, e) for k, e in IGA_LEVELS.items()] + [_fem(h) for h in FEM_SIZES] + _fem_shell()
+
+
+def _fem_shell(overrides: dict | None = None) -> list[RunSpec]:
+    return [RunSpec("table4", label, scene, (overrides or {}).get(field, ()))
+            for label, (scene, field) in FEM_SHELL_ROWS.items()]
+
+
+def fem_shell(row: dict) -> bool:
+    """A row of the triangle shell (FEM_SHELL_ROWS)."""
+    return row["label"] in FEM_SHELL_ROWS
 
 
 def state_error(row: dict, ref: dict) -> float:
@@ -68,7 +88,24 @@ def state_error(row: dict, ref: dict) -> float:
 
 
 def _method(row: dict) -> str:
+    """The row's field method."""
+    if fem_shell(row):
+        return FEM_SHELL_ROWS[row["label"]][1]
     return "iga" if row["label"].startswith("t4_iga") else "fem"
+
+
+def shells(rows: list[dict]) -> dict:
+    """The four rows shell x field method at the scenes' defaults (IGA shell: t4_iga_default, t4_fem_P2_h0.4):
+    per field method, the two shells' rows and the triangle shell's largest relative state difference from the IGA
+    shell's (the same field)."""
+    ok = {r["label"]: r for r in rows if r["status"] == "ok"}
+    out = {}
+    for field, iga, fem in (("iga", "t4_iga_default", "t4_femshell_iga"),
+                            ("fem", "t4_fem_P2_h0.4", "t4_femshell_fem_P2_h0.4")):
+        if iga in ok and fem in ok:
+            out[field] = {"iga_shell": iga, "fem_shell": fem, "difference": state_error(ok[fem], ok[iga]),
+                          "cpu_ratio": ok[iga]["cpu_s"] / ok[fem]["cpu_s"]}
+    return out
 
 
 def match(rows: list[dict]) -> dict:
@@ -76,14 +113,14 @@ def match(rows: list[dict]) -> dict:
     ratios. The reference is the finest run (most field unknowns) of the method whose two finest runs differ least.
     Its own error (`reference_error`) is the geometric tail of its path's last changes d1, d2: d2 q / (1 - q),
     q = d2 / d1, with three runs on that path (else None); a match below that error is not resolved."""
-    ok = [r for r in rows if r["status"] == "ok"]
+    ok = [r for r in rows if r["status"] == "ok" and not fem_shell(r)]
     paths = {m: sorted((r for r in ok if _method(r) == m), key=lambda r: r["field_n_dof"]) for m in ("iga", "fem")}
     gaps = {m: state_error(p[-2], p[-1]) for m, p in paths.items() if len(p) >= 2}
     if not gaps:
         return {"reference": None, "reason": "no method has two finished runs: no reference"}
     best = min(gaps, key=gaps.get)
     ref = paths[best][-1]
-    errors = {r["label"]: state_error(r, ref) for r in ok}
+    errors = {r["label"]: state_error(r, ref) for r in rows if r["status"] == "ok"}  # the triangle shell's too
     path = paths[best]
     tail = None
     if len(path) >= 3:
@@ -163,7 +200,7 @@ def _table(out: Path, quick: bool, labels: tuple[str, ...]) -> RunTable:
 
 
 def write_report(table: RunTable, quick: bool) -> dict:
-    analysis = match(table.rows)
+    analysis = {**match(table.rows), "shells": shells(table.rows)}
     table.write(analysis)
     (table.folder / "table4.md").write_text(table4_markdown(table.rows, analysis, quick))
     return analysis

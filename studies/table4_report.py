@@ -39,8 +39,12 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                      + (" / ".join(f"{v:g}" for v in state[:3]) + f" | {state[3]:g}" if state else "— | —")
                      + " | — | — |")
     errors = analysis.get("errors", {})
-    def order(r):  # a failed run (no unknowns recorded) last of its method
-        return not r["label"].startswith("t4_iga"), r["field_n_dof"] if r["field_n_dof"] > 0 else math.inf
+    def order(r):  # a failed run (no unknowns recorded) last of its method, the triangle shell's last
+        return (r["label"].startswith("t4_femshell"), not r["label"].startswith("t4_iga"),
+                r["field_n_dof"] if r["field_n_dof"] > 0 else math.inf)
+
+    def shell(r):  # sqrt of control points, or of the triangle shell's nodes (Fig. 4's axis)
+        return f"{r['n_ctrl'] ** 0.5:.1f} (FEM n = {r['refinement']})" if r["degree"] == 1 else r["ctrl_per_dir"]
 
     for r in sorted(rows, key=order):
         if r["status"] != "ok":
@@ -48,7 +52,7 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                          f"failed: {r['message']} | — | — | {_num(r['load_avg'], '.1f')} |")
             continue
         mark = " (reference)" if r["label"] == analysis.get("reference") else ""
-        lines.append(f"| {r['label']}{mark} | {r['ctrl_per_dir']} | {r['shell_n_dof']:,.0f} | "
+        lines.append(f"| {r['label']}{mark} | {shell(r)} | {r['shell_n_dof']:,.0f} | "
                      f"{r['field_n_dof'] ** (1 / 3):.1f} | {r['field_n_dof']:,.0f} | {r['cpu_s']:.1f} | "
                      f"{r['wall_s']:.1f} | {r['axial_um']:.4f} / {r['transverse_um']:.4f} / {r['polar_um']:.4f} | "
                      f"{r['force_z_half_pN']:.2f} | {_num(errors.get(r['label']), '.2e')} | {r['load_avg']:.1f} |")
@@ -78,6 +82,29 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                   + ("" if check.get("iga_default_difference") is None else
                      f" and {check['iga_default_difference']:.2e} from the IGA default")
                   + f" (the extrapolation's own correction: {check['uncertainty']:.2e})."]
+    return lines + shell_lines(rows, analysis.get("shells", {}))
+
+
+def shell_lines(rows: list[dict], shells: dict) -> list[str]:
+    """The four measured rows, shell x field method, at the scenes' defaults: CPU time, the triangle shell's state
+    difference from the IGA shell's on the same field."""
+    if not shells:
+        return []
+    by = {r["label"]: r for r in rows}
+    lines = ["", "Four measured rows, shell x field (each scene's default; CPU time of both ranks, load average as it "
+             "ended):", "", "| shell / field | IGA field | FEM field (P2, h = 0.4 µm) | triangle shell vs IGA shell |",
+             "|---|---|---|---|"]
+
+    def cell(label):
+        r = by[label]
+        return f"{label}: {r['cpu_s']:.1f} s (load {r['load_avg']:.1f}), field N_dof {r['field_n_dof']:,.0f}"
+
+    methods = [m for m in ("iga", "fem") if m in shells]
+    for name, key in (("IGA shell (p = 3, 24 x 24)", "iga_shell"), ("FEM shell (triangles)", "fem_shell")):
+        cells = [cell(shells[m][key]) if m in shells else "—" for m in ("iga", "fem")]
+        diff = ("; ".join(f"{m.upper()} field {shells[m]['difference']:.2e}, CPU IGA / FEM shell "
+                          f"{shells[m]['cpu_ratio']:.2f}" for m in methods) if key == "fem_shell" else "")
+        lines.append(f"| {name} | {cells[0]} | {cells[1]} | {diff} |")
     return lines
 
 

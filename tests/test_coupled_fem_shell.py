@@ -121,8 +121,9 @@ def test_the_rest_state_stays_at_rest():
 def test_the_scene_keys_of_the_coupled_fem_shell():
     s = load_scene(SCENE, ["discretization.method=fem"])
     assert s["discretization"]["fem_elements_per_edge"] >= 2
-    with pytest.raises(SceneError, match=r"electric\.method = 'iga'"):
-        load_scene(ROOT / "scenes" / "electrodeformation_iga.toml", ["discretization.method=fem"])
+    # with the IGA field the nodes are fitted by a NURBS patch (coupling.fields.fitted, tests/test_membrane_fit.py)
+    assert load_scene(ROOT / "scenes" / "electrodeformation_iga.toml",
+                      ["discretization.method=fem"])["electric"]["method"] == "iga"
     with pytest.raises(SceneError, match=r"discretization\.method = 'fem'"):
         load_scene(ROOT / "scenes" / "rbc_field.toml", ["discretization.method=fem"])
 

@@ -189,7 +189,7 @@ def test_cli_key_of_another_method_one_line_exit_2(scene, override, key, tmp_pat
     assert not (tmp_path / "results.json").exists()
 
 
-@pytest.mark.parametrize("name", ["sphere_field", "rbc_field", "electrodeformation"])
+@pytest.mark.parametrize("name", ["sphere_field", "rbc_field", "electrodeformation", "electrodeformation_fem_shell"])
 def test_iga_twin_scenes_share_every_key_but_the_methods_own(name):
     fem, iga = load_scene(SCENES / f"{name}.toml"), load_scene(SCENES / f"{name}_iga.toml")
     assert "field_iga" not in fem and set(iga["field_mesh"]) == {"box_um"}  # each resolves only what its method reads
@@ -200,7 +200,7 @@ def test_iga_twin_scenes_share_every_key_but_the_methods_own(name):
     assert fem == iga
 
 
-@pytest.mark.parametrize("name", ["sphere_field_iga", "electrodeformation_iga"])
+@pytest.mark.parametrize("name", ["sphere_field_iga", "electrodeformation_iga", "electrodeformation_fem_shell_iga"])
 def test_resolved_iga_scene_is_valid_input(name):
     s = load_scene(SCENES / f"{name}.toml")
     assert resolve(s) == s

@@ -9,8 +9,8 @@ import time
 import numpy as np
 
 from coupling.errors import RunFailed
+from coupling.fields.fitted import FittedMembrane, PatchMembrane
 from coupling.fields.interface import MembraneField, cell_media, exact_sphere
-from coupling.model import membrane_patch
 from coupling.ranks import wait_for_root
 from coupling.scene import SceneError, typed
 from field_fem import units
@@ -19,7 +19,6 @@ from field_iga.patches import DegenerateParametrisation, fluid_frame, octant_pat
 from field_iga.potential import Media, solve_potential
 from field_iga.space import Resolution, discretise
 from field_iga.traction import membrane_traction
-from shell_iga.kinematics import current_state, normal_and_area
 
 
 def resolution(scene) -> Resolution:
@@ -48,7 +47,9 @@ class IgaFieldSolver:
         scene = typed(scene)
         self.scene, self.quad, self.comm = scene, quad, comm
         self.resolution = resolution(scene)
-        reference, _ = membrane_patch(scene)
+        # the membrane patch: the IGA shell's surface, or the NURBS fit of the triangle shell's nodes
+        self.membrane = (FittedMembrane if scene.discretization.method == "fem" else PatchMembrane)(scene, quad)
+        reference = self.membrane.reference
         r, box = scene.field_iga, tuple(scene.field_mesh.box_um)
         try:
             self.frame = fluid_frame(reference, box, r.intermediate_radius_um, r.offset_um)
@@ -83,7 +84,8 @@ class IgaFieldSolver:
 
     def _solve(self, surface, load):
         t0 = time.perf_counter()
-        d = discretise(octant_patches(surface, self.frame), self.resolution)
+        patch = self.membrane.patch(surface)
+        d = discretise(octant_patches(patch, self.frame), self.resolution)
         t1 = time.perf_counter()
         dirichlet = None
         if self.scene.electric.applied == "uniform":
@@ -91,22 +93,20 @@ class IgaFieldSolver:
             dirichlet = {face: phi_out for face in ("top", "outer_x", "outer_y")}
         solution = solve_potential(d, media(self.scene, load), dirichlet)
         t2 = time.perf_counter()
-        s = current_state(self.quad, surface.control_points.reshape(-1, 3))
-        normals, a = normal_and_area(s)
-        sample = membrane_traction(solution, self.quad.uv)
-        if np.abs(sample["points"] - s[:, 0]).max() > 1e-9:
-            raise RuntimeError("IGA traction points differ from the shell's quadrature points")
+        sample = membrane_traction(solution, self.membrane.uv)
+        points, normals, area = self.membrane.samples(surface, sample["points"])
         t3 = time.perf_counter()
         elements = int(sum(np.prod([len(sp.breaks) - 1 for sp in ps.spaces]) for ps in (d.interior, d.fluid)))
         stats = {"method": "iga", "n_dof": int(d.n_dof), "n_cells": elements,
                  "krylov_iterations": solution.stats["krylov_iterations"],
+                 "membrane_fit_um": self.membrane.fit_residual(surface, patch),
                  "min_det_J_ratio": float(min(solution.stats["det_J_ratio_interior"],
                                           solution.stats["det_J_ratio_fluid"])),
                  **{k: solution.stats[k] for k in ("det_J_min_interior", "det_J_min_fluid",
                                                    "scaled_jacobian_min_interior", "scaled_jacobian_min_fluid")}}
         timings = {"mesh_s": t1 - t0, "solve_s": t2 - t1, "traction_s": t3 - t2,
                    "assembly_s": solution.timings["assembly_s"], "linear_solve_s": solution.timings["solve_s"]}
-        return (s[:, 0], normals, a * self.quad.weight, sample["jump"], sample["traction"], timings, stats), solution
+        return (points, normals, area, sample["jump"], sample["traction"], timings, stats), solution
 
     def write_potential(self, solution, path):
         """potential_<step>.vtu sampled on the patches, by rank 0, which alone holds the solution."""
@@ -117,8 +117,9 @@ class IgaFieldSolver:
         r = self.scene.field_iga
         # the patches take the membrane patch's (u, v) degrees and are linear across their layers (field_iga.patches);
         # field_iga.degree is the potential's, and det J's ratio is no mesh quality
-        p = self.scene.discretization.degree
+        p = self.membrane.reference.degree[0]
         return {"method": "iga", "element": f"NURBS p={r.degree}", "geometry_order": [p, p, 1],
+                **self.membrane.describe(field.stats),
                 "solver": "mumps", "krylov_iterations": field.stats["krylov_iterations"],
                 "min_det_J_ratio": field.stats["min_det_J_ratio"],
                 "resolution": dict(self.scene.resolved["field_iga"]), **{k: v for k, v in field.stats.items() if k.startswith(("det_J", "scaled"))},
