@@ -46,13 +46,26 @@ FIELD_BASE_GB = {"fem": 0.2, "iga": 0.2}
 FIELD_GB = {"fem": lambda n: 5.1e-6 * n, "iga": lambda n: 0.211 * (n / 3106) ** 1.46}
 
 
+# The triangle shell (discretization.method = "fem") hands gmsh its triangles as the membrane (meshes.triangulated):
+# where their edges h_t are shorter than membrane_size_um = h0, the cells next to the membrane take h_t, a layer of
+# CELLS_PER_FINE_TRIANGLE A (1 / h_t^2 - 1 / h0^2) more, h_t the mean edge of n^2 equilateral triangles on the octant.
+# Fitted to the 2 V runs of docs/fem_shell.md section 5.2 (P2, h0 = 0.4 um, n = 16 / 24 / 32: 10,436 / 14,992 /
+# 19,690 unknowns): 10,461 / 14,569 / 20,202, within -2.8 / +2.6 %; the IGA shell's law alone gave 10,278 at every n.
+CELLS_PER_FINE_TRIANGLE = 10.0
+
+
 def fem_field_cells(scene) -> float:
-    """The FEM field's gmsh cells in the octant, from the size field's keys [field_mesh] and the membrane's area."""
+    """The FEM field's gmsh cells in the octant, from the size field's keys [field_mesh], the membrane's area and,
+    on the triangle shell, its triangles' size."""
     s = typed(scene)
     m, g = s.field_mesh, s.geometry
     area = np.pi * g.radius_um ** 2 / 2 * (RBC_AREA if g.shape == "rbc" else 1.0)
-    return (CELLS_PER_BOX * float(np.prod(m.box_um)) / m.max_size_um ** 3
-            + CELLS_PER_LAYER * area / (2 * m.growth * m.membrane_size_um ** 2))
+    cells = (CELLS_PER_BOX * float(np.prod(m.box_um)) / m.max_size_um ** 3
+             + CELLS_PER_LAYER * area / (2 * m.growth * m.membrane_size_um ** 2))
+    if s.discretization.method == "fem":
+        edge_sq = 4 * area / (np.sqrt(3) * s.discretization.fem_elements_per_edge ** 2)
+        cells += CELLS_PER_FINE_TRIANGLE * area * max(1 / edge_sq - 1 / m.membrane_size_um ** 2, 0.0)
+    return cells
 
 
 def fem_field_unknowns(scene) -> int:

@@ -37,6 +37,26 @@ def test_the_fem_unknowns_law_predicts_a_gmsh_mesh_it_was_not_fitted_to(override
     assert abs(fem_field_cells(scene) / len(mesh.cells) - 1) < 0.15
 
 
+@pytest.mark.parametrize("n", [20, 28, 40])
+def test_the_fem_unknowns_law_on_the_triangle_shell_predicts_meshes_it_was_not_fitted_to(n):
+    """The triangle shell's finer triangles make the cells next to the membrane (fitted at n = 16, 24, 32 on the
+    2 V runs): gmsh's mesh of the rest cell at n = 20, 28, 40 within 10 % (measured -1.4, -0.6, +5.8 %), where the
+    IGA shell's law alone is the same at every n (at n = 40 less than half the cells)."""
+    from meshes.triangulated import build_triangulated_domain
+    from shell_fem.mesh import octant_mesh
+
+    scene = load_scene(ROOT / "scenes" / "electrodeformation_fem_shell.toml",
+                       [f"discretization.fem_elements_per_edge={n}"])
+    m, octant = scene["field_mesh"], octant_mesh(n)
+    mesh = build_triangulated_domain(octant.X, octant.triangles, box=tuple(m["box_um"]),
+                                     membrane_size=m["membrane_size_um"], growth=m["growth"],
+                                     max_size=m["max_size_um"], order=1)
+    assert abs(fem_field_cells(scene) / len(mesh.cells) - 1) < 0.10
+    if n == 40:
+        iga_shell = load_scene(ROOT / "scenes" / "electrodeformation.toml")
+        assert fem_field_cells(iga_shell) < 0.5 * len(mesh.cells)
+
+
 @pytest.mark.parametrize("resolution", [Resolution(3, 8, 3, 3, 3, 3.0, 1.0, 2), Resolution(2, 5, 2, 2, 2),
                                         Resolution(4, 3, 1, 1, 1, elements_offset=1)])
 def test_the_iga_unknowns_bound_holds_and_is_off_by_at_most_one_element_row_in_u_and_v(resolution):
