@@ -47,6 +47,9 @@ TUNED = ((3, 10, [32, 64]), (3, 14, 32.0))
 # n = 128 is sqrt(N) = 92 nodes, 24,768 unknowns, 83 s CPU measured; benchmarks.fem_tweezers runs the same levels.
 FEM_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128)
 QUICK_FEM_LEVELS = (4, 8, 16)
+# The triangle shell in the coupled 2 V run (docs/fem_shell.md section 5.2): n = 16 / 24 / 32 within 1.01 / 0.50 /
+# 0.32 % of the IGA shell's state, 127 / 174 / 169 s CPU measured; n = 48 was over the ten minutes a run may take.
+FEM_ELECTRO_LEVELS = (16, 24, 32)
 
 
 def _shell(p: int, n: int, ratio: float | list = 1.0) -> tuple[str, ...]:
@@ -94,7 +97,8 @@ def sets_specs(quick: bool) -> list[RunSpec]:
 
 
 def electro_specs(quick: bool) -> list[RunSpec]:
-    """Shell refinement at the finest field (P2, 0.4 um), then field refinement at the finest shell (p = 3, 24).
+    """Shell refinement at the finest field (P2, 0.4 um), then field refinement at the finest shell (p = 3, 24),
+    then the triangle shell's h-refinement at that field (Fig. 8's FEM curve).
 
     Quick: one coarse run to 1 V in one step (straight-sided P1 mesh), to exercise the pipeline only.
     """
@@ -102,11 +106,17 @@ def electro_specs(quick: bool) -> list[RunSpec]:
         return RunSpec("electro", f"ed_p{p}_n{n}_{element}_h{h:g}", ELECTRO,
                        _shell(p, n) + (f"field_mesh.element='{element}'", f"field_mesh.membrane_size_um={h}")
                        + extra)
+    def fem(n, element, h, extra=()):  # the triangle shell (shell_fem), Fig. 8's other curve
+        return RunSpec("electro", f"ed_fem_n{n}_{element}_h{h:g}", ELECTRO,
+                       ("discretization.method=fem", f"discretization.fem_elements_per_edge={n}",
+                        f"field_mesh.element='{element}'", f"field_mesh.membrane_size_um={h}") + extra)
     if quick:
-        return [spec(2, 8, "P1", 0.8, ("electric.steps=1", "electric.voltage_V=1.0",
-                                       "field_mesh.geometry_order=1", "field_mesh.max_size_um=5.0"))]
+        coarse = ("electric.steps=1", "electric.voltage_V=1.0", "field_mesh.geometry_order=1",
+                  "field_mesh.max_size_um=5.0")
+        return [spec(2, 8, "P1", 0.8, coarse), fem(8, "P1", 0.8, coarse)]
     return [spec(2, 12, "P2", 0.4), spec(3, 12, "P2", 0.4), spec(3, 24, "P1", 0.6), spec(3, 24, "P2", 0.6),
-            spec(3, 24, "P1", 0.4), spec(2, 24, "P2", 0.4), spec(3, 24, "P2", 0.4)]
+            spec(3, 24, "P1", 0.4), spec(2, 24, "P2", 0.4), spec(3, 24, "P2", 0.4)] + \
+        [fem(n, "P2", 0.4) for n in FEM_ELECTRO_LEVELS]
 
 
 def study_table(folder: Path, quick: bool, rerun: tuple[str, ...], labels: tuple[str, ...] = ()) -> RunTable:

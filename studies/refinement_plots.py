@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend choice)
 
 from coupling.mechanics import PAPER_AXIAL_200PN  # noqa: E402
-from studies.refinement_summary import FEM_PATH, LEVELS, level_of, refinement_path  # noqa: E402
+from studies.refinement_summary import FEM_PATH, LEVELS, is_fem, level_of, refinement_path  # noqa: E402
 
 PAPER_AXIAL_2V = 12.05  # um, Sec. 5.2
 
@@ -97,20 +97,26 @@ def electro_plots(rows: list[dict], summary: dict, folder: Path) -> list[str]:
         return []
     ref = summary["reference"]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.2))
-    configs = sorted({(r["degree"], r["element"], r["membrane_size_um"]) for r in ok})
-    for k, (p, element, h) in enumerate(configs):
-        g = sorted((r for r in ok if (r["degree"], r["element"], r["membrane_size_um"]) == (p, element, h)),
-                   key=lambda r: r["ctrl_per_dir"])
-        label = f"p = {p}, {element}, h = {h:g} µm"
-        a1.plot([math.sqrt(r["n_ctrl"]) for r in g], [r["axial_um"] for r in g], "o-", color=f"C{k}", label=label)
-        a2.plot([r["wall_s"] for r in g], [r["axial_um"] for r in g], "o", color=f"C{k}", label=label)
+    iga = [r for r in ok if not is_fem(r)]
+    configs = sorted({(r["degree"], r["element"], r["membrane_size_um"]) for r in iga})
+    curves = [(f"p = {p}, {element}, h = {h:g} µm", dict(marker="o", color=f"C{k}"),
+               sorted((r for r in iga if (r["degree"], r["element"], r["membrane_size_um"]) == (p, element, h)),
+                      key=lambda r: r["ctrl_per_dir"])) for k, (p, element, h) in enumerate(configs)]
+    for element, h in sorted({(r["element"], r["membrane_size_um"]) for r in ok if is_fem(r)}):
+        # the FEM shell's h-refinement (Fig. 8's other curve) apart from the IGA degrees' colours, as in Fig. 4
+        curves.append((f"{FEM_PATH}, {element}, h = {h:g} µm", dict(marker="^", color="k", lw=1.8),
+                       sorted((r for r in ok if is_fem(r) and (r["element"], r["membrane_size_um"]) == (element, h)),
+                              key=level_of)))
+    for label, style, g in curves:
+        a1.plot([math.sqrt(r["n_ctrl"]) for r in g], [r["axial_um"] for r in g], ls="-", label=label, **style)
+        a2.plot([r["wall_s"] for r in g], [r["axial_um"] for r in g], ls="", label=label, **style)
     for ax in (a1, a2):
         if ok[0]["target_load"] == 2.0:  # the paper's value is at 2 V only
             ax.axhline(PAPER_AXIAL_2V, color="k", ls="--", lw=1, label=f"paper {PAPER_AXIAL_2V} µm")
         ax.axhline(ref["value"], color="tab:gray", ls=":", lw=1.2, label=f"ours {ref['value']:.3f} µm")
         ax.grid(alpha=0.3)
         ax.set_ylabel(f"axial diameter at {ok[0]['target_load']:g} V [µm]")
-    a1.set_xlabel(r"shell $N_{ctrl}^{1/2}$")
+    a1.set_xlabel(r"$N^{1/2}$ (octant: IGA control points, FEM nodes)")
     a2.set_xlabel("wall time [s] (mpirun -n 2)")
     a2.set_xscale("log")
     a1.legend(fontsize=7)

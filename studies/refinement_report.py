@@ -225,7 +225,7 @@ def _sets_section(rows, s) -> list[str]:
 
 def _electro_section(rows, s) -> list[str]:
     ok = sorted((r for r in rows if r["study"] == "electro" and r["status"] == "ok"), key=lambda r: r["wall_s"])
-    lines = ["## 3. Electro-deformation: IGA shell + FEM field (Fig. 8, Table 4)", "",
+    lines = ["## 3. Electro-deformation: IGA shell and FEM shell + FEM field (Fig. 8, Table 4)", "",
              "![axial diameter against shell control points and wall time](electro_convergence.png) "
              "![time split per run](electro_timing.png)", ""]
     if s is None:
@@ -237,16 +237,36 @@ def _electro_section(rows, s) -> list[str]:
               f"{_at_voltage(ok)}; the paper's axial diameter at 2 V is {PAPER_AXIAL_2V} µm (quoted).", ""]
     lines += _table(["run", "shell p / ctrl / N_dof", "field element / h [µm] / N_dof", "axial [µm]", "rel. error",
                      "wall [s]", "CPU [s]", "shell [s]", "field mesh / solve / traction [s]", LOAD_HEADER],
-                    [[r["label"], f"{r['degree']} / {r['ctrl_per_dir']} / {r['shell_n_dof']}",
+                    [[r["label"], _electro_shell(r),
                       f"{r['element']} / {r['membrane_size_um']:g} / {r['field_n_dof']}", f"{r['axial_um']:.4f}",
                       f"{s['rel_errors'][r['label']]:.1e}", f"{r['wall_s']:.0f}", f"{r['cpu_s']:.0f}",
                       f"{r['shell_s']:.0f}", f"{r['mesh_s']:.0f} / {r['solve_s']:.0f} / {r['traction_s']:.0f}",
                       _load(r)] for r in ok])
+    lines += _fem_shell_lines(s)
     groups = sorted(g for g in s["levels"][f"{LEVELS[0]:g}"]["by_group"])
     lines += ["", "What an accuracy level costs (per field element: the FEM unknowns and the field's time; per shell "
-              "degree: the IGA unknowns):", ""]
+              "degree: the IGA unknowns; the FEM shell's column its own runs):", ""]
     lines += _levels_table(s["levels"], groups, ("field_n_dof", "field_s", "shell_n_dof", "wall_s"), ref)
     return lines + [""] + _failed(rows, "electro") + [""]
+
+
+def _electro_shell(r) -> str:
+    """The shell column: p / control points per direction / N_dof, or the triangle shell's n / nodes / N_dof."""
+    if is_fem(r):
+        return f"FEM n = {r['refinement']} / {r['n_ctrl']} nodes / {r['shell_n_dof']}"
+    return f"{r['degree']} / {r['ctrl_per_dir']} / {r['shell_n_dof']}"
+
+
+def _fem_shell_lines(s) -> list[str]:
+    """Fig. 8's FEM curve: the triangle shell's rows against the IGA reference, their orders and own limit."""
+    if "fem_fit" not in s:
+        return []
+    fit, rates = s["fem_fit"], ", ".join(_f(q, "{:.2f}") for q in s["fem_rates"])
+    return ["", f"FEM shell (the basic shell triangle, `discretization.method = \"fem\"`, n elements per octant "
+            f"edge, at the finest field): its error against the IGA reference falls at orders {rates} in h ~ 1 / n "
+            f"between its levels; its own limit by Richardson is {fit['value']:.4f} µm ± {_f(fit['error'], '{:.1e}')} "
+            f"({fit['method']}), {100 * (fit['value'] / s['reference']['value'] - 1):+.2f} % from the IGA "
+            "reference."]
 
 
 FIELD_INTRO = [
@@ -343,7 +363,8 @@ def _table4(rows) -> list[str]:
             for name, values in PAPER_TABLE4.items()]
     for r in sorted(ok, key=lambda r: r["wall_s"]):
         unlike = "" if r["target_load"] == PAPER_VOLTAGE else f", not the paper's {PAPER_VOLTAGE:g} V: not comparable"
-        body.append([f"ours `{r['label']}`", r["ctrl_per_dir"], f"{r['shell_n_dof']:,}",
+        shell = f"{math.sqrt(r['n_ctrl']):.1f} (FEM n = {r['refinement']})" if is_fem(r) else r["ctrl_per_dir"]
+        body.append([f"ours `{r['label']}`", shell, f"{r['shell_n_dof']:,}",
                      f"{r['field_n_dof'] ** (1 / 3):.0f}", f"{r['field_n_dof']:,}",
                      f"{r['cpu_s']:,.0f} s (wall {r['wall_s']:,.0f} s)",
                      f"measured, to {r['target_load']:g} V{unlike}"])

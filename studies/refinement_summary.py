@@ -168,7 +168,9 @@ def electro_summary(rows: list[dict]) -> dict | None:
     """Axial diameter at the final voltage: the finest run corrected by Richardson along the shell (ctrl_per_dir at
     the finest field) and along the field (1 / membrane size at the finest shell), the two errors added in
     quadrature. With two levels per direction the correction is zero and the error is the last change."""
-    ok = _ok(rows, "electro")
+    rows_ok = _ok(rows, "electro")
+    ok = [r for r in rows_ok if not is_fem(r)]  # the IGA shell's: the reference is theirs, as for the tweezers
+    fem = sorted((r for r in rows_ok if is_fem(r)), key=level_of)
     if not ok:
         return None
     top = _finest(ok)
@@ -185,8 +187,15 @@ def electro_summary(rows: list[dict]) -> dict | None:
             "cpu_s", "shell_s", "field_s")
     groups = {e: [r for r in ok if r["element"] == e] for e in sorted({r["element"] for r in ok})}
     groups.update({f"p={p}": [r for r in ok if r["degree"] == p] for p in sorted({r["degree"] for r in ok})})
-    return {"shell_fit": asdict(e_shell), "field_fit": asdict(e_field), "reference": asdict(ref),
-            "rel_errors": _with_errors(ok, value), "levels": _levels(ok, value, error, groups, keys)}
+    if fem:
+        groups[FEM_PATH] = fem
+    out = {"shell_fit": asdict(e_shell), "field_fit": asdict(e_field), "reference": asdict(ref),
+           "rel_errors": _with_errors(ok + fem, value), "levels": _levels(ok + fem, value, error, groups, keys)}
+    if len(fem) >= 2:  # the FEM shell's own limit (h ~ 1 / n) and its errors' orders against the IGA reference
+        own = extrapolate([r["refinement"] for r in fem], [r["axial_um"] for r in fem])
+        out["fem_fit"] = asdict(own)
+        out["fem_rates"] = h_rates([r["refinement"] for r in fem], [out["rel_errors"][r["label"]] for r in fem])
+    return out
 
 
 def sets_summary(rows: list[dict]) -> dict | None:
