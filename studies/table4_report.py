@@ -44,7 +44,7 @@ def table4_lines(rows: list[dict], analysis: dict, quick: bool) -> list[str]:
                 r["field_n_dof"] if r["field_n_dof"] > 0 else math.inf)
 
     def shell(r):  # sqrt of control points, or of the triangle shell's nodes (Fig. 4's axis)
-        return f"{r['n_ctrl'] ** 0.5:.1f} (FEM n = {r['refinement']})" if r["degree"] == 1 else r["ctrl_per_dir"]
+        return f"{r['n_ctrl'] ** 0.5:.1f} (FEM n = {r['refinement']})" if r.get("degree") == 1 else r["ctrl_per_dir"]
 
     for r in sorted(rows, key=order):
         if r["status"] != "ok":

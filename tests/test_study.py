@@ -191,6 +191,44 @@ def test_fem_rows_of_a_synthetic_first_order_sequence_are_analysed_against_the_i
     assert f"0.1 %: {dof:.1f}x the unknowns and {cpu:.1f}x the CPU time" in report
 
 
+def test_fem_shell_rows_of_the_electro_study_are_judged_against_the_iga_reference(tmp_path):
+    """Fig. 8's FEM curve: synthetic 2 V rows, the IGA shell's converged at a (two levels per direction: the
+    reference is the finest run's), the triangle shell's a + 0.5 / n (order 1 in h ~ 1 / n). Adding them leaves the
+    reference as it was; their errors, orders and own limit are the synthetic ones; the report tabulates them."""
+    from studies.refinement_report import write_report
+    from studies.refinement_summary import FEM_PATH, electro_summary
+
+    a = 12.34
+
+    def row(label, axial, **kw):
+        return {"study": "electro", "label": label, "status": "ok", "axial_um": axial, "target_load": 2.0,
+                "load_avg": 1.0, "wall_s": 60.0, "cpu_s": 50.0, "shell_s": 10.0, "field_s": 40.0, "mesh_s": 5.0,
+                "solve_s": 30.0, "traction_s": 5.0, "element": "P2", "field_n_dof": 11000, **kw}
+
+    iga = [row("ed_p3_n24_P2_h0.4", a, degree=3, ctrl_per_dir=24, n_ctrl=576, shell_n_dof=1389,
+               membrane_size_um=0.4),
+           row("ed_p3_n12_P2_h0.4", a - 1e-4, degree=3, ctrl_per_dir=12, n_ctrl=144, shell_n_dof=273,
+               membrane_size_um=0.4),
+           row("ed_p3_n24_P2_h0.6", a + 7e-3, degree=3, ctrl_per_dir=24, n_ctrl=576, shell_n_dof=1389,
+               membrane_size_um=0.6)]
+    fem = [row(f"ed_fem_n{n}_P2_h0.4", a + 0.5 / n, degree=1, ctrl_per_dir=math.nan, n_ctrl=(n + 1) * (n + 2) // 2,
+               shell_n_dof=3 * n * n // 2, membrane_size_um=0.4, method="fem", refinement=n) for n in (16, 24, 32)]
+    alone, s = electro_summary(iga), electro_summary(iga + fem)
+    assert s["reference"] == alone["reference"] and s["reference"]["value"] == pytest.approx(a, abs=1e-12)
+    for r in fem:
+        assert s["rel_errors"][r["label"]] == pytest.approx(0.5 / r["refinement"] / a, rel=1e-9)
+    assert s["fem_rates"] == pytest.approx([1.0, 1.0], rel=1e-9)
+    assert s["fem_fit"]["value"] == pytest.approx(a, abs=1e-9) and s["fem_fit"]["rate"] == pytest.approx(1.0)
+    # 0.5 / n / a within 0.5 % from n = 16 on, within 0.1 % from n = 41: the FEM column's cheapest and not reached
+    assert s["levels"]["0.005"]["by_group"][FEM_PATH]["label"] == "ed_fem_n16_P2_h0.4"
+    assert s["levels"]["0.001"]["by_group"][FEM_PATH] is None
+    write_report(tmp_path, iga + fem, {"tweezers": None, "electro": s, "sets": None, "field": None}, False)
+    report = (tmp_path / "report.md").read_text()
+    assert "| ed_fem_n32_P2_h0.4 | FEM n = 32 / 561 nodes / 1536 |" in report
+    assert "falls at orders 1.00, 1.00 in h ~ 1 / n" in report and "0.00 % from the IGA reference" in report
+    assert (tmp_path / "electro_convergence.png").stat().st_size > 5000
+
+
 def test_quick_tweezers_extrapolation_is_sane(quick_tweezers):
     summary = json.loads((quick_tweezers / "study.json").read_text())["summary"]["tweezers"]
     ref = summary["reference"]
@@ -228,16 +266,19 @@ def test_quick_tweezers_study_writes_plots_and_a_report_linking_them(quick_tweez
 def test_quick_electro_run_joins_the_table_with_its_time_split(quick_tweezers):
     done = subprocess.run([sys.executable, "-m", "studies.refinement", "--quick", "--only", "electro",
                            "--timeout", "150", "--out", str(quick_tweezers)],
-                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=170)
+                          cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=320)
     assert done.returncode == 0, done.stderr
     data = json.loads((quick_tweezers / "study.json").read_text())
     assert [r["study"] for r in data["runs"]].count("tweezers") == 14  # the other study's rows are kept
-    (row,) = [r for r in data["runs"] if r["study"] == "electro"]
-    assert row["status"] == "ok", row["message"]
-    assert row["field_n_dof"] > 0 and row["shell_n_dof"] > 0 and row["axial_um"] > 0
-    parts = row["shell_s"] + row["mesh_s"] + row["solve_s"] + row["traction_s"]
-    assert 0 < parts <= row["wall_s"]  # the parts are inside the run's wall time
-    assert row["cpu_s"] > 0
+    rows = {r["label"]: r for r in data["runs"] if r["study"] == "electro"}
+    assert set(rows) == {"ed_p2_n8_P1_h0.8", "ed_fem_n8_P1_h0.8"}  # the IGA shell's and the triangle shell's
+    for row in rows.values():
+        assert row["status"] == "ok", row["message"]
+        assert row["field_n_dof"] > 0 and row["shell_n_dof"] > 0 and row["axial_um"] > 0
+        parts = row["shell_s"] + row["mesh_s"] + row["solve_s"] + row["traction_s"]
+        assert 0 < parts <= row["wall_s"]  # the parts are inside the run's wall time
+        assert row["cpu_s"] > 0
+    assert rows["ed_fem_n8_P1_h0.8"]["method"] == "fem" and rows["ed_fem_n8_P1_h0.8"]["n_ctrl"] == 45
     report = (quick_tweezers / "report.md").read_text()
     assert "electro_timing.png" in report and (quick_tweezers / "electro_timing.png").exists()
     assert "measured, to 1 V" in report

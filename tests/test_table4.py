@@ -116,8 +116,12 @@ def test_every_row_is_a_valid_scene_of_its_own_method(quick):
     for spec in specs:
         scene = load_scene(SCENES / spec.scene, list(spec.overrides))
         method = scene["electric"]["method"]
-        assert method == ("iga" if spec.label.startswith("t4_iga") else "fem")
         assert scene["electric"]["voltage_V"] == (1.0 if quick else 2.0)
+        if spec.label.startswith("t4_femshell"):  # the triangle shell with the field its label ends with
+            assert scene["discretization"]["method"] == "fem"
+            assert method == ("iga" if spec.label.endswith("_iga") else "fem")
+            continue
+        assert method == ("iga" if spec.label.startswith("t4_iga") else "fem")
     assert len(STATE) == 4
 
 
@@ -155,3 +159,26 @@ def test_the_refinement_report_sets_table4_json_beside_the_paper(tmp_path):
     assert "(loads 3.0 and 3.0)" in section  # a wall ratio says at which loads it was measured
     assert "Richardson on t4_fem_P2_h0.4, t4_fem_P2_h0.3, t4_fem_P2_h0.2" in section
     assert "from the IGA default" in section
+
+
+def test_the_triangle_shells_rows_stay_off_the_field_paths_and_make_the_four_rows():
+    """t4_femshell_*: the triangle shell's rows (issue 24) are not on either field's path (a triangle-shell row 3e-3
+    off would otherwise be the FEM path's finest), their state error is against the same reference, and the four
+    rows shell x field carry the shells' differences and CPU ratios."""
+    from studies.table4 import shells
+
+    rows = _rows()
+    fem_shell = [dict(_row("t4_femshell_iga", 3000, 4e-3, 20.0), degree=1, n_ctrl=561, refinement=32),
+                 dict(_row("t4_femshell_fem_P2_h0.4", 80000, 4.5e-3, 100.0, h=0.4), degree=1, n_ctrl=561,
+                      refinement=32)]
+    m, alone = match(rows + fem_shell), match(rows)
+    assert {k: m[k] for k in ("reference", "fem_match", "cpu_ratio")} == \
+        {k: alone[k] for k in ("reference", "fem_match", "cpu_ratio")}
+    assert m["errors"]["t4_femshell_iga"] == pytest.approx(state_error(fem_shell[0], rows[1]))
+    four = shells(rows + fem_shell)
+    assert four["iga"]["fem_shell"] == "t4_femshell_iga" and four["fem"]["iga_shell"] == "t4_fem_P2_h0.4"
+    assert four["iga"]["difference"] == pytest.approx(state_error(fem_shell[0], rows[0]))
+    assert four["iga"]["cpu_ratio"] == pytest.approx(40.0 / 20.0) and four["fem"]["cpu_ratio"] == pytest.approx(2.0)
+    text = table4_markdown(rows + fem_shell, {**m, "shells": four}, quick=False)
+    assert "| t4_femshell_iga | 23.7 (FEM n = 32) |" in text
+    assert "| FEM shell (triangles) | t4_femshell_iga: 20.0 s (load 3.0)" in text
