@@ -1,6 +1,7 @@
 """The IGA field method behind coupling.fields.interface: volumetric NURBS patches that share the membrane
 patch (field_iga), the spline potential with the admittance jump, a direct solve (MUMPS) on rank 0, and the tractions
-at the shell's (u, v) directly (no point location).
+at the shell's (u, v) directly (no point location). The membrane patch is the IGA shell's surface, or a NURBS fit of
+the triangle shell's nodes (coupling.fields.fitted).
 """
 from __future__ import annotations
 
