@@ -2,16 +2,13 @@
 nodes (coupling.fields.fitted) reproduces its own space exactly and converges to a known NURBS at the cubic's
 order p + 1; at rest the fitted patch is the reference patch and the centroid tractions integrate to the IGA
 shell's force at the facets' second order; the coupled run reaches 2 V next to the IGA shell's state."""
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse.linalg as sla
-from conftest import child_env
 from mpi4py import MPI
+from test_coupled_fem_shell import _coupled  # mpirun -n 2 coupling.run, results.json
 
 from coupling.api import load_scene
 from coupling.fields.factory import make_field_solver
@@ -132,20 +129,11 @@ def test_the_rest_tractions_integrate_to_the_iga_shells_force_at_the_second_orde
 IGA_IGA_2V = {"axial_um": 12.3413, "transverse_um": 5.4587, "polar_um": 2.5133, "force_z_half_pN": 152.12}
 
 
-def _coupled(folder, sets, scene=SCENE):
-    command = ["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", str(scene), "--out", str(folder), "--quiet",
-               *[a for s in sets for a in ("--set", s)]]
-    out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, env=child_env(OPENBLAS_NUM_THREADS="1"),
-                         timeout=900)
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-3000:]
-    return json.loads((Path(folder) / "results.json").read_text())
-
-
 @pytest.mark.mpi
 def test_the_coarse_coupled_run_reaches_2v_next_to_the_iga_shell(tmp_path):
     """n = 16, 2 V in 4 steps (22 s at load 8): every diameter and the force within 1.5 % of the IGA shell's 2 V
     state (measured 1.01 %, the transverse diameter: n = 16's own shell error, 1.01 % with the FEM field too)."""
-    results = _coupled(tmp_path, ["discretization.fem_elements_per_edge=16", "electric.steps=4"])
+    results = _coupled(tmp_path, ["discretization.fem_elements_per_edge=16", "electric.steps=4"], SCENE)
     assert results["mechanics"]["method"] == "fem" and results["field"]["method"] == "iga"
     assert results["field"]["membrane_fit_ctrl_per_dir"] == 9
     final = results["steps"][-1]
@@ -159,7 +147,7 @@ def test_the_coarse_coupled_run_reaches_2v_next_to_the_iga_shell(tmp_path):
 def test_the_2v_state_of_the_fem_shell_with_the_iga_field_is_the_iga_shells(tmp_path):
     """The scene (n = 32, 16 steps): within 1 % of the IGA shell's 2 V state (measured 0.30 %, the transverse
     diameter); 73 s wall at load 7."""
-    final = _coupled(tmp_path, [])["steps"][-1]
+    final = _coupled(tmp_path, [], SCENE)["steps"][-1]
     assert final["load"] == 2.0
     for key, value in IGA_IGA_2V.items():
         assert abs(final[key] / value - 1.0) < 0.01, (key, final[key], value)
