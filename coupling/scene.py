@@ -89,7 +89,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "discretization": {
         # the membrane's discretisation: the IGA shell (shell_iga: degree, ctrl_per_dir, grading) or the rotation-free
-        # triangle shell (shell_fem: fem_elements_per_edge), the same membrane law and loads
+        # triangle shell (shell_fem: fem_elements_per_edge), the same membrane law and loads; under fem with the IGA
+        # field, degree and ctrl_per_dir (its largest net) are the NURBS fit's of the nodes (coupling.fields.fitted)
         "method": Key(str, "iga", check=_one_of("iga", "fem")),
         # fem: the octant's three edges cut into n, n^2 linear triangles, (n + 1)(n + 2) / 2 nodes; unset: FEM_EDGE
         "fem_elements_per_edge": Key(int, None, _MECH, _at_least(2)),
