@@ -13,13 +13,16 @@ from pathlib import Path
 
 from benchmarks import OUT, ROOT, command_line, write_report
 
-BENCHMARKS = ("shell_assembly", "tweezers", "field", "coupled")
+BENCHMARKS = ("shell_assembly", "tweezers", "field", "field_iga", "coupled")
 
 
 def _command(name: str, quick: bool, out: Path) -> list[str]:
     if name == "shell_assembly":  # a script of its own (not a module) with no --quick: a small net stands in
         return [sys.executable, str(ROOT / "benchmarks" / "shell_assembly.py"), "--out", str(out),
                 *(["--repeat", "2", "--degree", "2", "--ctrl", "8"] if quick else [])]
+    if name == "field_iga" and quick:  # one solve per path, one MUMPS rank, a 1.5x solver case: 12 s, not 25 s
+        return [sys.executable, "-m", "benchmarks.field_iga", "--out", str(out), "--quick", "--repeat", "1",
+                "--ranks", "1", "--scale", "1.5"]
     return [sys.executable, "-m", f"benchmarks.{name}", "--out", str(out), *(["--quick"] if quick else [])]
 
 
@@ -40,6 +43,12 @@ def headline(name: str, report: dict) -> dict:
                              **{f"{s}_s": v["assembly_and_solve_s"] for s, v in r["solvers"].items()}}
                          for n, r in report["runs"].items()},
                 "ratios": report["ratios"]}
+    if name == "field_iga":
+        s = report["solve"]
+        return {"n_dof": s["n_dof"], **{f"{k}_wall_s": s[k]["wall_s"]["median"] for k in ("old", "new_first", "new_cached")},
+                "speedup_wall_old_over_new_cached": s["speedup_wall_old_over_new_cached"],
+                "solvers_s": {label: {k: v["s"] for k, v in r.items() if isinstance(v, dict) and isinstance(v.get("s"), float)}
+                              for label, r in report["solvers"].items()}}
     if name == "coupled":
         return {"wall_s": report["wall_s"], "goal_met": report["goal"]["met"], "split_s": report["split_s"],
                 "fixed_point_iterations_per_step": report["fixed_point_iterations_per_step"],

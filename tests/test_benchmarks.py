@@ -23,12 +23,12 @@ def reports(tmp_path_factory):
 
 
 def test_every_report_is_written_with_machine_and_command(reports):
-    assert set(reports) == {"summary", "shell_assembly", "tweezers", "field", "coupled"}
-    for name in ("summary", "tweezers", "field", "coupled"):
+    assert set(reports) == {"summary", "shell_assembly", "tweezers", "field", "field_iga", "coupled"}
+    for name in ("summary", "tweezers", "field", "field_iga", "coupled"):
         assert MACHINE_KEYS <= set(reports[name]["machine"]), name
         assert f"benchmarks.{name if name != 'summary' else 'run_all'}" in reports[name]["command"]
     assert reports["summary"]["failed"] == []
-    assert set(reports["summary"]["benchmarks"]) == {"shell_assembly", "tweezers", "field", "coupled"}
+    assert set(reports["summary"]["benchmarks"]) == {"shell_assembly", "tweezers", "field", "field_iga", "coupled"}
 
 
 def test_tweezers_quick_report(reports):
@@ -56,6 +56,20 @@ def test_field_quick_report_is_independent_of_solver_and_partition(reports):
     one, two = runs["1"]["solvers"]["gamg"], runs["2"]["solvers"]["gamg"]
     assert reports["field"]["ratios"]["speedup_2_over_1"]["assembly_and_solve_gamg"] == pytest.approx(
         one["assembly_and_solve_s"] / two["assembly_and_solve_s"])
+
+
+def test_field_iga_quick_report_solves_one_system_whichever_solver(reports):
+    r = reports["field_iga"]
+    s = r["solve"]
+    # the cached operator and the kept factorisation solve the same discrete problem as a fresh one: one force
+    assert s["new_cached"]["force_z_half_pN"] == pytest.approx(s["new_first"]["force_z_half_pN"], rel=1e-9)
+    assert s["n_dof"] > 0 and len(s["new_cached_krylov_iterations"]) == 1
+    for label, solvers in r["solvers"].items():
+        # the direct solvers reach round-off; the Krylov ones their rtol (1e-10), whatever the machine
+        for name in ("splu_COLAMD", "splu_MMD_AT_PLUS_A", "mumps", "mumps_1_ranks_mpirun"):
+            assert solvers[name]["residual"] < 1e-12, (label, name)
+        assert solvers["gmres_ilu"]["converged"] and solvers["gmres_gamg"]["converged"], label
+    assert r["solvers"]["scaled_1.5"]["n"] > r["solvers"]["default"]["n"]
 
 
 def test_coupled_quick_report(reports):
