@@ -19,11 +19,6 @@ from pathlib import Path
 # oversubscribe them (measured: the tweezers run 16.8-24 s wall threaded, 13.9-17 s single-threaded). Must be set
 # before numpy loads OpenBLAS.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-# PT-SCOTCH, dolfinx's mesh partitioner, partitions differently from run to run with its threads: three identical
-# 2-rank runs gave 5188/5180, 5103/5265 and 5132/5236 owned cells of one box mesh, and so coupled states 2.3e-9 um
-# apart (the Krylov solve turns the partition's round-off into differences at its tolerance). One thread: the same
-# partition every time, and two 2-rank runs bit-identical (measured, issue 22 item 5).
-os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
 
 from coupling.api import DEFAULT_SCENE, runner
 from coupling.errors import RunFailed

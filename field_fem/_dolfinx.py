@@ -3,7 +3,15 @@
 Everything else in field_fem works on the plain arrays these functions return.
 """
 import functools
+import os
 import time
+
+# PT-SCOTCH, dolfinx's mesh partitioner, partitions differently from run to run with its threads: three identical
+# 2-rank runs gave 5188/5180, 5103/5265 and 5132/5236 owned cells of one box mesh, and so coupled states 2.3e-9 um
+# apart (the Krylov solve turns the partition's round-off into differences at its tolerance). One thread: the same
+# partition every time, and two 2-rank runs bit-identical (measured, issue 22 item 5). Set here, before dolfinx
+# loads, so that every entry point (coupling.run, the benchmarks, the tests' mpirun scripts) partitions alike.
+os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
 
 import basix
 import numpy as np
