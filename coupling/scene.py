@@ -89,7 +89,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "discretization": {
         # the membrane's discretisation: the IGA shell (shell_iga: degree, ctrl_per_dir, grading) or the rotation-free
-        # triangle shell (shell_fem: fem_elements_per_edge), the same membrane law and loads
+        # triangle shell (shell_fem: fem_elements_per_edge), the same membrane law and loads; under fem with the IGA
+        # field, degree and ctrl_per_dir (its largest net) are the NURBS fit's of the nodes (coupling.fields.fitted)
         "method": Key(str, "iga", check=_one_of("iga", "fem")),
         # fem: the octant's three edges cut into n, n^2 linear triangles, (n + 1)(n + 2) / 2 nodes; unset: FEM_EDGE
         "fem_elements_per_edge": Key(int, None, _MECH, _at_least(2)),
@@ -333,8 +334,8 @@ FEM_EDGE = 48
 
 def _check_method(s: dict) -> None:
     """The FEM resolution keys only under method = "fem"; the triangle shell in an electric scene only coupled (the
-    field around a fixed membrane meshes the NURBS patch) and with the FEM field (the IGA field's patches share the
-    membrane's NURBS patch)."""
+    field around a fixed membrane meshes the NURBS patch). Under the IGA field its nodes are fitted by a NURBS patch
+    (coupling.fields.fitted)."""
     d, effects = s["discretization"], s["scene"]["effects"]
     fem_keys = ("fem_elements_per_edge", "fem_tip_grading")
     if d["method"] == "iga":
@@ -345,9 +346,6 @@ def _check_method(s: dict) -> None:
     if "electric" in effects and not set(MECHANICS) & set(effects):
         raise _complain("discretization.method", d["method"], "the field around a fixed membrane has the IGA "
                         "shell's patch only (the triangle shell runs coupled, with mechanics effects)")
-    if "electric" in effects and s["electric"]["method"] != "fem":
-        raise _complain("electric.method", s["electric"]["method"], 'the IGA field is built on the NURBS patch of '
-                        'the IGA shell: discretization.method = "fem" takes electric.method = "fem"')
     for key, default in zip(fem_keys, (FEM_EDGE, 1.0)):
         if d[key] is None:
             d[key] = default
