@@ -14,20 +14,28 @@ import numpy as np
 import scipy.sparse as sp
 
 from shell_iga.constitutive import volume_penalty_energy
-from shell_iga.energies import (COMPONENT_PAIRS, LocalState, link_stretch_ratio_local, local_terms,
-                                point_constants, volume_gradient)
+from shell_iga.energies import (COMPONENT_PAIRS, LocalState, constants_of_points, link_stretch_ratio_local,
+                                local_terms, point_constants, volume_gradient)
 from shell_iga.kinematics import X, basis_operator, reference_geometry
 
 TERMS = ("membrane", "area", "bending", "volume")
 _LOCAL = ("membrane", "area", "bending")
 
+CHUNK_POINTS = 4096
+"""Points per block of whole elements in residual_and_tangent. The packed Hessians and K_loc of all points at once
+are arrays of 40 to 100 MB on a 40 x 40 net, which the allocator maps afresh (zero-filled pages) at every call.
+Measured there (p = 3, 1369 elements, one tangent and one residual, CPU seconds user + system): one block 0.100 +
+0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002."""
+
 
 @dataclass(frozen=True)
 class Tangent:
-    """K = sparse + sum_k coef_k vector_k vector_k^T."""
+    """K = sparse + sum_k coef_k vector_k vector_k^T. ordering: a permutation of the dofs under which the sparse part
+    is banded (ShellModel's: the control net row by row), for shell_iga.newton.TangentSolver's banded Cholesky."""
 
     sparse: sp.csr_matrix
     rank_one: tuple = ()
+    ordering: np.ndarray | None = None
 
     def matvec(self, y):
         y = np.asarray(y, dtype=float)
@@ -115,6 +123,11 @@ class ShellEnergy:
             (self._B * self.weight[:, None, None]).reshape(sc.n_el, sc.n_qe * 6, sc.n_loc), 1, 2))
         self.reference = _reordered(reference_geometry(quad, X_ctrl), order)
         self._constants = point_constants(self.reference)
+        per_chunk = max(1, CHUNK_POINTS // sc.n_qe)  # the points are sorted by element: a block is a slice
+        self._chunks = [(slice(e0, min(e0 + per_chunk, sc.n_el)),
+                         slice(e0 * sc.n_qe, min(e0 + per_chunk, sc.n_el) * sc.n_qe))
+                        for e0 in range(0, sc.n_el, per_chunk)]
+        self._chunk_constants = [constants_of_points(self._constants, points) for _, points in self._chunks]
         self._cache = (None, None)
         self.reference_volume = self._volume_of(self._local_state(X_ctrl))
         self.k_v = params.k_v(copies * self.reference_volume) if "volume" in terms else 0.0
@@ -141,19 +154,29 @@ class ShellEnergy:
         """v = 1/3 sum_q w_q x . (g_1 x g_2) (eq. 8)."""
         return float(self.weight @ st.triple_product(X)) / 3.0
 
-    def _element_vectors(self, grads):
-        """r_el[e, n, :] = sum_(q, a) w_q B[q, a, n] grad[q, a, :] for gradients (6, 3 m, n_q) stacked by m."""
+    def _element_vectors(self, grads, elements=slice(None)):
+        """r_el[e, n, :] = sum_(q, a) w_q B[q, a, n] grad[q, a, :] for gradients (6, 3 m, n_q) stacked by m, of the
+        points of the elements (a slice)."""
         sc = self._scatter
-        g = np.moveaxis(grads, -1, 0).reshape(sc.n_el, sc.n_qe * 6, -1)
-        return np.matmul(self._Bw_element, g)
+        Bw = self._Bw_element[elements]
+        g = np.moveaxis(grads, -1, 0).reshape(len(Bw), sc.n_qe * 6, -1)
+        return np.matmul(Bw, g)
 
-    def _element_matrix(self, packed):
+    def _element_matrix(self, packed, elements=slice(None), out=None):
         """K_el[e, n, c, m] = sum_q w_q B[q, a, n] H[q, a, c, b] B[q, b, m] for the component pairs c (packed
-        Hessian): one product per point over b, then one per element over (q, a)."""
+        Hessian) of the elements (a slice): one product per point over b, then one per element over (q, a)."""
         sc = self._scatter
-        HB = np.matmul(packed.reshape(len(packed), -1, 6), self._B)  # (n_q, (a, c), m)
-        HB = HB.reshape(sc.n_el, sc.n_qe * 6, -1)
-        return np.matmul(self._Bw_element, HB).reshape(sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)
+        Bw = self._Bw_element[elements]
+        n_el = len(Bw)
+        HB = np.matmul(packed.reshape(len(packed), -1, 6), self._B_points(elements))  # (n_q, (a, c), m)
+        HB = HB.reshape(n_el, sc.n_qe * 6, -1)
+        out = np.empty((n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)) if out is None else out
+        np.matmul(Bw, HB, out=out.reshape(n_el, sc.n_loc, -1))
+        return out
+
+    def _B_points(self, elements):
+        sc = self._scatter
+        return self._B_element[elements].reshape(-1, 6, sc.n_loc)
 
     def _volume_penalty(self, st):
         """(W_v, p, dp/dv) of the volume term (eqs. 24, 25)."""
@@ -173,24 +196,31 @@ class ShellEnergy:
         return sum(self.energies(x_ctrl).values())
 
     def residual_and_tangent(self, x_ctrl, with_tangent=True):
-        """q_int (eq. 34), shape (3 n_ctrl,), and K_int (A.1) as a Tangent (None unless with_tangent)."""
+        """q_int (eq. 34), shape (3 n_ctrl,), and K_int (A.1) as a Tangent (None unless with_tangent), assembled in
+        blocks of whole elements (CHUNK_POINTS)."""
         st = self._local_state(x_ctrl)
         has_volume = "volume" in self.terms
         p, dp = self._volume_penalty(st)[1:] if has_volume else (0.0, 0.0)
-        # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
-        _, grad, packed = local_terms(st, self._constants, self.params, self._local, 2 if with_tangent else 1,
-                                      p / 3.0)
         sc = self._scatter
+        # dv/dx, for the rank-one part dp dv dv^T: the gradient of x . (g_1 x g_2) / 3, assembled beside grad
+        r_el = np.empty((sc.n_el, sc.n_loc, 6 if has_volume else 3))
+        K_el = np.empty((sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)) if with_tangent else None
+        for (elements, points), const in zip(self._chunks, self._chunk_constants):
+            part = st.points(points)
+            # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
+            _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1, p / 3.0)
+            if has_volume:
+                grad = np.concatenate([grad, volume_gradient(part)], axis=1)
+            r_el[elements] = self._element_vectors(grad, elements)
+            if with_tangent:
+                self._element_matrix(packed, elements, out=K_el[elements])
         if has_volume:
-            # dv/dx, for the rank-one part dp dv dv^T: gradient of x . (g_1 x g_2) / 3, assembled with grad
-            r_el = self._element_vectors(np.concatenate([grad, volume_gradient(st)], axis=1))
-            q_int, dv = sc.vector(r_el[..., :3]), sc.vector(r_el[..., 3:])
-            rank_one = ((dp, dv),)
+            q_int, rank_one = sc.vector(r_el[..., :3]), ((dp, sc.vector(r_el[..., 3:])),)
         else:
-            q_int, rank_one = sc.vector(self._element_vectors(grad)), ()
+            q_int, rank_one = sc.vector(r_el), ()
         if not with_tangent:
             return q_int, None
-        return q_int, Tangent(sc.matrix(self._element_matrix(packed)), rank_one)
+        return q_int, Tangent(sc.matrix(K_el), rank_one)
 
     def residual(self, x_ctrl):
         """q_int = dW_int/dx (eq. 34), shape (3 n_ctrl,)."""

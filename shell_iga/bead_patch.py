@@ -154,7 +154,7 @@ def cap_spans(n_outer):
 
 
 def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, n_cap=None, zone=EDGE_ZONE, R=RBC_RADIUS,
-                     coefficients=RBC_SHAPE, n_samples=None, hinged=False):
+                     coefficients=RBC_SHAPE, n_samples=None, hinged=False, target=None):
     """The Evans-Fung octant as a B-spline patch polar about the bead axis z, its contact edge the knot line u_e
     (C1, or C0 when hinged: bead_axis_knots).
 
@@ -186,14 +186,15 @@ def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, n_cap=None, 
     B = sp.csr_matrix(((Rb * np.sqrt(weight)[:, None]).ravel(), (rows, ctrl.ravel())), shape=(len(U), patch.n_ctrl))
     T = bead_axis_symmetry(*shape).tocsc()
     A = (sp.kron(B, sp.eye(3), format="csr") @ T).tocsc()
-    target = (bead_axis_map(U, V, contact_diameter_um, R, coefficients, u_e) * np.sqrt(weight)[:, None]).ravel()
+    exact = target or (lambda U, V: bead_axis_map(U, V, contact_diameter_um, R, coefficients, u_e))
+    rhs = (exact(U, V) * np.sqrt(weight)[:, None]).ravel()
     # the tip, the pole, exactly at z = R (the pole's z and its ring's are one reduced column): the axial diameter
     # is 2 (R + w) on every net
     tip = T[2].indices[0]
     free = np.delete(np.arange(T.shape[1]), tip)
     reduced = np.empty(T.shape[1])
     reduced[tip] = R
-    rhs = target - A[:, tip].toarray().ravel() * R
+    rhs = rhs - A[:, tip].toarray().ravel() * R
     A_free = A[:, free]
     reduced[free] = spla.spsolve((A_free.T @ A_free).tocsc(), A_free.T @ rhs)
     surface = patch.with_control_points((T @ reduced).reshape(shape + (3,)))

@@ -90,6 +90,14 @@ class LocalState:
             self._beta = _dot(self.s[G11:G22 + 1], self.normal)
         return self._beta
 
+    def points(self, chunk):
+        """The LocalState of the points chunk (a slice): views of this one's arrays."""
+        part = object.__new__(LocalState)
+        part.s, part.normal, part.a = self.s[..., chunk], self.normal[:, chunk], self.a[chunk]
+        part.metric = self.metric[:, chunk]
+        part._beta = None if self._beta is None else self._beta[:, chunk]
+        return part
+
     def triple_product(self, slot):
         """s_slot . (g_1 x g_2): beta_ab for the slots g_ab, eq. 8's x . (g_1 x g_2) for x."""
         return _dot(self.s[slot], self.normal)
@@ -111,6 +119,11 @@ class PointConstants:
     trace_c: np.ndarray
     trace_cc: np.ndarray
     det_G: np.ndarray
+
+
+def constants_of_points(const, chunk):
+    """The PointConstants of the points chunk (a slice): views of const's arrays."""
+    return PointConstants(*(getattr(const, f)[..., chunk] for f in const.__dataclass_fields__))
 
 
 def point_constants(ref):

@@ -94,7 +94,18 @@ class ShellModel:
     def tangent(self, a, load):
         """T^T K_int T (A.1) with the volume term's rank-one parts reduced to T^T g."""
         K = self._internal(a, True)[1]
-        return Tangent(self._reduce_matrix(K.sparse), tuple((coef, self.T_t @ vector) for coef, vector in K.rank_one))
+        return Tangent(self._reduce_matrix(K.sparse), tuple((coef, self.T_t @ vector) for coef, vector in K.rank_one),
+                       self._band_order())
+
+    def _band_order(self):
+        """The reduced dofs in the order of the first control point each moves (the net row by row, u major): the
+        p + 1 rows an element couples make the tangent banded, 3 (p + 1) n_v wide (newton.TangentSolver)."""
+        if getattr(self, "_order", (None,))[0] is not self.T:  # RigidBeadModel replaces T after this constructor
+            T = self.T.tocsc()
+            T.sort_indices()
+            first = T.indices[T.indptr[:-1]]  # every reduced dof moves some control point
+            self._order = (self.T, np.argsort(first, kind="stable"))
+        return self._order[1]
 
     def _reduce_matrix(self, K):
         """T^T K T by a precomputed scatter of K's entries: T has at most one entry per row, so every entry of K,

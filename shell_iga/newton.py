@@ -5,6 +5,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg import lapack
 
 
 @dataclass(frozen=True)
@@ -51,31 +52,90 @@ class LoadStepError(ValueError):
 
 
 class TangentSolver:
-    """Solve (K + sum_k c_k v_k v_k^T) x = b with one sparse LU of K and the Sherman-Morrison-Woodbury identity.
+    """Solve (K + sum_k c_k v_k v_k^T) x = b with one factorisation of K and the Sherman-Morrison-Woodbury identity.
 
     With Z = K^-1 V and y = K^-1 b: x = y - Z (I + C V^T Z)^-1 C V^T y, which never forms the dense matrix and
-    never inverts C (a zero coefficient is allowed).
+    never inverts C (a zero coefficient is allowed). Under the tangent's ordering, when it has one and the band pays
+    (BANDED_FILL), K is factorised by LAPACK's banded Cholesky (dpbtrf), or by its banded LU (dgbtrf) where K is not
+    positive definite (the first iterates of the early load steps, where the membrane is compressed); else by
+    SuperLU's LU.
     """
 
     def __init__(self, tangent):
-        K = sp.csc_matrix(tangent.sparse)
-        # The shell tangent is symmetric: a symmetric ordering with diagonal pivoting halves the fill and, with one
-        # BLAS thread (coupling.run sets it), factorises the 1431-dof tweezers tangent 1.7x faster (26 vs 45 ms).
-        self._lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1, options={"SymmetricMode": True})
+        K = tangent.sparse
+        ordering = getattr(tangent, "ordering", None)  # a Tangent-like without one (tests) takes SuperLU
+        self._band = None if ordering is None else _banded_factor(K, ordering)
+        if self._band is None:
+            # The shell tangent is symmetric: a symmetric ordering with diagonal pivoting halves the fill and, with
+            # one BLAS thread (coupling.run sets it), factorises the 1431-dof tweezers tangent 1.7x faster (26 vs
+            # 45 ms).
+            self._lu = spla.splu(sp.csc_matrix(K), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                                 options={"SymmetricMode": True})
         pairs = list(tangent.rank_one)
         if pairs:
             self._c = np.array([float(c) for c, _ in pairs])
             self._V = np.column_stack([np.asarray(v, dtype=float) for _, v in pairs])
-            self._Z = self._lu.solve(self._V)
+            self._Z = self._solve_K(self._V)
             self._small = np.eye(len(pairs)) + self._c[:, None] * (self._V.T @ self._Z)
         else:
             self._V = None
 
+    @property
+    def method(self):
+        """"cholesky" or "lu" (banded), or "superlu"."""
+        return "superlu" if self._band is None else self._band[0]
+
+    def _solve_K(self, b):
+        if self._band is None:
+            return self._lu.solve(b)
+        method, order, factor, pivots, bandwidth = self._band
+        if method == "cholesky":
+            y = lapack.dpbtrs(factor, b[order], lower=1)[0]
+        else:
+            y = lapack.dgbtrs(factor, bandwidth, bandwidth, b[order], pivots)[0]
+        x = np.empty_like(y)
+        x[order] = y
+        return x
+
     def solve(self, b):
-        y = self._lu.solve(np.asarray(b, dtype=float))
+        y = self._solve_K(np.asarray(b, dtype=float))
         if self._V is None:
             return y
         return y - self._Z @ np.linalg.solve(self._small, self._c * (self._V.T @ y))
+
+
+BANDED_FILL = 4.0
+"""The banded factorisations are used when the band, (bandwidth + 1) n entries, holds at most this many times K's
+non-zeros. Measured on the 40 x 40 tweezers tangent at 200 pN (4221 dofs, 566,703 non-zeros, bandwidth 353 under
+the control net's row order: 2.6 times its non-zeros; CPU time, one BLAS thread): dpbtrf 0.030 s, dgbtrf 0.098 s,
+SuperLU 0.166 s; dpbtrf under reverse Cuthill-McKee (bandwidth 641) 0.24 s and under the net's column order
+(bandwidth 4118) 2.2 s of wall, against 0.050 s under the row order (load 6)."""
+
+
+def _banded_factor(K, order):
+    """("cholesky" or "lu", order, factor, LU pivots or None, bandwidth) of K permuted by order: dpbtrf's, or
+    dgbtrf's where dpbtrf finds K not positive definite; None when the band would not pay (BANDED_FILL)."""
+    K = sp.csr_matrix(K)
+    K.sum_duplicates()  # a no-op on the assembled tangents (canonical CSR)
+    K = K.tocoo()
+    n = K.shape[0]
+    order = np.asarray(order)
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    rows, cols = rank[K.row], rank[K.col]
+    bandwidth = int(np.abs(rows - cols).max(initial=0))
+    if (bandwidth + 1) * n > BANDED_FILL * max(K.nnz, 1):
+        return None
+    lower = rows >= cols  # K is symmetric: its lower triangle is all dpbtrf reads
+    band = np.zeros((bandwidth + 1, n))
+    band[rows[lower] - cols[lower], cols[lower]] = K.data[lower]
+    factor, info = lapack.dpbtrf(band, lower=1, overwrite_ab=1)
+    if info == 0:
+        return "cholesky", order, factor, None, bandwidth
+    band = np.zeros((3 * bandwidth + 1, n))  # dgbtrf's storage: kl rows for the fill of its row interchanges
+    band[2 * bandwidth + rows - cols, cols] = K.data
+    factor, pivots, info = lapack.dgbtrf(band, bandwidth, bandwidth, overwrite_ab=1)
+    return ("lu", order, factor, pivots, bandwidth) if info == 0 else None
 
 
 def _energy(problem, a, load):
