@@ -161,7 +161,9 @@ def bead_axis_octant(degree, n_outer, n_v, contact_diameter_um=1.1, n_cap=None, 
     The control net is the least-squares fit (Gauss samples, weighted as the parametric L2 norm) of bead_axis_map
     within the nets the symmetry reduction admits (bead_axis_symmetry without the pole's ring: the planes x, y, z = 0
     and the tangent planes perpendicular to them, the pole on z with its tangent plane horizontal), the pole at the
-    tip (0, 0, R) exactly. Returns
+    tip (0, 0, R) exactly. target: a map (u, v) -> points fitted instead of bead_axis_map (a coarser net's
+    evaluate: the finer nets of the family contain its space, and a refinement on one fixed reference surface isolates
+    the mechanics' error from the fit's). Returns
     (surface, u_e, fit_error): fit_error the largest distance [um] between fitted and exact points of the same
     parameters, on a grid 8 times finer than the knots (an upper bound of the geometric distance)."""
     p = int(degree)

@@ -99,3 +99,15 @@ def test_hinged_needs_the_knot_line_patch_and_builds_its_c0_edge():
 
     knots = membrane_patch(s)[0].knots[0]
     assert np.count_nonzero(np.isclose(knots, edge_knot(D), rtol=0, atol=1e-15)) == 3
+
+
+def test_a_coarse_net_fitted_into_a_finer_one_is_the_same_surface():
+    """The levels m = k m_g of the hinged family contain the m_g net's spline space (the breaks phi(i / m) of one
+    map, the cap's ceil(m / 8) spans, m equal spans in v): fitted into them (target=), the coarse reference surface
+    is reproduced to round-off, so a sequence on one fixed reference geometry separates the mechanics' error from
+    the fit's (docs/bead_contact.md section 2d)."""
+    coarse = bead_axis_octant(3, 8, 8, D, hinged=True)[0]
+    for m in (16, 24):
+        fine = bead_axis_octant(3, m, m, D, hinged=True, target=coarse.evaluate)[0]
+        u, v = np.random.default_rng(m).uniform(0, 1, (2, 2000))
+        assert np.abs(fine.evaluate(u, v) - coarse.evaluate(u, v)).max() < 1e-12

@@ -61,6 +61,21 @@ def test_reduced_tangent_is_t_transpose_k_t(model, deformed):
         assert c == c_full and np.array_equal(v, model.T.T @ v_full)
 
 
+def test_the_tangent_is_banded_in_the_nets_row_order(model, deformed):
+    """An element couples the p + 1 rows of control points it spans, so under the model's ordering (the reduced
+    dofs by the first control point they move, row by row) K_ij = 0 beyond 3 ((p + 1) n_v) - 1 of the diagonal, and
+    the Newton solve at a strained state factorises that band."""
+    from shell_iga.newton import TangentSolver
+
+    tangent = model.tangent(deformed, 40.0)
+    rank = np.empty(model.n_dof, dtype=int)
+    rank[tangent.ordering] = np.arange(model.n_dof)
+    K = tangent.sparse.tocoo()
+    p, n_v = model.surface.degree[0], model.surface.shape[1]
+    assert np.abs(rank[K.row] - rank[K.col]).max() < 3 * (p + 1) * n_v
+    assert TangentSolver(tangent).method in ("cholesky", "lu")
+
+
 def test_another_load_pattern_shares_the_energy(model, deformed):
     q = np.random.default_rng(6).normal(size=model.load_pattern.shape)
     other = model.with_load_pattern(q)

@@ -246,3 +246,25 @@ def test_pseudo_transient_gives_up_with_the_start_and_a_reason():
     a, info = solve_pseudo_transient(LimitLoad(), np.array([0.0]), 1.5, sp.identity(1, format="csr"),
                                      pt=PseudoTransientOptions(max_iterations=10))
     assert not info.converged and a[0] == 0.0 and "pseudo-transient" in info.reason
+
+
+@pytest.mark.parametrize("shift, method", [(0.0, "cholesky"), (3.0, "lu")])
+def test_the_banded_solve_under_an_ordering_equals_the_dense_solve(shift, method):
+    """A symmetric matrix that is banded only under a permutation: TangentSolver with that ordering factorises the
+    band (Cholesky when positive definite, LU when the shift makes it indefinite) and solves K x = b, with a rank-one
+    part, as the dense solve does."""
+    from shell_iga.assembly import Tangent as ShellTangent
+
+    rng = np.random.default_rng(3)
+    n, width = 60, 4
+    band = sp.diags([rng.normal(size=n - k) for k in range(1, width + 1)], list(range(1, width + 1)))
+    S = (band + band.T + sp.identity(n) * 2.0 * width).toarray() - shift * np.eye(n)
+    assert (np.linalg.eigvalsh(S).min() > 0) == (shift == 0.0)
+    order = rng.permutation(n)  # the band's row i is the matrix's dof order[i]
+    K = np.empty_like(S)
+    K[np.ix_(order, order)] = S
+    g, b = rng.normal(size=n), rng.normal(size=n)
+    solver = TangentSolver(ShellTangent(sp.csr_matrix(K), ((0.7, g),), order))
+    assert solver.method == method
+    assert np.allclose(solver.solve(b), np.linalg.solve(K + 0.7 * np.outer(g, g), b), rtol=1e-11, atol=1e-12)
+    assert TangentSolver(ShellTangent(sp.csr_matrix(K), ((0.7, g),))).method == "superlu"  # no ordering
