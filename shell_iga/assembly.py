@@ -30,12 +30,13 @@ Measured there (p = 3, 1369 elements, one tangent and one residual, CPU seconds 
 
 @dataclass(frozen=True)
 class Tangent:
-    """K = sparse + sum_k coef_k vector_k vector_k^T. ordering: a permutation of the dofs under which the sparse part
-    is banded (ShellModel's: the control net row by row), for shell_iga.newton.TangentSolver's banded Cholesky."""
+    """K = sparse + sum_k coef_k vector_k vector_k^T. ordering: a permutation of the dofs (an array or a
+    shell_iga.newton.BandOrdering) under which the sparse part is banded (ShellModel's: the control net row by row),
+    for newton.TangentSolver's banded factorisations."""
 
     sparse: sp.csr_matrix
     rank_one: tuple = ()
-    ordering: np.ndarray | None = None
+    ordering: object = None
 
     def matvec(self, y):
         y = np.asarray(y, dtype=float)

@@ -9,6 +9,7 @@ import scipy.sparse as sp
 from shell_iga.assembly import TERMS, ShellEnergy, Tangent
 from shell_iga.kinematics import current_state, normal_and_area
 from shell_iga.loads import tweezers_loads
+from shell_iga.newton import BandOrdering
 from shell_iga.quadrature import gauss_quadrature
 from shell_iga.symmetry import symmetry_reduction
 
@@ -104,7 +105,7 @@ class ShellModel:
             T = self.T.tocsc()
             T.sort_indices()
             first = T.indices[T.indptr[:-1]]  # every reduced dof moves some control point
-            self._order = (self.T, np.argsort(first, kind="stable"))
+            self._order = (self.T, BandOrdering(np.argsort(first, kind="stable")))
         return self._order[1]
 
     def _reduce_matrix(self, K):

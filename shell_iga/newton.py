@@ -112,30 +112,52 @@ SuperLU 0.166 s; dpbtrf under reverse Cuthill-McKee (bandwidth 641) 0.24 s and u
 (bandwidth 4118) 2.2 s of wall, against 0.050 s under the row order (load 6)."""
 
 
-def _banded_factor(K, order):
-    """("cholesky" or "lu", order, factor, LU pivots or None, bandwidth) of K permuted by order: dpbtrf's, or
+class BandOrdering:
+    """A permutation of the dofs under which a tangent is banded (Tangent.ordering), with the map of a sparsity
+    pattern's entries into the band's storage, kept for the last pattern: Newton's tangents share one, and the map
+    cost 12 of the 36 ms of a 40 x 40 tweezers factorisation."""
+
+    def __init__(self, order):
+        self.order = np.asarray(order)
+        self._pattern = None
+
+    def band_map(self, K):
+        """(bandwidth, entries of K.data in the lower triangle, their flat index into dpbtrf's (bandwidth + 1, n)
+        storage, every entry's flat index into dgbtrf's (3 bandwidth + 1, n)) for the canonical CSR K."""
+        key = self._pattern
+        if key is None or not (np.array_equal(key[0], K.indptr) and np.array_equal(key[1], K.indices)):
+            n = K.shape[0]
+            rank = np.empty(n, dtype=np.int64)
+            rank[self.order] = np.arange(n)
+            rows = rank[np.repeat(np.arange(n), np.diff(K.indptr))]
+            cols = rank[K.indices]
+            bandwidth = int(np.abs(rows - cols).max(initial=0))
+            lower = np.flatnonzero(rows >= cols)  # K is symmetric: its lower triangle is all dpbtrf reads
+            self._pattern = key = (K.indptr.copy(), K.indices.copy(), bandwidth, lower,
+                                   (rows[lower] - cols[lower]) * n + cols[lower],
+                                   (2 * bandwidth + rows - cols) * n + cols)
+        return key[2:]
+
+
+def _banded_factor(K, ordering):
+    """("cholesky" or "lu", order, factor, LU pivots or None, bandwidth) of K permuted by the ordering: dpbtrf's, or
     dgbtrf's where dpbtrf finds K not positive definite; None when the band would not pay (BANDED_FILL)."""
+    ordering = ordering if isinstance(ordering, BandOrdering) else BandOrdering(ordering)
     K = sp.csr_matrix(K)
     K.sum_duplicates()  # a no-op on the assembled tangents (canonical CSR)
-    K = K.tocoo()
     n = K.shape[0]
-    order = np.asarray(order)
-    rank = np.empty(n, dtype=np.int64)
-    rank[order] = np.arange(n)
-    rows, cols = rank[K.row], rank[K.col]
-    bandwidth = int(np.abs(rows - cols).max(initial=0))
+    bandwidth, lower, lower_index, full_index = ordering.band_map(K)
     if (bandwidth + 1) * n > BANDED_FILL * max(K.nnz, 1):
         return None
-    lower = rows >= cols  # K is symmetric: its lower triangle is all dpbtrf reads
     band = np.zeros((bandwidth + 1, n))
-    band[rows[lower] - cols[lower], cols[lower]] = K.data[lower]
+    band.ravel()[lower_index] = K.data[lower]
     factor, info = lapack.dpbtrf(band, lower=1, overwrite_ab=1)
     if info == 0:
-        return "cholesky", order, factor, None, bandwidth
+        return "cholesky", ordering.order, factor, None, bandwidth
     band = np.zeros((3 * bandwidth + 1, n))  # dgbtrf's storage: kl rows for the fill of its row interchanges
-    band[2 * bandwidth + rows - cols, cols] = K.data
+    band.ravel()[full_index] = K.data
     factor, pivots, info = lapack.dgbtrf(band, bandwidth, bandwidth, overwrite_ab=1)
-    return ("lu", order, factor, pivots, bandwidth) if info == 0 else None
+    return ("lu", ordering.order, factor, pivots, bandwidth) if info == 0 else None
 
 
 def _energy(problem, a, load):

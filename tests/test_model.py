@@ -69,7 +69,7 @@ def test_the_tangent_is_banded_in_the_nets_row_order(model, deformed):
 
     tangent = model.tangent(deformed, 40.0)
     rank = np.empty(model.n_dof, dtype=int)
-    rank[tangent.ordering] = np.arange(model.n_dof)
+    rank[tangent.ordering.order] = np.arange(model.n_dof)
     K = tangent.sparse.tocoo()
     p, n_v = model.surface.degree[0], model.surface.shape[1]
     assert np.abs(rank[K.row] - rank[K.col]).max() < 3 * (p + 1) * n_v
