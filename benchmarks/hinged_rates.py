@@ -64,7 +64,8 @@ def one_run(p: int, m: int, geom: int | None = None, tol: float = 1e-8, steps: i
 def analyse(rows: list[dict]) -> dict:
     """Per (degree, geometry) on the default knobs: the Richardson fit of each three consecutive levels."""
     out = {}
-    default = [r for r in rows if r["tol"] == 1e-8 and r["steps"] == 16 and r["gauss"] is None and r["samples"] is None]
+    default = [r for r in rows if r["tol"] == 1e-8 and r["steps"] == 16 and r["gauss"] is None and r["samples"] is None
+               and not r.get("perturb_um")]
     for key in sorted({(r["degree"], r["geom_spans"] or 0) for r in default}):
         runs = {r["spans"]: r["axial_um"] for r in default if (r["degree"], r["geom_spans"] or 0) == key}
         m = sorted(runs)

@@ -91,12 +91,12 @@ def knot_rate(p: int) -> dict:
 
 def hinged_rate(p: int) -> dict:
     """The rate the hinged contact allows (tweezers.contact = 'hinged', the edge a C0 knot line): outside the cap the
-    membrane is a shell on a smooth domain with its edge held in place and free to turn (a simply supported edge,
-    whose boundary conditions satisfy the complementing condition; the symmetry planes are mirrors, no corners), so
-    its solution is smooth up to the edge, and with the edge a knot line the splines on the outer side are the full
-    space of degree p: the bending (H^2) error h^(p - 1), the energy functionals' (w) h^(2 (p - 1)) once the edge's
-    layer (width sqrt(k_c / T), weaker than the clamped one: no slope is imposed) is resolved."""
-    return {"energy_functional": 2 * (p - 1), "point_value": 2 * (p - 1)}
+    membrane is a shell on a smooth domain with its edge held in place and free to turn (a simply supported edge;
+    the symmetry planes are mirrors), smooth up to the edge, which the knot line follows, so w (the work conjugate
+    of F) converges as the energy-norm error T h^(2p) + k_c h^(2p - 2): at 2p while the spans exceed the bending
+    length sqrt(k_c / T) (0.06 to 0.12 um; the nets one can run), at 2 (p - 1) only once they are all below it. The
+    reference fit does not lower it (measured: docs/bead_contact.md section 2d)."""
+    return {"energy_functional": 2 * p, "point_value": 2 * p, "asymptotic": 2 * (p - 1)}
 
 
 def optimal_rate(p: int) -> dict:
