@@ -229,7 +229,8 @@ class CoupledRun:
             self.timings["mode_s"] += time.perf_counter() - t0
         changes, newton, generation = [], 0, None
         for j in range(1, self.max_iterations + 1):
-            field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
+            field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1,
+                                     ahead=self._probed_surface(x) if j == 1 else None)
             if generation is not None and self.field.generation != generation:
                 self.acceleration.map_changed()  # a new mesh mid-step: G has jumped, take no secant across it
             generation = self.field.generation
@@ -270,6 +271,12 @@ class CoupledRun:
             g, pt = solve_pseudo_transient(problem, x, 1.0, self.drag, self.options)
             info = replace(pt, iterations=info.iterations + pt.iterations, reason=f"Newton: {info.reason}; {pt.reason}")
         return g, info
+
+    def _probed_surface(self, x):
+        """Rank 0: the surface the step's probe (_stiffen) will solve on, or None (no probe, or another rank)."""
+        if self.root and self.spring.mode is not None and self.spring.wants_probe():
+            return self.model.current_surface(x + self.spring.probe(self.model))
+        return None
 
     def _stiffen(self, x, field: MembraneField, voltage: float):
         """The step's spring stiffness from the loads at x and at x + eps phi (a collective call)."""

@@ -11,6 +11,7 @@ import numpy as np
 from mpi4py import MPI
 
 from coupling.errors import RunFailed
+from coupling.fields.ahead import MeshAhead
 from coupling.fields.interface import MembraneField, exact_sphere
 from coupling.fields.membranes import NurbsMembrane, TriangleMembrane
 from coupling.scene import typed
@@ -78,11 +79,14 @@ class FieldSolver:
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
         self.anchors = {}  # per parameter set (its bytes: the quadrature, output grids): anchors in the last mesh
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
-        # gmsh and moved meshes on the rank that meshes; GMRES iterations and GAMG set-ups of the field solves
-        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0, "krylov_iterations": 0, "pc_setups": 0}
+        # gmsh and moved meshes on the rank that meshes (of the gmsh meshes, those rank 1 built ahead, and of those
+        # the ones taken); GMRES iterations and GAMG set-ups of the field solves
+        self.counts = {"gmsh_meshes": 0, "moved_meshes": 0, "ahead_meshes": 0, "ahead_taken": 0,
+                       "krylov_iterations": 0, "pc_setups": 0}
         self.solve_split = ("assembly_s", "pc_setup_s", "linear_solve_s")  # the parts of solve_s
         self.potential, self.potential_generation = None, None  # PotentialSolver of the current gmsh mesh
         self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
+        self.ahead = MeshAhead(comm, lambda net, surface: self._build(self.membrane.with_points(surface, net)))
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
@@ -90,8 +94,8 @@ class FieldSolver:
         if self.motion == "move" and control_points is not None:
             self._set_base(self.membrane.with_points(surface, control_points), count=False)
 
-    def _mesh(self, surface, step_start, same_mesh):
-        """A mesh conforming to surface and None, or None and why none could be made."""
+    def _move(self, surface, step_start, same_mesh):
+        """The last gmsh mesh moved onto surface, or None where it must be replaced (or there is none)."""
         if (self.motion == "move" or same_mesh) and self.mover is not None:
             q, fresh = self.remesh_quality, self.mover.mesh.stats
             limits = ((q * fresh.min_quality, q * fresh.min_jacobian_ratio, self.remesh_stretch) if step_start
@@ -99,9 +103,13 @@ class FieldSolver:
             try:
                 mesh = self.mover.move(self.membrane.targets(surface, self.uv), *limits)
                 self.counts["moved_meshes"] += 1
-                return mesh, None
+                return mesh
             except MeshQualityError:
                 pass  # too distorted or stretched: mesh again
+        return None
+
+    def _mesh(self, surface):
+        """A new gmsh mesh conforming to surface and None, or None and why none could be made."""
         error = self._set_base(surface)
         if error is not None:
             return None, error
@@ -112,6 +120,11 @@ class FieldSolver:
             # mesh of the rounded net is then the one, 1e-3 um off the membrane at most
             return self.mover.mesh, None
 
+    def _rounded(self, surface):
+        """The net gmsh meshes (see _set_base)."""
+        m = self.membrane
+        return m.with_points(surface, np.round(m.control_points(surface), MESH_INPUT_DECIMALS))
+
     def _set_base(self, surface, count=True):
         """gmsh on surface rounded to MESH_INPUT_DECIMALS, kept as the mesh to move; the error message if meshing
         failed, else None."""
@@ -121,7 +134,7 @@ class FieldSolver:
         # surface (by at most that much): two nets that differ by 1e-9 um get one mesh but with a chance of ~1e-6
         # per control point.
         m = self.membrane
-        rounded = m.with_points(surface, np.round(m.control_points(surface), MESH_INPUT_DECIMALS))
+        rounded = self._rounded(surface)
         mesh, error = self._gmsh(rounded)
         if mesh is None:
             return error
@@ -133,19 +146,26 @@ class FieldSolver:
         return None
 
     def _gmsh(self, surface):
-        """gmsh on this rank; when curving a size-h mesh onto a tightly bent membrane fails (gmsh's high-order
-        untangling can give up), retry finer, which resolves the curvature: h, 0.8 h, 0.64 h."""
+        """gmsh's mesh of surface (or the error), rank 1's where it was built ahead (coupling.fields.ahead)."""
+        built = self.ahead.take(self.membrane.control_points(surface))
+        self.counts["ahead_taken"] += built is not None
+        mesh, error, size = self._build(surface) if built is None else built
+        if mesh is not None:
+            self.membrane_sizes.append(size)
+        return mesh, error
+
+    def _build(self, surface):
+        """(mesh, None, membrane size) or (None, error, None) by gmsh on this rank; when curving a size-h mesh onto
+        a tightly bent membrane fails (gmsh's high-order untangling can give up), retry finer, which resolves the
+        curvature: h, 0.8 h, 0.64 h."""
         error = None
         for factor in MESH_RETRY_FACTORS:
             args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
             try:
-                mesh = self.membrane.build(surface, **args)
+                return self.membrane.build(surface, **args), None, args["membrane_size"]
             except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
                 error = str(err)
-                continue
-            self.membrane_sizes.append(args["membrane_size"])
-            return mesh, None
-        return None, error
+        return None, error, None
 
     def _anchors(self, uv):
         """Per side (corners, barycentric) of the parameter points uv (None: the shell's quadrature points) in the
@@ -165,18 +185,27 @@ class FieldSolver:
             anchors = self._anchors(uv)
         return membrane_traction(solution, points, normals, anchors)
 
-    def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False) -> MembraneField:
+    def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False,
+              ahead=None) -> MembraneField:
         """The field on surface at load. step_start: the first surface of a voltage step, where the moving mesh may
         be replaced; same_mesh: move the last mesh whatever field_mesh.motion says (a finite difference of the
-        field's response must not see a new mesh)."""
+        field's response must not see a new mesh), and the end of a mesh built ahead; ahead (rank 0's): the
+        surface the next solve will be on (the step's probe), meshed on rank 1 if this one needs a new mesh."""
         e = self.scene.electric
         t0 = time.perf_counter()
         mesh_data, error, anchors = None, None, None
         if self.comm.rank == 0:
-            mesh_data, error = self._mesh(surface, step_start, same_mesh)
-            if error is None:
-                anchors = self._anchors(None)
+            mesh_data = self._move(surface, step_start, same_mesh)
+        fresh = self.comm.rank == 0 and mesh_data is None
+        self.counts["ahead_meshes"] += self.ahead.start(
+            self.membrane.control_points(self._rounded(ahead)) if fresh and ahead is not None else None, surface)
+        if fresh:
+            mesh_data, error = self._mesh(surface)
+        if self.comm.rank == 0 and error is None:
+            anchors = self._anchors(None)
         error, self.generation = self.comm.bcast((error, self.generation))
+        if same_mesh or error is not None:
+            self.ahead.drop()
         if error is not None:
             raise RunFailed(f"meshing the field domain at load {load:g} failed: {error}")
         t1 = time.perf_counter()

@@ -64,9 +64,9 @@ class IgaFieldSolver:
     def restore_base(self, surface, control_points):
         """Nothing to rebuild: the patches are made from each surface directly."""
 
-    def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False):
-        """The field on surface at load (step_start and same_mesh concern the FEM mesh; the patches are made from
-        each surface)."""
+    def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False, ahead=None):
+        """The field on surface at load (step_start, same_mesh and ahead concern the FEM mesh; the patches are made
+        from each surface)."""
         payload, solution, error = None, None, None
         if self.comm.rank == 0:
             try:

@@ -1,0 +1,59 @@
+"""A gmsh mesh built ahead on rank 1 (coupling.fields.ahead) is the mesh rank 0 would have built: the field solves on
+it, and so a coupled run, are the same bit for bit."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from conftest import child_env
+
+SCRIPT = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from mpi4py import MPI
+    from coupling.api import load_scene
+    from coupling.fields.fem import FieldSolver
+    from coupling.model import membrane_patch
+    from shell_iga.quadrature import gauss_quadrature
+
+    comm = MPI.COMM_WORLD
+    scene = load_scene("scenes/sphere_field.toml", ["field_mesh.membrane_size_um=0.8", "field_mesh.motion='move'"])
+    surface, _ = membrane_patch(scene)
+    load = scene["electric"]["field_V_per_m"]
+    # the second net is the first inflated by 80 %: the first mesh moved onto it stretches its membrane edges by 1.8,
+    # beyond even a probe's limit remesh_stretch ** 2 = 1.69, so the probe needs a new gmsh mesh
+    inflated = surface.with_control_points(1.8 * surface.control_points)
+    results = {}
+    for ahead in (False, True):
+        solver = FieldSolver(scene, gauss_quadrature(surface), comm)
+        first = solver.solve(surface, load, step_start=True, ahead=inflated if ahead and comm.rank == 0 else None)
+        probe = solver.solve(inflated, load, step_start=False, same_mesh=True)
+        mesh = solver.mover.mesh if comm.rank == 0 else None
+        results[ahead] = (first.traction, probe.traction, mesh, dict(solver.counts))
+    if comm.rank == 0:
+        (t1, p1, m1, c1), (t2, p2, m2, c2) = results[False], results[True]
+        np.savez(sys.argv[1], same=[np.array_equal(t1, t2), np.array_equal(p1, p2),
+                                    np.array_equal(m1.points, m2.points), np.array_equal(m1.cells, m2.cells),
+                                    np.array_equal(m1.facets, m2.facets), np.array_equal(m1.cell_tags, m2.cell_tags)],
+                 gmsh=[c1["gmsh_meshes"], c2["gmsh_meshes"]], ahead=[c2["ahead_meshes"], c2["ahead_taken"]])
+""")
+
+
+@pytest.mark.mpi
+def test_a_mesh_built_ahead_on_rank_1_is_the_one_rank_0_builds(tmp_path):
+    script = tmp_path / "ahead.py"
+    script.write_text(SCRIPT)
+    out = tmp_path / "ahead.npz"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    # one PT-SCOTCH thread, as coupling.run sets: else the partition, and so the Krylov round-off, varies per call
+    env = child_env(SCOTCH_PTHREAD_NUMBER="1", OPENBLAS_NUM_THREADS="1")
+    process = subprocess.run(["mpirun", "-n", "2", sys.executable, str(script), str(out)], env=env,
+                             cwd=root, timeout=600, capture_output=True, text=True)
+    assert process.returncode == 0, process.stderr[-3000:]
+    result = np.load(out)
+    assert list(result["gmsh"]) == [2, 2]  # the probe's surface needed its own gmsh mesh in both
+    assert list(result["ahead"]) == [1, 1]  # built on rank 1 while rank 0 made the first, and taken
+    assert result["same"].all(), result["same"]  # the same mesh, so the same field, bit for bit
