@@ -27,7 +27,7 @@ from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_
 from coupling.state import load_state, save_state, saved_array, saved_arrays
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
-from coupling.outputs import RunOutput, plot_diameters
+from coupling.outputs import DiametersPlotter, RunOutput
 from coupling.scene import Scene, typed
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
@@ -380,6 +380,9 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
         run.restore_previous(saved)
         run.spring.restore(saved)
     targets = _loads(scene)
+    # matplotlib loads beside the run, not at its end: the plot of a default run then takes 1.3-1.5 s at the end
+    # instead of 2.2-2.35 s in-process (load 9, docs/coupled_floor.md); the PNG is the same file
+    plotter = DiametersPlotter() if root else None
     try:
         for step, target in enumerate(targets[first:stop_after], start=first + 1):
             t_step = time.perf_counter()
@@ -417,12 +420,12 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
         raise
     finally:
         if root:
-            plot_diameters(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
-                           extra=("force_z_half_pN", "half-cell z-force [pN]"),
-                           reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
-                                                                 ("axial_um", "transverse_um", "polar_um")])},
-                           measured=measured_diameters(scene),
-                           extra_reference={"paper, 2 V: 140.8 pN": ([2.0], [PAPER_2V["force_z_half_pN"]])})
+            plotter.plot(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
+                         extra=("force_z_half_pN", "half-cell z-force [pN]"),
+                         reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
+                                                               ("axial_um", "transverse_um", "polar_um")])},
+                         measured=measured_diameters(scene),
+                         extra_reference={"paper, 2 V: 140.8 pN": ([2.0], [PAPER_2V["force_z_half_pN"]])})
             output.flush()
     if root:
         output.finish(len(targets), "coupled", verbose)
