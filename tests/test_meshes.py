@@ -14,7 +14,7 @@ import pytest
 from meshes.domain import (CELL, FACET_TAGS, FLUID, MEMBRANE, OUTER_X, OUTER_Y, SYM_X, SYM_Y, SYM_Z, TOP,
                            build_octant_domain)
 from meshes.moving import MeshMover, membrane_nodes
-from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
+from meshes.quality import MeshQualityError, check_quality, det3, jacobian_ratio, mean_ratio
 from meshes.simplex import (collapsed_gauss, map_to_cells, shape_functions, tetrahedron_volumes, triangle_areas)
 from meshes.traces import polyline_self_intersects
 
@@ -380,6 +380,19 @@ def test_mean_ratio_regular_flat_and_inverted():
     flat = regular.copy()
     flat[3] = (flat[0] + flat[1] + flat[2]) / 3.0
     assert abs(mean_ratio(flat, cell)[0]) < 1e-9  # (3V)^(2/3) of a round-off volume
+
+
+def test_det3_is_the_determinant():
+    # the triple product against LU (np.linalg.det), with the sign of a swap and a scaling, on random and nearly
+    # singular matrices (a flat cell): equal to round-off of |J|^3
+    rng = np.random.default_rng(5)
+    J = rng.normal(size=(200, 7, 3, 3))
+    J[:100, :, 2] = J[:100, :, 0] + 1e-9 * J[:100, :, 2]  # third row almost the first: det ~ 1e-9
+    scale = np.linalg.norm(J, axis=(-2, -1)) ** 3
+    assert np.abs(det3(J) - np.linalg.det(J)).max() / scale.max() < 1e-15
+    assert np.array_equal(det3(J[..., [1, 0, 2], :]), -det3(J))
+    assert np.allclose(det3(2.0 * J), 8.0 * det3(J), rtol=0, atol=1e-14 * scale.max())
+    assert det3(np.eye(3)) == 1.0
 
 
 # --- the reference RBC (Evans-Fung, Table 1) --------------------------------------------------------------------
