@@ -17,7 +17,8 @@ if getattr(gmsh, "oldsig", None) is not None and threading.current_thread() is t
     signal.signal(signal.SIGINT, gmsh.oldsig)
 
 from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
-from meshes.simplex import simplex_order
+from meshes.second_order import NotAsGmsh, curve_membrane, membrane_midpoints
+from meshes.simplex import TETRAHEDRON_EDGES, simplex_order
 from meshes.traces import check_traces
 
 # Cell tags.
@@ -85,9 +86,11 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
                         float(np.ptp(surface[2].reshape(-1, 3), axis=0).max()))
         try:
             gmsh.model.mesh.generate(3)
-            gmsh.model.mesh.setOrder(order)
-            mesh = _extract(volume_tags, face_tags)
-            curvature = jacobian_ratio(mesh[0], mesh[1])  # once: 0.2-0.5 s a mesh
+            mesh, curvature = _own_second_order(order, patch, surface[2], volume_tags, face_tags)
+            if mesh is None:
+                gmsh.model.mesh.setOrder(order)
+                mesh = _extract(volume_tags, face_tags)
+                curvature = jacobian_ratio(mesh[0], mesh[1])  # once: 0.2-0.5 s a mesh
             if curvature.min() <= 0.0:
                 # Curving mid-edge nodes onto a tightly curved membrane can invert thin cells: untangle them.
                 gmsh.model.mesh.optimize("HighOrderElastic")
@@ -108,6 +111,53 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
     stats = MeshStats(len(points), len(cells), float(shape.min()), float(shape.mean()), float(curvature.min()),
                       time.perf_counter() - t0)
     return MeshData(points, cells, cell_tags, facets, facet_tags, order, stats)
+
+
+def _own_second_order(order, patch, points, volume_tags, face_tags):
+    """(mesh, Jacobian ratio) at order 2 by gmsh's straight second order and the membrane's nodes curved as its
+    setOrder curves them (meshes.second_order: the same nodes bit for bit, 0.5 s less CPU a mesh); (None, None)
+    where gmsh should curve: a patch that cannot be projected on, or a mesh that its untangling must see."""
+    if order != 2 or not hasattr(patch, "with_control_points"):
+        return None, None
+    nurbs = patch.with_control_points(points)
+    membrane = [f for f, t in face_tags.items() if t == MEMBRANE]
+    try:
+        # gmsh's untangling (a curved cell inverted) starts from nodes it made itself, with their (u, v) on their
+        # entity, and on another allocation history ends 1e-8 um elsewhere: decide on the first-order mesh
+        if _curved_jacobian_ratio(nurbs, membrane, volume_tags).min() <= 0.0:
+            return None, None
+    except NotAsGmsh:
+        return None, None
+    gmsh.option.setNumber("Mesh.SecondOrderLinear", 1)
+    gmsh.model.mesh.setOrder(2)
+    gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
+    for face in membrane:
+        curve_membrane(face, nurbs)
+    mesh = _extract(volume_tags, face_tags)
+    return mesh, jacobian_ratio(mesh[0], mesh[1])
+
+
+def _curved_jacobian_ratio(nurbs, membrane, volume_tags):
+    """The Jacobian ratio of the first-order mesh's cells with the mid-edge nodes setOrder(2) would make."""
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    row = np.full(int(tags.max()) + 1, -1)
+    row[tags.astype(np.int64)] = np.arange(len(tags))
+    x = np.reshape(coords, (-1, 3))
+    tets = np.vstack([np.asarray(gmsh.model.mesh.getElements(3, v)[2][0], dtype=np.int64).reshape(-1, 4)
+                      for v in volume_tags])
+    ends = tets[:, np.array(TETRAHEDRON_EDGES)]  # (n, 6, 2) node tags
+    mids = 0.5 * x[row[ends[..., 1]]] + 0.5 * x[row[ends[..., 0]]]
+    curved = {}
+    for face in membrane:
+        curved.update({k: p for k, (p, _) in membrane_midpoints(face, nurbs).items()})
+    low, high = np.minimum(ends[..., 0], ends[..., 1]), np.maximum(ends[..., 0], ends[..., 1])
+    for c, e in zip(*np.nonzero(np.isin(low, [k[0] for k in curved]))):
+        point = curved.get((int(low[c, e]), int(high[c, e])))
+        if point is not None:
+            mids[c, e] = point
+    points = np.vstack([x, mids.reshape(-1, 3)])
+    cells = np.hstack([row[tets], len(x) + np.arange(6 * len(tets)).reshape(-1, 6)])
+    return jacobian_ratio(points, cells)
 
 
 def _check_box(box):
