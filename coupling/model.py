@@ -5,6 +5,8 @@ Imports shell_iga only: a scene without the electric effect never touches gmsh, 
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from coupling.materials import resolved_material
@@ -109,6 +111,9 @@ def mechanics_info(scene, model: ShellModel, fit_error: float) -> dict:
             "material": resolved_material(params, OCTANTS * model.shell.reference_volume)}
 
 
+_REFERENCE_AREA = weakref.WeakKeyDictionary()  # model -> its reference cell's area, um^2
+
+
 def cell_measures(model: ShellModel, a: np.ndarray) -> dict:
     """Whole-cell area and enclosed volume (eq. 8) and their changes relative to the reference cell: what the local
     area and volume penalties hold (docs/paper_gaps.md's polar-gap argument rests on them)."""
@@ -116,7 +121,9 @@ def cell_measures(model: ShellModel, a: np.ndarray) -> dict:
         return OCTANTS * float(model.quad.weight @ normal_and_area(current_state(model.quad, x))[1])
 
     x = model.current_control_points(a)
-    area, area0 = area(x), area(model.X)
+    if model not in _REFERENCE_AREA:  # the reference cell's, once: half of this record's cost at every step
+        _REFERENCE_AREA[model] = area(model.X)
+    area, area0 = area(x), _REFERENCE_AREA[model]
     volume, volume0 = OCTANTS * model.shell.volume(x.ravel()), OCTANTS * model.shell.reference_volume
     return {"area_um2": area, "area_change": area / area0 - 1.0, "volume_um3": volume,
             "volume_change": volume / volume0 - 1.0}
