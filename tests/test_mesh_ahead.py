@@ -33,12 +33,24 @@ SCRIPT = textwrap.dedent("""
         probe = solver.solve(inflated, load, step_start=False, same_mesh=True)
         mesh = solver.mover.mesh if comm.rank == 0 else None
         results[ahead] = (first.traction, probe.traction, mesh, dict(solver.counts))
+    # a probe that the new mesh survives (1e-3 um): rank 1's mesh is dropped, and the next one built ahead is taken
+    solver = FieldSolver(scene, gauss_quadrature(surface), comm)
+    nudged = surface.with_control_points(surface.control_points + 1e-3)
+    for _ in range(2):
+        solver.mover = None  # a new gmsh mesh at each step start, as after a stretch
+        solver.solve(surface, load, step_start=True, ahead=(nudged if comm.rank == 0 else None))
+        solver.solve(nudged, load, step_start=False, same_mesh=True)
+    solver.mover = None
+    solver.solve(surface, load, step_start=True, ahead=(inflated if comm.rank == 0 else None))
+    solver.solve(inflated, load, step_start=False, same_mesh=True)
+    dropped = [solver.counts[k] for k in ("gmsh_meshes", "ahead_meshes", "ahead_taken")]
     if comm.rank == 0:
         (t1, p1, m1, c1), (t2, p2, m2, c2) = results[False], results[True]
         np.savez(sys.argv[1], same=[np.array_equal(t1, t2), np.array_equal(p1, p2),
                                     np.array_equal(m1.points, m2.points), np.array_equal(m1.cells, m2.cells),
                                     np.array_equal(m1.facets, m2.facets), np.array_equal(m1.cell_tags, m2.cell_tags)],
-                 gmsh=[c1["gmsh_meshes"], c2["gmsh_meshes"]], ahead=[c2["ahead_meshes"], c2["ahead_taken"]])
+                 gmsh=[c1["gmsh_meshes"], c2["gmsh_meshes"]], ahead=[c2["ahead_meshes"], c2["ahead_taken"]],
+                 dropped=dropped)
 """)
 
 
@@ -57,3 +69,5 @@ def test_a_mesh_built_ahead_on_rank_1_is_the_one_rank_0_builds(tmp_path):
     assert list(result["gmsh"]) == [2, 2]  # the probe's surface needed its own gmsh mesh in both
     assert list(result["ahead"]) == [1, 1]  # built on rank 1 while rank 0 made the first, and taken
     assert result["same"].all(), result["same"]  # the same mesh, so the same field, bit for bit
+    # three step starts meshed ahead: the two probes that moved their mesh dropped rank 1's, the third took it
+    assert list(result["dropped"]) == [4, 3, 1]

@@ -227,6 +227,7 @@ class FieldSolver:
                                             fresh=step_start and not same_mesh)
         except RuntimeError as err:  # the Krylov solver's failure, raised on every rank together
             self.potential = None  # its warm start and preconditioner are suspect: the next solve starts afresh
+            self.ahead.drop()  # no probe follows: no send may be left pending when the run ends
             raise RunFailed(f"field solve at load {load:g} failed: {err}") from None
         t2 = time.perf_counter()
         self.counts["krylov_iterations"] += solution.iterations
