@@ -2,6 +2,7 @@
 Omega_1 and the suspending fluid Omega_2, meshed conformingly across the membrane with gmsh's OCC kernel.
 """
 
+import functools
 import signal
 import threading
 import time
@@ -55,12 +56,14 @@ class MeshData:
 
 
 def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth=0.3, max_size=4.0, order=2,
-                        min_quality=0.02, msh_path=None):
+                        min_quality=0.02, msh_path=None, project=None):
     """Mesh [0, Lx] x [0, Ly] x [0, Lz] fragmented by the NURBS octant `patch` (Sec. 3.1, Fig. 7).
 
     The element size is membrane_size on the membrane and grows linearly, by `growth` per unit distance, up to
     max_size. Initializes and finalizes gmsh itself (so it ends any session the caller had open); call it on one
-    MPI rank only.
+    MPI rank only. project(control points, x (n, 3)) -> (points (n, 3), (u, v) (n, 2)), the closest points of x on
+    the patch with those control points (the caller's NURBS: meshes imports no shell code): given, the membrane's
+    second-order nodes are placed by it as gmsh's setOrder places them (meshes.second_order), without OCC.
     """
     t0 = time.perf_counter()
     box = _check_box(box)
@@ -86,7 +89,7 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
                         float(np.ptp(surface[2].reshape(-1, 3), axis=0).max()))
         try:
             gmsh.model.mesh.generate(3)
-            mesh, curvature = _own_second_order(order, patch, surface[2], volume_tags, face_tags)
+            mesh, curvature = _own_second_order(order, project, surface[2], volume_tags, face_tags)
             if mesh is None:
                 gmsh.model.mesh.setOrder(order)
                 mesh = _extract(volume_tags, face_tags)
@@ -113,18 +116,18 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
     return MeshData(points, cells, cell_tags, facets, facet_tags, order, stats)
 
 
-def _own_second_order(order, patch, points, volume_tags, face_tags):
+def _own_second_order(order, project, points, volume_tags, face_tags):
     """(mesh, Jacobian ratio) at order 2 by gmsh's straight second order and the membrane's nodes curved as its
-    setOrder curves them (meshes.second_order: the same nodes bit for bit, 0.5 s less CPU a mesh); (None, None)
-    where gmsh should curve: a patch that cannot be projected on, or a mesh that its untangling must see."""
-    if order != 2 or not hasattr(patch, "with_control_points"):
+    setOrder curves them (meshes.second_order: the same nodes to 1e-13 um, 0.3-0.4 s less CPU a mesh); (None, None)
+    where gmsh should curve: no projection given, or a mesh that its untangling must see."""
+    if order != 2 or project is None:
         return None, None
-    nurbs = patch.with_control_points(points)
+    onto = functools.partial(project, points)  # the patch OCC has (its round-off snapped to the planes)
     membrane = [f for f, t in face_tags.items() if t == MEMBRANE]
     try:
         # gmsh's untangling (a curved cell inverted) starts from nodes it made itself, with their (u, v) on their
         # entity, and on another allocation history ends 1e-8 um elsewhere: decide on the first-order mesh
-        if _curved_jacobian_ratio(nurbs, membrane, volume_tags).min() <= 0.0:
+        if _curved_jacobian_ratio(onto, membrane, volume_tags).min() <= 0.0:
             return None, None
     except NotAsGmsh:
         return None, None
@@ -132,12 +135,12 @@ def _own_second_order(order, patch, points, volume_tags, face_tags):
     gmsh.model.mesh.setOrder(2)
     gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
     for face in membrane:
-        curve_membrane(face, nurbs)
+        curve_membrane(face, onto)
     mesh = _extract(volume_tags, face_tags)
     return mesh, jacobian_ratio(mesh[0], mesh[1])
 
 
-def _curved_jacobian_ratio(nurbs, membrane, volume_tags):
+def _curved_jacobian_ratio(project, membrane, volume_tags):
     """The Jacobian ratio of the first-order mesh's cells with the mid-edge nodes setOrder(2) would make."""
     tags, coords, _ = gmsh.model.mesh.getNodes()
     row = np.full(int(tags.max()) + 1, -1)
@@ -149,7 +152,7 @@ def _curved_jacobian_ratio(nurbs, membrane, volume_tags):
     mids = 0.5 * x[row[ends[..., 1]]] + 0.5 * x[row[ends[..., 0]]]
     curved = {}
     for face in membrane:
-        curved.update({k: p for k, (p, _) in membrane_midpoints(face, nurbs).items()})
+        curved.update({k: p for k, (p, _) in membrane_midpoints(face, project).items()})
     low, high = np.minimum(ends[..., 0], ends[..., 1]), np.maximum(ends[..., 0], ends[..., 1])
     for c, e in zip(*np.nonzero(np.isin(low, [k[0] for k in curved]))):
         point = curved.get((int(low[c, e]), int(high[c, e])))

@@ -5,8 +5,8 @@ length from its ends (Newton on L(u0, u) = L(u, u1), each length a 10-point Gaus
 a forward difference of step 1e-5 (u1 - u0), stopped at |du| < 1e-6), the node of an edge on a surface at the
 surface point closest to the chord's midpoint, and any other node at the chord's midpoint. Straight second order
 (Mesh.SecondOrderLinear) gives the last; this module redoes the first two for the membrane, the one curved face:
-its boundary curves by the same Newton through gmsh's own curve derivatives, its face edges by
-shell_iga.nurbs.closest_parameters on the NURBS patch gmsh meshed. Measured on the default run's four meshes: the
+its boundary curves by the same Newton through gmsh's own curve derivatives, its face edges by the caller's closest
+points on the NURBS patch gmsh meshed (OCC's projections were setOrder's cost: 1.3 ms a node). Measured on the default run's four meshes: the
 nodes agree with setOrder's to 3.6e-15 um (curves) and 2.0e-13 um (face; the projections' tolerance), every other
 node to 8.9e-16, in 0.06-0.1 s instead of setOrder's 0.45-0.6 s CPU.
 """
@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import gmsh
 import numpy as np
-
-from shell_iga.nurbs import closest_parameters
 
 # gmsh's rule (HighOrder.cpp computeEquidistantParameters): its precision, iteration limit, quadrature and step
 PRECISION, MAX_ITERATIONS, GAUSS_POINTS, FD_STEP = 1e-6, 49, 10, 1e-5
@@ -65,9 +63,10 @@ def _end_parameter(curve, x):
     return low[0] if np.abs(x - ends[0]).max() <= np.abs(x - ends[1]).max() else high[0]
 
 
-def membrane_midpoints(face, patch):
-    """{mid-edge node tag or (end, end) node tags: point} of the membrane face's edges, as gmsh's curved setOrder
-    places them (a second-order mesh: keyed by the node; a first-order one: by the edge's sorted ends)."""
+def membrane_midpoints(face, project):
+    """{mid-edge node tag or (end, end) node tags: (point, parameters)} of the membrane face's edges, as gmsh's
+    curved setOrder places them (a second-order mesh: keyed by the node; a first-order one: by the edge's sorted
+    ends). project(x (n, 3)) -> (points (n, 3), (u, v) (n, 2)): the closest points on the membrane's surface."""
     tags, coords, _ = gmsh.model.mesh.getNodes()
     x = dict(zip(tags.tolist(), np.reshape(coords, (-1, 3))))
     placed = {}  # key -> (point, parametric coordinates)
@@ -95,8 +94,7 @@ def membrane_midpoints(face, patch):
     keys = list(edges)
     ends = np.array([edges[k] for k in keys])
     chord = 0.5 * np.array([x[b] for b in ends[:, 1]]) + (1.0 - 0.5) * np.array([x[a] for a in ends[:, 0]])
-    uv = closest_parameters(patch, chord)
-    points = patch.evaluate(uv[:, 0], uv[:, 1])
+    points, uv = project(chord)
     placed.update({k: (p, list(w)) for k, p, w in zip(keys, points, uv)})
     return placed
 
@@ -111,11 +109,11 @@ def _key(line):
     return int(line[2]) if len(line) == 3 else (int(min(line)), int(max(line)))
 
 
-def curve_membrane(face, patch):
+def curve_membrane(face, project):
     """After setOrder(2) with Mesh.SecondOrderLinear = 1: move the membrane face's mid-edge nodes (and those of its
-    boundary curves) where gmsh's curved setOrder puts them. patch: the NURBS surface the OCC face was made from.
-    Raises NotAsGmsh where gmsh would leave its plain rule (the caller then lets gmsh curve)."""
-    placed = membrane_midpoints(face, patch)
+    boundary curves) where gmsh's curved setOrder puts them (project: see membrane_midpoints). Raises NotAsGmsh
+    where gmsh would leave its plain rule (the caller then lets gmsh curve)."""
+    placed = membrane_midpoints(face, project)
     for tag, (point, parametric) in placed.items():
         gmsh.model.mesh.setNode(tag, point.tolist(), [float(v) for v in parametric])
     return len(placed)

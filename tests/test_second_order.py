@@ -9,29 +9,37 @@ from coupling.api import load_scene
 from coupling.model import membrane_patch
 from meshes.domain import MEMBRANE, build_octant_domain
 from shell_iga.geometry import sphere_octant
+from shell_iga.nurbs import closest_parameters
 
 BOX = (25.0, 25.0, 10.0)
+
+
+def closest_points(patch):
+    """The projection the FEM field's NURBS membrane hands to gmsh's meshing (coupling.fields.membranes)."""
+    def project(control_points, x):
+        surface = patch.with_control_points(control_points)
+        uv = closest_parameters(surface, x)
+        return surface.evaluate(uv[:, 0], uv[:, 1]), uv
+    return project
 
 
 def build(patch, own, monkeypatch, **kwargs):
     """The domain with (own) or without the module's placement; how many times it placed the membrane's nodes."""
     calls = []
     with monkeypatch.context() as m:
-        if own:
-            def counted(face, nurbs, place=domain.curve_membrane):
-                calls.append(face)
-                return place(face, nurbs)
-            m.setattr(domain, "curve_membrane", counted)
-        else:
-            m.setattr(domain, "_own_second_order", lambda *args: (None, None))
-        return build_octant_domain(patch, BOX, order=2, **kwargs), len(calls)
+        def counted(face, project, place=domain.curve_membrane):
+            calls.append(face)
+            return place(face, project)
+        m.setattr(domain, "curve_membrane", counted)
+        mesh = build_octant_domain(patch, BOX, order=2, project=closest_points(patch) if own else None, **kwargs)
+    return mesh, len(calls)
 
 
 def test_the_red_cells_mesh_is_gmshs_to_round_off(monkeypatch):
     patch, _ = membrane_patch(load_scene("scenes/electrodeformation.toml"))
-    gmsh_mesh, _ = build(patch, False, monkeypatch, membrane_size=0.8)
+    gmsh_mesh, by_gmsh = build(patch, False, monkeypatch, membrane_size=0.8)
     own, placed = build(patch, True, monkeypatch, membrane_size=0.8)
-    assert placed == 1  # the membrane's nodes were placed here, not by gmsh
+    assert (by_gmsh, placed) == (0, 1)  # the membrane's nodes were placed here, not by gmsh
     for key in ("cells", "cell_tags", "facets", "facet_tags"):
         assert np.array_equal(getattr(own, key), getattr(gmsh_mesh, key))
     assert np.abs(own.points - gmsh_mesh.points).max() < 1e-12  # measured 5e-14 .. 2e-13 um on the run's meshes

@@ -34,7 +34,12 @@ class NurbsMembrane:
         return surface.with_control_points(control_points)
 
     def build(self, surface, **mesh_args):
-        return build_octant_domain(surface, **mesh_args)
+        def project(control_points, x):  # the mid-edge nodes' closest points (meshes.second_order)
+            patch = surface.with_control_points(control_points)
+            uv = closest_parameters(patch, x)
+            return patch.evaluate(uv[:, 0], uv[:, 1]), uv
+
+        return build_octant_domain(surface, project=project, **mesh_args)
 
     def parameters(self, surface, mesh, nodes) -> np.ndarray:
         return closest_parameters(surface, mesh.points[nodes])
