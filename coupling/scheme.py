@@ -27,7 +27,7 @@ from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_
 from coupling.state import load_state, save_state, saved_array, saved_arrays
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
-from coupling.outputs import RunOutput, plot_diameters
+from coupling.outputs import DiametersPlotter, RunOutput
 from coupling.scene import Scene, typed
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
@@ -229,7 +229,8 @@ class CoupledRun:
             self.timings["mode_s"] += time.perf_counter() - t0
         changes, newton, generation = [], 0, None
         for j in range(1, self.max_iterations + 1):
-            field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1)
+            field = self.field.solve(self.model.current_surface(x), voltage, step_start=j == 1,
+                                     ahead=self._probed_surface(x) if j == 1 else None)
             if generation is not None and self.field.generation != generation:
                 self.acceleration.map_changed()  # a new mesh mid-step: G has jumped, take no secant across it
             generation = self.field.generation
@@ -270,6 +271,12 @@ class CoupledRun:
             g, pt = solve_pseudo_transient(problem, x, 1.0, self.drag, self.options)
             info = replace(pt, iterations=info.iterations + pt.iterations, reason=f"Newton: {info.reason}; {pt.reason}")
         return g, info
+
+    def _probed_surface(self, x):
+        """Rank 0: the surface the step's probe (_stiffen) will solve on, or None (no probe, or another rank)."""
+        if self.root and self.spring.mode is not None and self.spring.wants_probe():
+            return self.model.current_surface(x + self.spring.probe(self.model))
+        return None
 
     def _stiffen(self, x, field: MembraneField, voltage: float):
         """The step's spring stiffness from the loads at x and at x + eps phi (a collective call)."""
@@ -373,6 +380,9 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
         run.restore_previous(saved)
         run.spring.restore(saved)
     targets = _loads(scene)
+    # matplotlib loads beside the run, not at its end: the plot of a default run then takes 1.3-1.5 s at the end
+    # instead of 2.2-2.35 s in-process (load 9, docs/coupled_floor.md); the PNG is the same file
+    plotter = DiametersPlotter() if root else None
     try:
         for step, target in enumerate(targets[first:stop_after], start=first + 1):
             t_step = time.perf_counter()
@@ -410,12 +420,12 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
         raise
     finally:
         if root:
-            plot_diameters(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
-                           extra=("force_z_half_pN", "half-cell z-force [pN]"),
-                           reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
-                                                                 ("axial_um", "transverse_um", "polar_um")])},
-                           measured=measured_diameters(scene),
-                           extra_reference={"paper, 2 V: 140.8 pN": ([2.0], [PAPER_2V["force_z_half_pN"]])})
+            plotter.plot(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
+                         extra=("force_z_half_pN", "half-cell z-force [pN]"),
+                         reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in
+                                                               ("axial_um", "transverse_um", "polar_um")])},
+                         measured=measured_diameters(scene),
+                         extra_reference={"paper, 2 V: 140.8 pN": ([2.0], [PAPER_2V["force_z_half_pN"]])})
             output.flush()
     if root:
         output.finish(len(targets), "coupled", verbose)
