@@ -156,7 +156,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_size_um": Key(_NUM, 4.0, _ELECTRIC, _positive, when=_FEM),
         "element": Key(str, "P2", _ELECTRIC, _one_of("P1", "P2"), when=_FEM),
         "geometry_order": Key(int, 2, _ELECTRIC, _one_of(1, 2), when=_FEM),
-        "solver": Key(str, "gamg", _ELECTRIC, _one_of("gamg", "mumps"), when=_FEM),
+        "solver": Key(str, "gamg", _ELECTRIC, _one_of("gamg", "mumps", "kept-lu"), when=_FEM),
         # remesh: gmsh for every surface; move: move the last gmsh mesh with the membrane while it stays good, i.e.
         # its worst cell keeps remesh_quality of its gmsh quality and no membrane edge stretches by remesh_stretch
         "motion": Key(str, "remesh", _ELECTRIC, _one_of("remesh", "move"), when=_FEM),

@@ -162,7 +162,8 @@ def restore_points(msh, x):
 class LinearSystem:
     """A w = b of one mesh topology and one pair of forms, reused while the mesh's points move: the matrix and its
     sparsity, the vector, the KSP and (GMRES + GAMG) the preconditioner, and w, the last solution, the next warm
-    start. solver 'gamg' (GMRES + smoothed aggregation) or 'mumps' (direct LU, refactorised at every solve)."""
+    start. solver 'gamg' (GMRES + smoothed aggregation), 'mumps' (direct LU, refactorised at every solve) or
+    'kept-lu' (GMRES on a MUMPS LU of an earlier matrix, refactorised when reuse_preconditioner is False)."""
 
     def __init__(self, space, a, L, nullspace, solver):
         self.space, self.a, self.L, self.solver = space, a, L, solver
@@ -174,8 +175,8 @@ class LinearSystem:
         self.solved = False  # w holds a solution (else the zero start)
         ksp = self.ksp = PETSc.KSP().create(space.mesh.comm)
         ksp.setOperators(self.A)
-        if solver == "mumps":
-            ksp.setType("preonly")
+        if solver in ("mumps", "kept-lu"):
+            ksp.setType("preonly" if solver == "mumps" else "gmres")
             ksp.getPC().setType("lu")
             ksp.getPC().setFactorSolverType("mumps")
         else:

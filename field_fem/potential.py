@@ -16,12 +16,18 @@ from field_fem import _dolfinx, units
 
 TAGS = {"cell": 1, "fluid": 2, "membrane": 10, "top": 20, "sym_x": 31, "sym_y": 32, "sym_z": 33,
         "outer_x": 41, "outer_y": 42}
-SOLVERS = ("gamg", "mumps")
+SOLVERS = ("gamg", "mumps", "kept-lu")
 # Measured on the Table 3 sphere (rtol 1e-10): GMRES + GAMG, given one constant per field as near-nullspace, needs
 # 14 -> 20 iterations (P1) and 25 -> 32 (P2) while the cells grow 13-30 fold, and solves 80k P2 unknowns on 2 ranks
 # in 11 s against 85-107 s for MUMPS LU (shared, loaded machine); the two agree to 1e-8. GAMG is the default,
 # MUMPS stays selectable as the direct reference.
 DEFAULT_SOLVER = "gamg"
+# "kept-lu": GMRES on the MUMPS LU of an earlier matrix of the same mesh topology, refactorised when a solve on it
+# took more than KEPT_LU_ITERATIONS. Measured on the default coupled run's 56 field solves (10,926 unknowns, load 7,
+# docs/field_reuse.md): the LU of each step's first matrix kept for its moves takes 1-6 GMRES iterations a solve
+# (131 in all, against 1173 for GAMG reused by PC_REUSE_GROWTH), 17 factorisations, factorisation + Krylov 33 s
+# against 67 s.
+KEPT_LU_ITERATIONS = 10
 
 
 @dataclass(frozen=True)
@@ -130,8 +136,9 @@ class PotentialSolver:
     """solve_potential on one mesh topology, for solve after solve while its points move (move_mesh): the space,
     the pinned dofs, the compiled forms, the matrix, the KSP and the last potential (the warm start) are made once.
 
-    reuse_preconditioner: keep the GAMG hierarchy of an earlier matrix until the residual's decades per GMRES
-    iteration fall below 1 / reuse_growth of those right after its set-up; 0 builds it at every solve.
+    reuse_growth: keep the GAMG hierarchy of an earlier matrix until the residual's decades per GMRES iteration fall
+    below 1 / reuse_growth of those right after its set-up (solver "kept-lu": keep the LU until a solve on it takes
+    more than KEPT_LU_ITERATIONS); 0 builds it at every solve.
     """
 
     def __init__(self, field_mesh, degree=1, solver=DEFAULT_SOLVER, reuse_growth=0.0):
@@ -194,7 +201,8 @@ class PotentialSolver:
                                                                             warm=not fresh)
         if not reuse:
             self.fresh_rate, self.setups = rate, self.setups + 1
-        elif rate < self.fresh_rate / self.reuse_growth:
+        elif (iterations > KEPT_LU_ITERATIONS if self.solver == "kept-lu"
+              else rate < self.fresh_rate / self.reuse_growth):
             self.fresh_rate = None  # it has aged: build it again at the next solve
         return PotentialSolution(fm, phi_in, phi_out, sigma_in, sigma_out, membrane_y,
                                  units.permittivity(params.eps_in), units.permittivity(params.eps_out),

@@ -16,6 +16,7 @@ every candidate less than 0.05 outside (the only ones that can win) the two scor
 the margin 0.25, 30 % of the 12 candidates per point need Newton.
 """
 import numpy as np
+from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from field_fem import _dolfinx
@@ -66,34 +67,58 @@ def evaluate_in_cells(nodes, values, X):
     geometry_degree = 1 if nodes.shape[1] == 4 else 2
     degree = 1 if values.shape[1] == 4 else 2
     N, dN = _dolfinx.lagrange_tabulate(degree, X)
-    Ng, dNg = _dolfinx.lagrange_tabulate(geometry_degree, X)
-    J = np.einsum("qai,qak->qik", nodes, dNg)
+    return tabulated_values(nodes, values, N, dN, _dolfinx.lagrange_tabulate(geometry_degree, X)[1])
+
+
+def tabulated_values(nodes, values, N, dN, dNg):
+    """evaluate_in_cells with the bases at the points given: N, dN (n, n_d[, 3]) of Phi, dNg (n, n_g, 3) of x."""
+    J = np.matmul(np.transpose(nodes, (0, 2, 1)), dNg)  # dx_i / dX_k
     phi = np.einsum("qa,qa->q", N, values)
     grad_ref = np.einsum("qak,qa->qk", dN, values)
     return phi, np.linalg.solve(np.transpose(J, (0, 2, 1)), grad_ref[..., None])[..., 0]  # J^-T grad_X
 
 
-def anchored_side_values(u, cells, corners, barycentric, comm):
-    """Phi (n,) and grad Phi (n, 3) of u at points given by the mesh-point indices of their cell's four corners
-    (n, 4) and their barycentric coordinates over them (n, 4), identical on every rank.
+class AnchoredSide:
+    """Phi (n,) and grad Phi (n, 3) of one side at points given by the mesh-point indices of their cell's four
+    corners (n, 4) and their barycentric coordinates over them (n, 4), identical on every rank (a collective call).
 
     No search: the rank that owns the cell evaluates its polynomial at those reference coordinates (so the value
-    moves smoothly with the mesh), the others add zero. cells: this rank's owned candidate cells.
+    moves smoothly with the mesh), the others add zero. cells: this rank's owned candidate cells. Which cell holds a
+    point, its reference coordinates and the bases there depend only on the mesh's topology and the anchors, so they
+    are found once and serve every solution on every move of the mesh (a gmsh mesh's anchors are fixed:
+    meshes.anchors); a sample then costs the cells' Jacobians and two contractions.
     """
-    n = len(corners)
-    phi, grad, found = np.zeros(n, complex), np.zeros((n, 3), complex), np.zeros(n)
-    if len(cells):
-        nodes, values = _dolfinx.cell_polynomials(u, cells)
-        vertices = _dolfinx.cell_vertex_input_indices(u.function_space.mesh, cells)  # (n_c, 4), dolfinx order
-        hit, local = match_rows(np.sort(corners, axis=1), np.sort(vertices, axis=1))
-        same = vertices[local][:, :, None] == corners[hit][:, None, :]  # (m, 4 local vertices, 4 corners)
-        lam = np.einsum("mkj,mj->mk", same, barycentric[hit])
-        phi[hit], grad[hit] = evaluate_in_cells(nodes[local], values[local], lam[:, 1:])
-        found[hit] = 1.0
-    phi, grad, found = (comm.allreduce(a) for a in (phi, grad, found))
-    if not np.all(found == 1.0):
-        raise ValueError(f"{int(np.sum(found != 1.0))} anchored points found no cell (or more than one)")
-    return phi, grad
+
+    def __init__(self, msh, cells, corners, barycentric, comm):
+        self.n, self.comm, self.tables = len(corners), comm, {}
+        self.hit, self.cells, self.X = np.zeros(0, int), np.zeros(0, np.int32), np.zeros((0, 3))
+        found = np.zeros(self.n)
+        if len(cells):
+            vertices = _dolfinx.cell_vertex_input_indices(msh, cells)  # (n_c, 4), dolfinx order
+            hit, local = match_rows(np.sort(corners, axis=1), np.sort(vertices, axis=1))
+            same = vertices[local][:, :, None] == corners[hit][:, None, :]  # (m, 4 local vertices, 4 corners)
+            self.hit, self.cells = hit, cells[local]
+            self.X = np.einsum("mkj,mj->mk", same, barycentric[hit])[:, 1:]
+            found[hit] = 1.0
+        comm.Allreduce(MPI.IN_PLACE, found)
+        if not np.all(found == 1.0):
+            raise ValueError(f"{int(np.sum(found != 1.0))} anchored points found no cell (or more than one)")
+
+    def _tabulated(self, n_nodes):
+        """Lagrange values and gradients at the points (n_nodes 4 or 10: degree 1 or 2), tabulated once."""
+        if n_nodes not in self.tables:
+            self.tables[n_nodes] = _dolfinx.lagrange_tabulate(1 if n_nodes == 4 else 2, self.X)
+        return self.tables[n_nodes]
+
+    def values(self, u):
+        out = np.zeros((self.n, 4), complex)  # Phi, grad Phi: one reduction
+        if len(self.hit):
+            nodes, values = _dolfinx.cell_polynomials(u, self.cells)
+            phi, grad = tabulated_values(nodes, values, *self._tabulated(values.shape[1]),
+                                         self._tabulated(nodes.shape[1])[1])
+            out[self.hit, 0], out[self.hit, 1:] = phi, grad
+        self.comm.Allreduce(MPI.IN_PLACE, out)
+        return out[:, 0], out[:, 1:]
 
 
 def local_side_values(u, cells, points):

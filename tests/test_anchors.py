@@ -126,3 +126,20 @@ def test_anchored_traction_is_a_smooth_function_of_the_net():
     assert solver.counts["gmsh_meshes"] == 1
     assert change[0] > 0 and change[1] / change[0] == pytest.approx(2.0, rel=0.02)
     assert change[0] / np.linalg.norm(base) < 1e-4
+
+
+def test_kept_anchors_sample_a_moved_mesh_as_anchors_made_afresh_on_it():
+    # FieldSolver keeps the quadrature points' Anchors (cells, reference coordinates, bases) across the moves of a
+    # gmsh mesh: nothing of the old points may stay in them, so the moved mesh's traction is bit for bit that of
+    # anchors found afresh in the moved mesh
+    from field_fem.traction import membrane_traction
+
+    scene, surface, solver = sphere_solver(0.8)
+    load = scene["electric"]["field_V_per_m"]
+    solver.solve(surface, load, step_start=True)
+    kept = solver.quadrature_anchors
+    moved = surface.with_control_points(surface.control_points * 1.01)
+    field = solver.solve(moved, load, step_start=False)
+    assert solver.quadrature_anchors is kept and solver.counts["gmsh_meshes"] == 1
+    afresh = membrane_traction(field.solution, field.points, field.normals, solver._anchors(None))
+    assert np.array_equal(field.traction, afresh["traction"]) and np.array_equal(field.jump, afresh["jump"])

@@ -56,3 +56,40 @@ def test_moved_warm_solve_is_the_fresh_solve_of_the_moved_mesh():
     for key in ("jump", "traction"):
         assert np.array_equal(again[key], before[key])
     solver.destroy()
+
+
+def test_kept_lu_solves_the_moved_mesh_as_a_fresh_direct_solve():
+    # solver "kept-lu": the LU of the unmoved matrix preconditions GMRES on the moved one; the potential is the
+    # moved mesh's own direct solve to the Krylov tolerance, in a few iterations; one that takes more than
+    # KEPT_LU_ITERATIONS ages the factorisation, and the next solve factorises its own matrix
+    from field_fem import potential
+
+    data = build_octant_domain(sphere_octant(RADIUS, 2, 3), BOX, membrane_size=1.0, growth=0.3, max_size=1.5,
+                               order=2)
+    nodes = membrane_nodes(data)
+    moved = MeshMover(data, nodes).move(GROWTH * data.points[nodes])
+    solver = PotentialSolver(import_mesh(data), degree=2, solver="kept-lu", reuse_growth=1.5)
+    first = solver.solve(PARAMS, fresh=True)
+    assert first.fresh_preconditioner and first.iterations == 1  # GMRES on the matrix's own LU
+    move_mesh(solver.field_mesh, moved.points)
+    kept = solver.solve(replace(PARAMS, voltage=1.5), rtol=1e-10)
+    assert not kept.fresh_preconditioner and 1 <= kept.iterations <= potential.KEPT_LU_ITERATIONS
+    reference = solve_potential(import_mesh(moved), replace(PARAMS, voltage=1.5), degree=2, solver="mumps")
+    points, normals = sphere_points(GROWTH * RADIUS)
+    ours = traction.membrane_traction(kept, points, normals)
+    exact = traction.membrane_traction(reference, points, normals)
+    for key in ("jump", "traction"):
+        assert relative(ours[key], exact[key]) < 1e-8
+    limit = potential.KEPT_LU_ITERATIONS
+    try:
+        potential.KEPT_LU_ITERATIONS = 0  # as if any iteration were too many
+        move_mesh(solver.field_mesh, data.points)
+        aged = solver.solve(PARAMS, rtol=1e-10)
+        assert aged.iterations >= 1
+    finally:
+        potential.KEPT_LU_ITERATIONS = limit
+    assert not aged.fresh_preconditioner
+    move_mesh(solver.field_mesh, moved.points)
+    again = solver.solve(replace(PARAMS, voltage=1.5), rtol=1e-10)
+    assert again.fresh_preconditioner and again.iterations <= 1
+    solver.destroy()

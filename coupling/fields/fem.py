@@ -15,7 +15,7 @@ from coupling.fields.interface import MembraneField, exact_sphere
 from coupling.fields.membranes import NurbsMembrane, TriangleMembrane
 from coupling.scene import typed
 from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh
-from field_fem.traction import membrane_traction
+from field_fem.traction import Anchors, membrane_traction
 from meshes.moving import MeshMover, membrane_nodes
 from meshes.quality import MeshQualityError
 
@@ -82,6 +82,7 @@ class FieldSolver:
         self.counts = {"gmsh_meshes": 0, "moved_meshes": 0, "krylov_iterations": 0, "pc_setups": 0}
         self.solve_split = ("assembly_s", "pc_setup_s", "linear_solve_s")  # the parts of solve_s
         self.potential, self.potential_generation = None, None  # PotentialSolver of the current gmsh mesh
+        self.quadrature_anchors = None  # the quadrature points' Anchors in that solver's field mesh
         self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
 
     def restore_base(self, surface, control_points):
@@ -203,7 +204,9 @@ class FieldSolver:
         self.counts["krylov_iterations"] += solution.iterations
         self.counts["pc_setups"] += solution.fresh_preconditioner
         points, normals, area = self.membrane.quadrature_points(surface)
-        sample = membrane_traction(solution, points, normals, anchors)
+        if self.quadrature_anchors is None or self.quadrature_anchors.field_mesh is not solution.field_mesh:
+            self.quadrature_anchors = Anchors(solution.field_mesh, anchors)  # kept while the mesh only moves
+        sample = membrane_traction(solution, points, normals, self.quadrature_anchors)
         t3 = time.perf_counter()
         stats = self.comm.bcast(None if mesh_data is None else mesh_data.stats)
         return MembraneField(points, normals, area, sample["jump"], sample["traction"], solution,
