@@ -30,24 +30,25 @@ def membrane_traction(solution, points, normals, anchors=None):
     anchors: None to find each side's cell by searching near each point; per side (cell, fluid) a pair
     (corners (n, 4), barycentric (n, 4)) that fixes the cell and the reference point (`meshes.anchors`), the points
     then only where the caller says they are; or those made into Anchors on the solution's field mesh, for solve
-    after solve. Rank 0's points, normals and anchors are used (broadcast), and every rank returns the same dict of
-    plain arrays:
+    after solve (made on every rank). Rank 0's points, normals and anchors are used (broadcast), and every rank
+    returns the same dict of plain arrays:
     jump = Phi_out - Phi_in (n,) complex V; phi_in, phi_out (n,) V; e_in, e_out (n, 3) complex V/um;
     traction f_gamma (n, 3) Pa.
     """
     field_mesh = solution.placed()
     comm = field_mesh.mesh.comm
-    points, normals = comm.bcast((np.asarray(points, float), np.asarray(normals, float)) if comm.rank == 0 else None)
+    points, normals, anchored = comm.bcast((np.asarray(points, float), np.asarray(normals, float), anchors is not None)
+                                           if comm.rank == 0 else None)
     if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape:
         raise ValueError(f"points and normals must both be (n, 3), got {points.shape} and {normals.shape}")
     normals = normals / np.linalg.norm(normals, axis=1)[:, None]
-    if anchors is not None and not isinstance(anchors, Anchors):
-        anchors = Anchors(field_mesh, anchors)
+    if anchored and not isinstance(anchors, Anchors):
+        anchors = Anchors(field_mesh, anchors)  # rank 0's, broadcast
     if anchors is not None and anchors.field_mesh is not field_mesh:
         raise ValueError("anchors: made on another field mesh than the solution's")
     sides = {}
     for k, ((side, region), u) in enumerate(zip(SIDES, (solution.phi_in, solution.phi_out))):
-        sides[side] = (side_values(u, _side_cells(field_mesh, region), points, comm) if anchors is None
+        sides[side] = (side_values(u, _side_cells(field_mesh, region), points, comm) if not anchored
                        else anchors.sides[k].values(u))
     return maxwell.interface_samples(sides, normals, solution.membrane_admittance, solution.sigma_in,
                                      solution.sigma_out, solution.eps_in, solution.eps_out)
