@@ -28,11 +28,16 @@ def relative(a, b):
     return np.linalg.norm(a - b) / np.linalg.norm(b)
 
 
-def test_moved_warm_solve_is_the_fresh_solve_of_the_moved_mesh():
+def sphere_meshes():
+    """A gmsh mesh around the sphere and that mesh moved onto the sphere inflated by GROWTH."""
     data = build_octant_domain(sphere_octant(RADIUS, 2, 3), BOX, membrane_size=1.0, growth=0.3, max_size=1.5,
                                order=2)
     nodes = membrane_nodes(data)
-    moved = MeshMover(data, nodes).move(GROWTH * data.points[nodes])
+    return data, MeshMover(data, nodes).move(GROWTH * data.points[nodes])
+
+
+def test_moved_warm_solve_is_the_fresh_solve_of_the_moved_mesh():
+    data, moved = sphere_meshes()
     solver = PotentialSolver(import_mesh(data), degree=2, solver="gamg", reuse_growth=1.5)
     first = solver.solve(PARAMS, fresh=True)
     points, normals = sphere_points(RADIUS)
@@ -64,10 +69,7 @@ def test_kept_lu_solves_the_moved_mesh_as_a_fresh_direct_solve():
     # KEPT_LU_ITERATIONS ages the factorisation, and the next solve factorises its own matrix
     from field_fem import potential
 
-    data = build_octant_domain(sphere_octant(RADIUS, 2, 3), BOX, membrane_size=1.0, growth=0.3, max_size=1.5,
-                               order=2)
-    nodes = membrane_nodes(data)
-    moved = MeshMover(data, nodes).move(GROWTH * data.points[nodes])
+    data, moved = sphere_meshes()
     solver = PotentialSolver(import_mesh(data), degree=2, solver="kept-lu", reuse_growth=1.5)
     first = solver.solve(PARAMS, fresh=True)
     assert first.fresh_preconditioner and first.iterations == 1  # GMRES on the matrix's own LU
