@@ -26,7 +26,7 @@ DEFAULT_SOLVER = "gamg"
 # took more than KEPT_LU_ITERATIONS. Measured on the default coupled run's 56 field solves (10,926 unknowns, load 7,
 # docs/field_reuse.md): the LU of each step's first matrix kept for its moves takes 1-6 GMRES iterations a solve
 # (131 in all, against 1173 for GAMG reused by PC_REUSE_GROWTH), 17 factorisations, factorisation + Krylov 33 s
-# against 67 s.
+# against 67 s in a replay of the solves, 37 against 41 s in a paired run (a factorisation 1.0-1.1 s at load 7).
 KEPT_LU_ITERATIONS = 10
 
 
