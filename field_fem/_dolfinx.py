@@ -181,8 +181,19 @@ class LinearSystem:
         self.b_last = self.b.duplicate()
         self.w = fem.Function(space)
         self.solved = False  # w holds a solution (else the zero start)
-        ksp = self.ksp = PETSc.KSP().create(space.mesh.comm)
+        self.ksp = None
+        self._new_ksp()
+
+    def _new_ksp(self):
+        """A KSP made afresh. A fresh GAMG solve (no earlier one reused) gets one: GAMG set up again on a KSP that
+        has preconditioned other matrices is not bit for bit a set-up on a new one (measured: decades per
+        iteration 0.712 against 0.686 on one matrix), and a resumed run, which makes its KSP at the step start,
+        must repeat the uninterrupted run."""
+        if self.ksp is not None:
+            self.ksp.destroy()
+        ksp = self.ksp = PETSc.KSP().create(self.space.mesh.comm)
         ksp.setOperators(self.A)
+        solver = self.solver
         if solver in ("mumps", "kept-lu"):
             ksp.setType("preonly" if solver == "mumps" else "gmres")
             ksp.getPC().setType("lu")
@@ -193,7 +204,9 @@ class LinearSystem:
             ksp.getPC().setType("gamg")
         ksp.setOptionsPrefix("field_")  # PETSc options -field_... may override, e.g. for a solver study
         ksp.setFromOptions()
-        ksp.setConvergenceHistory()
+        # reset at every solve: the decades per iteration below are this solve's, not those of every solve since
+        # the KSP was made (the reuse rule compares them)
+        ksp.setConvergenceHistory(reset=True)
 
     def solve(self, bcs, rtol, reuse_preconditioner=False, warm=True):
         """Assemble on the current points and solve; (w's two fields, iterations, size, timings).
@@ -214,12 +227,15 @@ class LinearSystem:
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         fem_petsc.set_bc(b, bcs)
         t1 = time.perf_counter()
+        iterative = self.solver != "mumps"
+        reuse = bool(reuse_preconditioner and self.solved)
+        if self.solver == "gamg" and not reuse:
+            self._new_ksp()  # not for the LUs: a kept KSP keeps MUMPS's symbolic analysis, 0.08 s a factorisation
         ksp, w = self.ksp, self.w.vector
         ksp.setOperators(A)
-        iterative = self.solver != "mumps"
         if iterative:
             ksp.setTolerances(rtol=rtol, atol=0.0, max_it=1000)
-            ksp.getPC().setReusePreconditioner(bool(reuse_preconditioner and self.solved))
+            ksp.getPC().setReusePreconditioner(reuse)
         start = warm and iterative and self.solved
         if start:
             last = self.b_last.norm() ** 2

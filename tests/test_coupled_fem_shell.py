@@ -203,3 +203,29 @@ def test_the_centroid_tractions_do_the_work_of_the_linear_triangles(octant):
     # the drag lumps each node's third of its triangles' area onto its free components
     free = (mesh.lattice != 0).sum(axis=1)
     assert model.drag_matrix().diagonal().sum() == pytest.approx(model.lumped_area() @ free, rel=1e-13)
+
+
+@pytest.mark.parametrize("solver", ["gamg", "kept-lu"])
+def test_a_resumed_triangle_shell_run_ends_where_the_uninterrupted_one_ends(tmp_path, solver):
+    # One rank: gmsh, dolfinx and the shell are deterministic, so a run stopped after its first step and resumed
+    # must end on the uninterrupted run's state bit for bit. Under GAMG it ended 3e-11 off before each fresh solve
+    # got a new KSP (a set-up on a used one differs) and the convergence history was reset per solve (it summed
+    # every solve's, and the reuse rule compared those rates).
+    sets = FEM_SHELL + ["electric.steps=3", "electric.voltage_V=1.2", "field_mesh.element='P2'",
+                        "field_mesh.geometry_order=2", "field_mesh.membrane_size_um=0.8", "field_mesh.max_size_um=5.0",
+                        f"field_mesh.solver={solver}"]
+    args = [a for s in sets for a in ("--set", s)]
+    env = child_env(OPENBLAS_NUM_THREADS="1", PYTHONHASHSEED="0")
+
+    def run(*extra, check=True):
+        done = subprocess.run([sys.executable, "-m", "coupling.run", *extra, "--quiet"], capture_output=True,
+                              text=True, cwd=ROOT, env=env, timeout=600)
+        assert not check or done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+
+    run(str(SCENE), *args, "--out", str(tmp_path / "full"))
+    run(str(SCENE), *args, "--out", str(tmp_path / "part"), "--stop-after", "1")
+    run("--resume", str(tmp_path / "part"))
+    full, part = (json.loads((tmp_path / name / "results.json").read_text())["steps"] for name in ("full", "part"))
+    assert [x["load"] for x in part] == [x["load"] for x in full] and len(full) == 3
+    for key in ("axial_um", "transverse_um", "polar_um", "force_z_half_pN", "fixed_point_changes"):
+        assert part[-1][key] == full[-1][key], key
