@@ -188,7 +188,8 @@ class LinearSystem:
         """A KSP made afresh. A fresh GAMG solve (no earlier one reused) gets one: GAMG set up again on a KSP that
         has preconditioned other matrices is not bit for bit a set-up on a new one (measured: decades per
         iteration 0.712 against 0.686 on one matrix), and a resumed run, which makes its KSP at the step start,
-        must repeat the uninterrupted run."""
+        must repeat the uninterrupted run. What it costs: a set-up from scratch, 0.08 s against 0.03 s on the used
+        KSP, so the default run's 17 set-ups take 1.3-1.6 s instead of 19 in 0.5-0.7 s (idle, 2026-12-21)."""
         if self.ksp is not None:
             self.ksp.destroy()
         ksp = self.ksp = PETSc.KSP().create(self.space.mesh.comm)
