@@ -2,6 +2,7 @@
 nodes (coupling.fields.fitted) reproduces its own space exactly and converges to a known NURBS at the cubic's
 order p + 1; at rest the fitted patch is the reference patch and the centroid tractions integrate to the IGA
 shell's force at the facets' second order; the coupled run reaches 2 V next to the IGA shell's state."""
+import json
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +126,8 @@ def test_the_rest_tractions_integrate_to_the_iga_shells_force_at_the_second_orde
 
 
 # The IGA shell's 2 V state with the IGA field at its defaults (p = 3, 24 x 24; docs/table4.md, t4_iga_default,
-# measured 2026-12-21 and again in the pairing run of docs/fem_shell.md section 6): axial, transverse, polar [um], force [pN].
+# measured 2026-12-21 and again in the pairing run of docs/fem_shell.md section 6): axial, transverse, polar [um],
+# force [pN].
 IGA_IGA_2V = {"axial_um": 12.3413, "transverse_um": 5.4587, "polar_um": 2.5133, "force_z_half_pN": 152.12}
 
 
@@ -140,6 +142,19 @@ def test_the_coarse_coupled_run_reaches_2v_next_to_the_iga_shell(tmp_path):
     assert final["load"] == 2.0 and final["fixed_point_changes"][-1] < 1e-3
     for key, value in IGA_IGA_2V.items():
         assert abs(final[key] / value - 1.0) < 0.015, (key, final[key], value)
+    # benchmarks.membrane_fit on the run's folder (docs/fem_shell.md 6.1's command): the field solved afresh on the
+    # converged state pulls with the run's own force to within the fixed point's tolerance; the coarser fits take at
+    # most the net asked for, and the finer field has more unknowns
+    from benchmarks import membrane_fit
+
+    report = tmp_path / "membrane_fit.json"
+    assert membrane_fit.main([str(tmp_path), "--nets", "7", "8", "--out", str(report)]) == 0
+    rows = {r["case"]: r for r in json.loads(report.read_text())["rows"]}
+    assert set(rows) == {"scene", "net 7", "net 8", "field fine"}
+    assert rows["scene"]["net"] == 9 and rows["scene"]["force_change"] == 0.0
+    assert abs(rows["scene"]["force_z_half_pN"] / final["force_z_half_pN"] - 1.0) < 1e-3
+    assert rows["net 7"]["net"] <= 7 and rows["net 8"]["net"] <= 8
+    assert rows["field fine"]["field_n_dof"] > rows["scene"]["field_n_dof"]
 
 
 @pytest.mark.slow
