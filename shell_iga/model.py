@@ -39,7 +39,6 @@ class ShellModel:
         self.T_t = self.T.T.tocsr()
         self.n_dof = self.T.shape[1]
         self._cache = (None, None)
-        self._reduced_pattern = None
         self._samples = _DiameterSampler(surface)
         self.load_pattern = None
         self.reduced_load = None
@@ -77,12 +76,22 @@ class ShellModel:
         return self.surface.with_control_points(self.current_control_points(a))
 
     def _internal(self, a, with_tangent):
-        """q_int (and K_int) at a, cached: Newton asks for the tangent at the point whose residual it just accepted,
-        while the line search needs residuals only (a tenth of the cost)."""
+        """(q_int, the Tangent of T^T K_int T or None) at a, cached: Newton asks for the tangent at the point whose
+        residual the line search just accepted (it asks for residuals only, a tenth of the cost), and the tangent
+        then reuses that residual (4 ms of a 40 x 40 iteration)."""
         key = self._check(a).tobytes()
-        if self._cache[0] != key or (with_tangent and self._cache[1][1] is None):
-            self._cache = (key, self.shell.residual_and_tangent(self.X + self.T @ a, with_tangent))
+        cached = self._cache[1] if self._cache[0] == key else None
+        if cached is None or (with_tangent and cached[1] is None):
+            q_int, K = self.shell.residual_and_tangent(self.X + self.T @ a, with_tangent, cached is None,
+                                                       self._reduction() if with_tangent else None)
+            self._cache = (key, (q_int if cached is None else cached[0], K))
         return self._cache[1]
+
+    def _reduction(self):
+        """The energy's Reduction for T, kept while T is (RigidBeadModel replaces T after this constructor)."""
+        if getattr(self, "_reduced", (None,))[0] is not self.T:
+            self._reduced = (self.T, self.shell.reduction(self.T))
+        return self._reduced[1]
 
     def energy(self, a, load):
         """W = W_int(X + T a) - load q_ext . T a (eq. 26) [pN um] of the octant."""
@@ -95,8 +104,7 @@ class ShellModel:
     def tangent(self, a, load):
         """T^T K_int T (A.1) with the volume term's rank-one parts reduced to T^T g."""
         K = self._internal(a, True)[1]
-        return Tangent(self._reduce_matrix(K.sparse), tuple((coef, self.T_t @ vector) for coef, vector in K.rank_one),
-                       self._band_order())
+        return Tangent(K.sparse, K.rank_one, self._band_order())
 
     def _band_order(self):
         """The reduced dofs in the order of the first control point each moves (the net row by row, u major): the
@@ -107,17 +115,6 @@ class ShellModel:
             first = T.indices[T.indptr[:-1]]  # every reduced dof moves some control point
             self._order = (self.T, BandOrdering(np.argsort(first, kind="stable")))
         return self._order[1]
-
-    def _reduce_matrix(self, K):
-        """T^T K T by a precomputed scatter of K's entries: T has at most one entry per row, so every entry of K,
-        times its row's and column's weights, lands in one reduced entry or is dropped (a dof held at zero)."""
-        K = K.tocsr()
-        pattern = self._reduced_pattern
-        if pattern is None or not (np.array_equal(pattern[0], K.indptr) and np.array_equal(pattern[1], K.indices)):
-            self._reduced_pattern = pattern = _reduction_pattern(self.T, K)
-        keep, weight, scatter, indices, indptr = pattern[2:]
-        data = np.bincount(scatter, weights=weight * K.data[keep], minlength=len(indices))
-        return sp.csr_matrix((data, indices, indptr), shape=(self.n_dof, self.n_dof))
 
     def lumped_area(self):
         """m_I = int R_I dA over the reference surface, per control point (n_ctrl,); partition of unity makes
@@ -140,25 +137,6 @@ class ShellModel:
         """Whole-cell diameters from the deformed octant: 2 max z, 2 max y, 2 max x over the surface."""
         extent = self._samples.max_coordinates(self.current_surface(a))
         return Diameters(axial=2 * extent[2], transverse=2 * extent[1], polar=2 * extent[0])
-
-
-def _reduction_pattern(T, K):
-    T = T.tocsr()
-    if np.any(np.diff(T.indptr) > 1):
-        raise ValueError("T must have at most one entry per row")
-    reduced_of = np.full(T.shape[0], -1)
-    weight_of = np.zeros(T.shape[0])
-    reduced_of[np.flatnonzero(np.diff(T.indptr))] = T.indices
-    weight_of[np.flatnonzero(np.diff(T.indptr))] = T.data
-    full_rows = np.repeat(np.arange(K.shape[0]), np.diff(K.indptr))
-    rows = reduced_of[full_rows]
-    cols = reduced_of[K.indices]
-    keep = (rows >= 0) & (cols >= 0)
-    weight = weight_of[full_rows[keep]] * weight_of[K.indices[keep]]
-    n_red = T.shape[1]
-    unique, scatter = np.unique(rows[keep].astype(np.int64) * n_red + cols[keep], return_inverse=True)
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(unique // n_red, minlength=n_red))])
-    return K.indptr.copy(), K.indices.copy(), keep, weight, scatter, (unique % n_red).astype(np.int32), indptr
 
 
 class _DiameterSampler:
