@@ -51,7 +51,9 @@ class Timers:
     def install(self):
         undo = []
         for part, (cls, name) in PARTS.items():
-            inner = getattr(cls, name)
+            inner = getattr(cls, name, None)
+            if inner is None:  # main's T^T K T (ShellModel._reduce_matrix) is within the tangent's assembly here
+                continue
 
             def make(inner=inner, part=part):
                 def timed(*args, **kwargs):
@@ -65,10 +67,10 @@ class Timers:
             undo.append((cls, name, inner))
         inner = assembly.ShellEnergy.residual_and_tangent
 
-        def assembled(shell, x, with_tangent=True):
+        def assembled(shell, x, with_tangent=True, *args, **kwargs):
             t0 = time.process_time()
             try:
-                return inner(shell, x, with_tangent)
+                return inner(shell, x, with_tangent, *args, **kwargs)
             finally:
                 self.add("tangent" if with_tangent else "residual", time.process_time() - t0)
         assembly.ShellEnergy.residual_and_tangent = assembled

@@ -88,17 +88,16 @@ class _ElementScatter:
         """K (A.1) from the element matrices, or T^T K T of a Reduction (its entries scattered once, straight into
         the reduced pattern)."""
         target = self if reduction is None else reduction
-        data = np.bincount(target.csr_map, weights=_weighted(K_el.ravel(), target.weight), minlength=target.nnz + 1)
-        data += np.bincount(target.csr_map_mirror, weights=_weighted(K_el[:, :, self.off_diagonal].ravel(),
-                                                                       target.weight_mirror), minlength=target.nnz + 1)
+        size = target.nnz + 1
+        values, mirror = K_el.ravel(), K_el[:, :, self.off_diagonal].ravel()
+        data = np.bincount(target.csr_map, weights=values, minlength=size)
+        data += np.bincount(target.csr_map_mirror, weights=mirror, minlength=size)
+        for (entries, positions, excess), v in zip(target.weighted, (values, mirror)):
+            data += np.bincount(positions, weights=v[entries] * excess, minlength=size)
         n = len(target.indptr) - 1
         return sp.csr_matrix((data[:target.nnz], target.indices, target.indptr), shape=(n, n))
 
-    weight = weight_mirror = None
-
-
-def _weighted(values, weight):
-    return values if weight is None else values * weight
+    weighted = ()
 
 
 class Reduction:
@@ -132,10 +131,13 @@ class Reduction:
         position[kept] = inverse
         weight = factor[full_rows] * factor[scatter.indices]
         self.csr_map, self.csr_map_mirror = position[scatter.csr_map], position[scatter.csr_map_mirror]
-        # the weights are 1 but on the pole ring's affine columns; skip the products where all are
-        trivial = np.all(weight[kept] == 1.0)
-        self.weight = None if trivial else weight[scatter.csr_map]
-        self.weight_mirror = None if trivial else weight[scatter.csr_map_mirror]
+        # The weights are 1 but on the pole ring's affine columns (1.4 % of a 40 x 40 net's entries): the entries
+        # are scattered as they are, and those few again times (T_i T_j - 1) (the product of all: +3 ms a tangent).
+        weighted = np.flatnonzero(kept & (weight != 1.0))
+        self.weighted = tuple(
+            (entries, position[full][entries], weight[full][entries] - 1.0)
+            for full in (scatter.csr_map, scatter.csr_map_mirror)
+            for entries in [np.flatnonzero(np.isin(full, weighted))])
 
 
 class ShellEnergy:
@@ -258,25 +260,26 @@ class ShellEnergy:
         has_volume = "volume" in self.terms
         p, dp = self._volume_penalty(st)[1:] if has_volume else (0.0, 0.0)
         sc = self._scatter
-        # the columns assembled: grad (3) where the residual is asked, and beside it dv/dx (3), for the rank-one
-        # part dp dv dv^T of the tangent: the gradient of x . (g_1 x g_2) / 3
+        # grad where the residual is asked and, for the tangent's rank-one part dp dv dv^T, dv/dx: the gradient of
+        # x . (g_1 x g_2) / 3; apart, so that q_int is the same product whichever call computed it
+        r_el = np.empty((sc.n_el, sc.n_loc, 3)) if with_residual else None
         rank_one = has_volume and with_tangent
-        columns = (3 if with_residual else 0) + (3 if rank_one else 0)
-        r_el = np.empty((sc.n_el, sc.n_loc, columns))
+        v_el = np.empty((sc.n_el, sc.n_loc, 3)) if rank_one else None
         K_el = np.empty((sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)) if with_tangent else None
         for (elements, points), const in zip(self._chunks, self._chunk_constants):
             part = st.points(points)
             # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
             _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1, p / 3.0)
-            grads = ([grad] if with_residual else []) + ([volume_gradient(part)] if rank_one else [])
-            if grads:
-                r_el[elements] = self._element_vectors(np.concatenate(grads, axis=1), elements)
+            if with_residual:
+                r_el[elements] = self._element_vectors(grad, elements)
+            if rank_one:
+                v_el[elements] = self._element_vectors(volume_gradient(part), elements)
             if with_tangent:
                 self._element_matrix(packed, elements, out=K_el[elements])
-        q_int = sc.vector(r_el[..., :3]) if with_residual else None
+        q_int = sc.vector(r_el) if with_residual else None
         if not with_tangent:
             return q_int, None
-        rank_one = ((dp, sc.vector(r_el[..., columns - 3:])),) if rank_one else ()
+        rank_one = ((dp, sc.vector(v_el)),) if rank_one else ()
         if reduction is not None:
             rank_one = tuple((coef, reduction.T_t @ vector) for coef, vector in rank_one)
         return q_int, Tangent(sc.matrix(K_el, reduction), rank_one)

@@ -131,3 +131,17 @@ def test_tweezers_load_path_stretches_the_cell():
     assert np.all(np.diff(axial) > 0) and np.all(np.diff(transverse) < 0)
     # hardening of the spectrin network: the axial stiffness grows along the path
     assert np.diff(axial)[-1] < 0.5 * np.diff(axial)[1]
+
+
+def test_the_tangent_after_the_residual_at_its_point_equals_a_fresh_one(surface, deformed):
+    """Newton asks for the tangent where the line search just took the residual: the tangent then reuses that
+    residual (ShellModel._internal) and equals, bit for bit, the one of a model that never saw the point, as q_int
+    does: a run's path must not depend on which call computed what."""
+    seen, fresh = tweezers_model(surface, SET1), tweezers_model(surface, SET1)
+    r = seen.residual(deformed, 40.0)
+    K_seen, K_fresh = seen.tangent(deformed, 40.0), fresh.tangent(deformed, 40.0)
+    assert np.array_equal(r, fresh.residual(deformed, 40.0))
+    assert (K_seen.sparse != K_fresh.sparse).nnz == 0
+    (c, v), = K_seen.rank_one
+    (c_fresh, v_fresh), = K_fresh.rank_one
+    assert c == c_fresh and np.array_equal(v, v_fresh)
