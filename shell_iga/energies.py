@@ -252,7 +252,7 @@ def _chain_rule(st, phi, Phi, volume_coef):
         _add_skew(H1T[t], g2, psi[t])
         _add_skew(H2T[t], g1, -psi[t])
 
-    # assembled component-major, (a, c, b, n), then made point-major once (_point_major); every block is written
+    # assembled component-major, (a, c, b, n), then made point-major once (point_major); every block is written
     # below, so only the blocks no invariant reaches are zeroed (np.zeros of the whole: 1.9 of 45 ms, 40 x 40)
     P = np.empty((_N_SLOTS, _N_PAIRS, _N_SLOTS, st.n))
     P[X, :, X] = 0.0
@@ -273,17 +273,17 @@ def _chain_rule(st, phi, Phi, volume_coef):
         _add_skew(HX2, g1, volume_coef)
     _put_block(P, X, G1, HX1)
     _put_block(P, X, G2, HX2)
-    return grad, _point_major(P)
+    return grad, point_major(P)
 
 
 TRANSPOSE_ROWS = 12
-"""Rows of the component-major Hessian moved to point-major per copy in _point_major. One copy of all 216 rows
+"""Rows of the component-major Hessian moved to point-major per copy in point_major. One copy of all 216 rows
 strides through the 4096-point block one cache line per element; blocks of 12 rows write 12 consecutive doubles
 per point. Measured on (216, 4096): one copy 3.5 ms, blocks of 6 / 8 / 12 / 18 / 36 rows 2.0 / 1.7 / 1.2 / 1.8 /
 3.1 ms."""
 
 
-def _point_major(P):
+def point_major(P):
     """P (a, c, b, n) as a C-contiguous (n, a, c, b), copied TRANSPOSE_ROWS rows at a time."""
     rows = P.reshape(-1, P.shape[-1])
     out = np.empty(rows.shape[::-1])
