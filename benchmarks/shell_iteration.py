@@ -1,17 +1,18 @@
 """CPU seconds per Newton iteration of the IGA shell, split into its parts, on the tweezers scene's load path.
 
-The scene (default scenes/optical_tweezers.toml, traction contact) is built as `coupling.run` builds it and its 16
-load steps are followed in-process by shell_iga.newton.follow_load_path, with the shell's entry points wrapped in
-CPU timers (time.process_time): the tangent assembly (ShellEnergy.residual_and_tangent with the tangent), the
-residual-only assemblies and energies of the line search and predictor, the feasibility test, the reduction
-T^T K T, the factorisation (TangentSolver) and its solves; `rest` is the load path's CPU outside them (Newton's and
-the line search's vector algebra, Python). Per iteration = part / factorisations. `--profile` adds cProfile's split
-(process_time) of the functions below residual_and_tangent.
+The tweezers scene (scenes/optical_tweezers.toml, traction contact; --set changes it) is built as `coupling.run`
+builds it and its 16 load steps are followed in-process by shell_iga.newton.follow_load_path, with the shell's
+entry points wrapped in CPU timers (time.process_time): the tangent assembly (ShellEnergy.residual_and_tangent with
+the tangent), the residual-only assemblies and energies of the line search and predictor, the feasibility test,
+main's reduction T^T K T (ShellModel._reduce_matrix, within the tangent's assembly since docs/shell_cost.md), the
+factorisation (TangentSolver) and its solves; `rest` is the load path's CPU outside them (Newton's and the line
+search's vector algebra, Python). Per iteration = part / factorisations. `--profile` adds cProfile's split
+(process_time) of the shell_iga functions.
 
 `.venv/bin/python benchmarks/shell_iteration.py [--ctrl 10 24 40] [--set key=value ...] [--steps N] [--profile]`
-prints one line per net and writes benchmarks/out/shell_iteration.json. Run with another checkout's Python
-(DIR/.venv/bin/python /path/to/this/script) to time that checkout's shell_iga: the script adds no path of its own,
-and wraps only names both share. OPENBLAS_NUM_THREADS=1, as coupling.run sets.
+prints one line per net and writes benchmarks/out/shell_iteration.json. Run with another checkout's Python from
+that checkout (cd DIR && DIR/.venv/bin/python /path/to/this/script) to time its shell_iga: the script adds no path
+of its own, and wraps only the names the checkout has. OPENBLAS_NUM_THREADS=1, as coupling.run sets.
 """
 import os
 

@@ -14,8 +14,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from shell_iga.constitutive import volume_penalty_energy
-from shell_iga.energies import (COMPONENT_PAIRS, LocalState, point_major, constants_of_points,
-                                link_stretch_ratio_local, local_terms, point_constants, volume_gradient)
+from shell_iga.energies import (COMPONENT_PAIRS, LocalState, constants_of_points, link_stretch_ratio_local,
+                                local_terms, point_constants, point_major, volume_gradient)
 from shell_iga.kinematics import X, basis_operator, reference_geometry
 
 TERMS = ("membrane", "area", "bending", "volume")
