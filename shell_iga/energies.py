@@ -266,7 +266,7 @@ def _chain_rule(st, phi, Phi, volume_coef):
     P[G2, :, G11:] = H2T[:, _K, _L].swapaxes(0, 1)
     P[G11:, :, G2] = H2T[:, _L, _K]
     # (g_ab, g_cd) blocks: phi_beta_ab,beta_cd n~ n~^T
-    P[G11:, :, G11:] = Phi[3:, None, 3:] * (normal[_K] * normal[_L])[:, None]
+    np.multiply(Phi[3:, None, 3:], (normal[_K] * normal[_L])[:, None], out=P[G11:, :, G11:])
     HX1, HX2 = np.zeros((3, 3, st.n)), np.zeros((3, 3, st.n))
     if volume_coef:
         _add_skew(HX1, g2, -volume_coef)
