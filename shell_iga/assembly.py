@@ -49,6 +49,8 @@ class Tangent:
 class _ElementScatter:
     """Quadrature points grouped by element, the element dofs and the CSR pattern of K with its scatter maps."""
 
+    weighted = ()  # K's own entries carry no weights (Reduction's do)
+
     def __init__(self, quad, n_ctrl):
         order = np.argsort(quad.element, kind="stable")
         counts = np.bincount(quad.element)
@@ -97,8 +99,6 @@ class _ElementScatter:
         n = len(target.indptr) - 1
         return sp.csr_matrix((data[:target.nnz], target.indices, target.indptr), shape=(n, n))
 
-    weighted = ()
-
 
 class Reduction:
     """The element matrices' entries mapped straight into T^T K T for a reduction u = T a whose rows hold at most
@@ -112,7 +112,6 @@ class Reduction:
             raise ValueError(f"T must have {scatter.n_dof} rows, got shape {T.shape}")
         if np.any(np.diff(T.indptr) > 1):
             raise ValueError("T must have at most one entry per row")
-        self.T = T
         self.T_t = T.T.tocsr()
         moved = np.flatnonzero(np.diff(T.indptr))
         column = np.full(scatter.n_dof, -1, dtype=np.int64)

@@ -297,12 +297,11 @@ def _contract(Phi, dz):
 
     Summed per component into Y's rows, the same products in the same order as whole (6, 3, n) terms, without their
     temporaries: 0.52 against 1.79 ms on 4096 points."""
-    terms = [(j, v) for j, v in enumerate(dz) if v is not None]
+    (j0, v0), *rest = ((j, v) for j, v in enumerate(dz) if v is not None)
     Y = np.empty((Phi.shape[0], 3, Phi.shape[-1]))
     for k in range(3):
-        (j, v), rest = terms[0], terms[1:]
         y = Y[:, k]
-        np.multiply(Phi[:, j], v[k], out=y)
+        np.multiply(Phi[:, j0], v0[k], out=y)
         for j, v in rest:
             y += Phi[:, j] * v[k]
     return Y
