@@ -238,9 +238,10 @@ def solve_equilibrium(problem, a0, load, options=NewtonOptions()):
 class _History:
     """Energies, residual norms and steps of one solve, its residual tolerance, and the NewtonInfo it reports."""
 
-    def __init__(self, energy, residual, options):
+    def __init__(self, energy, residual, options, reference=None):
         self.energies, self.residuals, self.steps = [energy], [np.linalg.norm(residual)], []
-        self.tolerance = max(options.residual_rtol * self.residuals[0], options.residual_atol)
+        scale = self.residuals[0] if reference is None else reference
+        self.tolerance = max(options.residual_rtol * scale, options.residual_atol)
         self.at_rest = self.residuals[0] <= options.residual_atol
 
     def add(self, energy, residual):
@@ -258,10 +259,28 @@ def _increment_small(solver, residual, a, da, options):
     return np.linalg.norm(solver.solve(residual)) <= options.increment_rtol * max(np.linalg.norm(a), np.linalg.norm(da))
 
 
-def _newton(problem, a0, start, load, options):
+ROUNDOFF_MARGIN = 100.0
+"""How far above the residual tolerance a solve may stop at the residual's round-off floor (_newton's roundoff): on
+the 40 x 40 tweezers net the tolerance referred to the load increment is 3.2e-9 pN and the residual's floor 1e-9 to
+8e-9 (docs/bead_contact.md section 3b)."""
+
+
+CHORD_BAND = 1e6
+"""A chord step is tried after a full Newton step whose residual lies within this factor of the tolerance: the 1e4
+to 1e6 tried on the 10 to 40 control-point tweezers nets gave the same counts within one iteration."""
+
+
+def _newton(problem, a0, start, load, options, reference=None, roundoff=False, chord=False, factor=None):
+    """Newton from a0 with start = (energy, residual) there. reference: the residual norm the tolerance is relative
+    to (default: the start's). roundoff: also stop where the residual, within ROUNDOFF_MARGIN of the tolerance, no
+    longer halves under a step whose next increment is already below increment_rtol (the floor set by round-off,
+    which no iteration lowers). chord: after a full step near convergence (CHORD_BAND), the chord step a + K^-1 r
+    with the factorisation at hand, which the convergence test then judges as any iterate: in Newton's quadratic
+    regime it lands where the next tangent would, for one residual instead of a tangent. factor: a list that
+    receives the last TangentSolver on convergence."""
     a = a0
     energy, residual = start
-    history = _History(energy, residual, options)
+    history = _History(energy, residual, options, reference)
     info = history.info
     if history.at_rest:
         return a, info(True)
@@ -280,23 +299,63 @@ def _newton(problem, a0, start, load, options):
         energy, residual = trial
         history.add(energy, residual)
         history.steps.append(s)
-        if history.residuals[-1] <= history.tolerance and _increment_small(solver, residual, a, da, options):
+        if _converged(history, solver, residual, a, da, options, roundoff):
+            if factor is not None:
+                factor[:] = [solver]
             return a, info(True)
+        if chord and s == 1.0 and history.residuals[-1] <= CHORD_BAND * history.tolerance:
+            step = solver.solve(residual)
+            trial = _evaluate(problem, a + step, load) if np.all(np.isfinite(step)) else None
+            if trial is not None and np.linalg.norm(trial[1]) < history.residuals[-1]:
+                a = a + step
+                energy, residual = trial
+                history.add(energy, residual)
+                if _converged(history, solver, residual, a, step, options, roundoff):
+                    if factor is not None:
+                        factor[:] = [solver]
+                    return a, info(True)
     return a0, info(False, f"no convergence in {options.max_iterations} iterations")
 
 
-def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), load0=0.0, max_cuts=8, on_cut=None):
+def _converged(history, solver, residual, a, da, options, roundoff):
+    """The residual below its tolerance and the next increment below increment_rtol; with roundoff, also a residual
+    within ROUNDOFF_MARGIN of the tolerance that the last step did not halve (_newton)."""
+    last = history.residuals[-1]
+    if last > history.tolerance * (ROUNDOFF_MARGIN if roundoff else 1.0):
+        return False
+    if not _increment_small(solver, residual, a, da, options):
+        return False
+    return last <= history.tolerance or last > 0.5 * history.residuals[-2]
+
+
+PREDICTORS = ("secant", "tangent")
+
+
+def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), load0=0.0, max_cuts=8, on_cut=None,
+                     predictor="secant"):
     """Solve at each target load in turn, from a0 in equilibrium at load0.
 
     A failed Newton solve halves the load increment (at most max_cuts times in a row); each success doubles it
-    again, up to the distance between targets. Each solve starts from the secant predictor through the last two
-    converged states when that lowers the energy at the new load, else from the last converged state.
+    again, up to the distance between targets. Each solve starts from the predictor when that lowers the energy at
+    the new load, else from the last converged state a. predictor "secant": through the last two converged states.
+    "tangent": Euler's, a + K^-1 r(a, load'), K the last converged solve's factorised tangent; r is affine in the
+    load, so r(a, load') = (load' - load) dr/dload + r(a, load) and this is the tangent da/dload = K^-1 dr/dload
+    times the increment, plus the converged out-of-balance; one solve with a factorisation at hand. With it, the
+    residual tolerance is relative to |r(a, load')|, the load increment's out-of-balance force, not to the start's
+    residual (which a closer start lowers, tightening the tolerance down to round-off: the secant's looser starts
+    left states 1e-8 um off on 10 x 10 and 16 x 16 tweezers nets), and a solve may stop at the residual's round-off
+    floor (_newton's roundoff; the 40 x 40 net's floor lies at the tolerance). "secant" (the default, the
+    coupled run's homotopy's) is the path of before "tangent" existed, bit for bit.
     on_step(load, a, info) is called at every converged target, so the caller can write it at once; on_cut(trial_load,
     cuts, info) at every failed solve whose increment is then halved (minutes of cuts can pass without a step).
     Returns the list of (load, a, info) at the targets; raises LoadStepError when a target cannot be reached.
     """
     if max_cuts < 0:
         raise ValueError(f"max_cuts must be >= 0, got {max_cuts}")
+    if predictor not in PREDICTORS:
+        raise ValueError(f"predictor must be one of {PREDICTORS}, got {predictor!r}")
+    tangent = predictor == "tangent"
+    factor = []  # the last converged solve's TangentSolver ("tangent")
     a = np.array(a0, dtype=float)
     load = float(load0)
     if _evaluate(problem, a, load) is None:
@@ -313,19 +372,26 @@ def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), 
             trial_load = target if abs(target - load) <= abs(step) * (1 + 1e-12) else load + step
             e_a = _energy(problem, a, trial_load)
             guess, e_guess = a, e_a
-            if previous is not None:
-                # the secant predictor, where it lowers the energy at the new load
+            r_a = _residual(problem, a, trial_load) if tangent else None
+            predicted = None
+            if tangent and factor and r_a is not None:
+                predicted = a + factor[0].solve(r_a)
+            elif not tangent and previous is not None:
                 predicted = a + (trial_load - load) / (load - previous[0]) * (a - previous[1])
+            if predicted is not None and np.all(np.isfinite(predicted)):
+                # the predictor, where it lowers the energy at the new load
                 e_predicted = _energy(problem, predicted, trial_load)
                 if e_predicted is not None and e_predicted < e_guess:
                     guess, e_guess = predicted, e_predicted
-            r_guess = _residual(problem, guess, trial_load)
+            r_guess = r_a if guess is a and tangent else _residual(problem, guess, trial_load)
             if r_guess is None and guess is not a:
-                guess, e_guess, r_guess = a, e_a, _residual(problem, a, trial_load)
+                guess, e_guess, r_guess = a, e_a, r_a if tangent else _residual(problem, a, trial_load)
             if r_guess is None:
                 raise LoadStepError(f"non-finite residual at load {trial_load:g}; last converged load {load:g}",
                                     load, a)
-            a_new, info = _newton(problem, guess, (e_guess, r_guess), trial_load, options)
+            reference = np.linalg.norm(r_a) if tangent else None
+            a_new, info = _newton(problem, guess, (e_guess, r_guess), trial_load, options, reference=reference,
+                                  roundoff=tangent, chord=tangent, factor=factor if tangent else None)
             if not info.converged:
                 cuts += 1
                 if cuts > max_cuts:
