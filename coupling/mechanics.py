@@ -14,7 +14,7 @@ from coupling.materials import parameter_set
 from coupling.measured import measured_diameters
 from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
 from coupling.outputs import DiametersPlotter, RunOutput
-from coupling.scene import Scene, typed
+from coupling.scene import Scene, SceneError, typed
 from coupling.state import load_state, save_state
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
@@ -36,8 +36,18 @@ def iga_tweezers_setup(scene: Scene) -> tuple:
                                      edge_knot(tw.contact_diameter_um, scene.geometry.radius_um))
     else:
         build = rigid_bead_model if tw.contact == "rigid" else tweezers_model
-        model = build(surface, parameter_set(scene.material), energy_terms(scene),
-                      contact_diameter_um=tw.contact_diameter_um)
+        try:
+            model = build(surface, parameter_set(scene.material), energy_terms(scene),
+                          contact_diameter_um=tw.contact_diameter_um)
+        except ValueError as err:
+            if "pole ring" not in str(err):
+                raise
+            # the glued set is every control point whose support meets the contact; with few spans (7 x 7 at p = 5:
+            # 2 a direction) that reaches the pole's ring of the polar patch, i.e. nearly the whole octant
+            d = scene.discretization
+            raise SceneError(f"discretization.ctrl_per_dir = {d.ctrl_per_dir}: at degree {d.degree} the control "
+                             f"points glued to the rigid bead reach the pole of the patch (too few knot spans); add "
+                             f"control points or set discretization.grade_toward = 'contact_knot'") from None
     return (model, mechanics_info(scene, model, fit_error),
             lambda output: SurfaceWriter(output, surface, scene.output.surface_samples_per_element, model),
             f"p={scene.discretization.degree} n={surface.shape[0]}x{surface.shape[1]}")

@@ -6,6 +6,7 @@ Imports shell_iga only: a scene without the electric effect never touches gmsh, 
 from __future__ import annotations
 
 import weakref
+from functools import partial
 
 import numpy as np
 
@@ -59,9 +60,13 @@ def membrane_patch(scene):
     s = typed(scene)
     g, d = s.geometry, s.discretization
     if d.grade_toward == "contact_knot":
-        patch, _, error = bead_axis_octant(d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
-                                           s.tweezers.contact_diameter_um, R=g.radius_um,
-                                           hinged=s.tweezers.contact == "hinged")
+        fit = partial(bead_axis_octant, d.degree, d.ctrl_per_dir - d.degree, d.ctrl_per_dir - d.degree,
+                      s.tweezers.contact_diameter_um, R=g.radius_um, hinged=s.tweezers.contact == "hinged")
+        patch, _, error = fit()
+        if error > FIT_TOLERANCE * g.radius_um:
+            # A net too coarse for the edge zone's spans (ctrl_per_dir = 7 at p = 2, 3: one of 5 or 4 outer spans
+            # on the zone's 2 % of u, 0.055 / 0.040 um) fits the cell on equal outer spans (0.023 / 0.012 um)
+            patch, _, error = fit(zone=None)
         _check_fit(d, error, g.radius_um, "surface")
         return patch, error
     grading = knot_grading(d, s.tweezers.contact_diameter_um if s.tweezers is not None else None)
