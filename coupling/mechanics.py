@@ -99,8 +99,9 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
 
     plotter = DiametersPlotter()  # matplotlib loads beside the solve; started where nothing can fail before plot()
     try:
-        # Euler's predictor: 74-86 Newton iterations instead of 84-94 on 16 to 40 control points, and states
-        # within 1.3e-9 um of the fully converged ones (the secant's: up to 3.5e-8; docs/bead_contact.md 3b)
+        # Euler's predictor, the chord step and the round-off stop: 65-71 Newton iterations instead of 84-94 on
+        # 16 to 40 control points, states within 8e-10 um of the equilibria (the secant's: up to 3.5e-8;
+        # docs/bead_contact.md section 3b)
         follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
                          on_cut=on_cut, predictor="tangent")
     except LoadStepError as err:
