@@ -160,9 +160,11 @@ def test_contact_knot_is_the_rigid_contacts_and_a_coarse_fit_names_the_net():
 
     with pytest.raises(SceneError, match=r"^discretization\.grade_toward = 'contact_knot': is the rigid contact's"):
         load_scene(SCENE, ["discretization.grade_toward='contact_knot'"])
+    # 5 control points at p = 3 (2 outer spans) miss the guard on either knot map (0.076 um with the edge zone, 0.084
+    # on equal spans); 7 fit on equal spans (tests/test_bead_coarse.py)
     s = load_scene(SCENE, ["tweezers.contact='rigid'", "discretization.grade_toward='contact_knot'",
-                           "discretization.ctrl_per_dir=7"])
-    with pytest.raises(SceneError, match=r"^discretization\.ctrl_per_dir = 7: with degree 3 the Evans-Fung surface"):
+                           "discretization.ctrl_per_dir=5"])
+    with pytest.raises(SceneError, match=r"^discretization\.ctrl_per_dir = 5: with degree 3 the Evans-Fung surface"):
         membrane_patch(s)
 
 
