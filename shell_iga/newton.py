@@ -343,9 +343,10 @@ def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), 
     times the increment, plus the converged out-of-balance; one solve with a factorisation at hand. With it, the
     residual tolerance is relative to |r(a, load')|, the load increment's out-of-balance force, not to the start's
     residual (which a closer start lowers, tightening the tolerance down to round-off: the secant's looser starts
-    left states 1e-8 um off on 10 x 10 and 16 x 16 tweezers nets), and a solve may stop at the residual's round-off
-    floor (_newton's roundoff; the 40 x 40 net's floor lies at the tolerance). "secant" (the default, the
-    coupled run's homotopy's) is the path of before "tangent" existed, bit for bit.
+    left states 1e-8 um off on 10 x 10 and 16 x 16 tweezers nets), a solve may stop at the residual's round-off
+    floor (the 40 x 40 net's floor lies at the tolerance) and takes chord steps near convergence (_newton's
+    roundoff and chord; 94 -> 71 Newton iterations on the 40 x 40 tweezers net, docs/bead_contact.md section 3b).
+    "secant" (the default, the coupled run's homotopy's) is the path of before "tangent" existed, bit for bit.
     on_step(load, a, info) is called at every converged target, so the caller can write it at once; on_cut(trial_load,
     cuts, info) at every failed solve whose increment is then halved (minutes of cuts can pass without a step).
     Returns the list of (load, a, info) at the targets; raises LoadStepError when a target cannot be reached.
