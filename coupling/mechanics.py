@@ -14,7 +14,7 @@ from coupling.materials import parameter_set
 from coupling.measured import measured_diameters
 from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
 from coupling.outputs import DiametersPlotter, RunOutput
-from coupling.scene import Scene, typed
+from coupling.scene import Scene, SceneError, typed
 from coupling.state import load_state, save_state
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
@@ -36,8 +36,18 @@ def iga_tweezers_setup(scene: Scene) -> tuple:
                                      edge_knot(tw.contact_diameter_um, scene.geometry.radius_um))
     else:
         build = rigid_bead_model if tw.contact == "rigid" else tweezers_model
-        model = build(surface, parameter_set(scene.material), energy_terms(scene),
-                      contact_diameter_um=tw.contact_diameter_um)
+        try:
+            model = build(surface, parameter_set(scene.material), energy_terms(scene),
+                          contact_diameter_um=tw.contact_diameter_um)
+        except ValueError as err:
+            if "pole ring" not in str(err):
+                raise
+            # the glued set is every control point whose support meets the contact; with few spans (7 x 7 at p = 5:
+            # 2 a direction) that reaches the pole's ring of the polar patch, i.e. nearly the whole octant
+            d = scene.discretization
+            raise SceneError(f"discretization.ctrl_per_dir = {d.ctrl_per_dir}: at degree {d.degree} the control "
+                             f"points glued to the rigid bead reach the pole of the patch (too few knot spans); add "
+                             f"control points or set discretization.grade_toward = 'contact_knot'") from None
     return (model, mechanics_info(scene, model, fit_error),
             lambda output: SurfaceWriter(output, surface, scene.output.surface_samples_per_element, model),
             f"p={scene.discretization.degree} n={surface.shape[0]}x{surface.shape[1]}")
@@ -89,8 +99,11 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
 
     plotter = DiametersPlotter()  # matplotlib loads beside the solve; started where nothing can fail before plot()
     try:
+        # Euler's predictor, the chord step and the round-off stop: 65-71 Newton iterations instead of 84-94 on
+        # 16 to 40 control points, states within 8e-10 um of the equilibria (the secant's: up to 3.5e-8;
+        # docs/bead_contact.md section 3b)
         follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
-                         on_cut=on_cut)
+                         on_cut=on_cut, predictor="tangent")
     except LoadStepError as err:
         # the IGA traction contact's failure is named by the tip (the FEM shell and the rigid bead say Newton's)
         traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
