@@ -25,6 +25,7 @@ from coupling.membrane_norms import relative_l2
 from coupling.measured import measured_diameters
 from coupling.model import energy_terms, mechanics_info, membrane_patch, newton_options, state_record
 from coupling.state import load_state, save_state, saved_array, saved_arrays
+from coupling.ranks import wait_for_root
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import DiametersPlotter, RunOutput
@@ -243,6 +244,7 @@ class CoupledRun:
             if self.root:  # the shell is small: one rank solves it, the others receive the result
                 g, info = self.shell_solve(x, field)
                 payload = (g, info.converged, info.iterations, info.reason)
+            wait_for_root(self.comm, poll_s=0.001)  # asleep, not spinning: the core is free for a mesh built ahead
             g, converged, iterations, reason = self.comm.bcast(payload)
             self.timings["shell_s"] += time.perf_counter() - t0
             newton += iterations

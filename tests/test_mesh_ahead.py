@@ -1,5 +1,6 @@
-"""A gmsh mesh built ahead on rank 1 (coupling.fields.ahead) is the mesh rank 0 would have built: the field solves on
-it, and so a coupled run, are the same bit for bit."""
+"""A gmsh mesh built ahead in rank 0's child process (coupling.fields.ahead) is the mesh rank 0 would have built: the
+field solves on it, and so a coupled run, are the same bit for bit; one the probe will not need is ended as soon as
+the step's own mesh shows it."""
 
 import os
 import subprocess
@@ -33,15 +34,19 @@ SCRIPT = textwrap.dedent("""
         probe = solver.solve(inflated, load, step_start=False, same_mesh=True)
         mesh = solver.mover.mesh if comm.rank == 0 else None
         results[ahead] = (first.traction, probe.traction, mesh, dict(solver.counts))
-    # a probe that the new mesh survives (1e-3 um): rank 1's mesh is dropped, and the next one built ahead is taken
+    # a probe that the new mesh survives (1e-3 um): the child's mesh is dropped at once, before the probe, and the
+    # next one built ahead is taken
     solver = FieldSolver(scene, gauss_quadrature(surface), comm)
     nudged = surface.with_control_points(surface.control_points + 1e-3)
+    pending = []  # after each step start: whether a mesh ahead is still being built for the probe
     for _ in range(2):
         solver.mover = None  # a new gmsh mesh at each step start, as after a stretch
         solver.solve(surface, load, step_start=True, ahead=(nudged if comm.rank == 0 else None))
+        pending.append(solver.ahead.net is not None)
         solver.solve(nudged, load, step_start=False, same_mesh=True)
     solver.mover = None
     solver.solve(surface, load, step_start=True, ahead=(inflated if comm.rank == 0 else None))
+    pending.append(solver.ahead.net is not None)
     solver.solve(inflated, load, step_start=False, same_mesh=True)
     dropped = [solver.counts[k] for k in ("gmsh_meshes", "ahead_meshes", "ahead_taken")]
     if comm.rank == 0:
@@ -50,12 +55,12 @@ SCRIPT = textwrap.dedent("""
                                     np.array_equal(m1.points, m2.points), np.array_equal(m1.cells, m2.cells),
                                     np.array_equal(m1.facets, m2.facets), np.array_equal(m1.cell_tags, m2.cell_tags)],
                  gmsh=[c1["gmsh_meshes"], c2["gmsh_meshes"]], ahead=[c2["ahead_meshes"], c2["ahead_taken"]],
-                 dropped=dropped)
+                 dropped=dropped, pending=pending)
 """)
 
 
 @pytest.mark.mpi
-def test_a_mesh_built_ahead_on_rank_1_is_the_one_rank_0_builds(tmp_path):
+def test_a_mesh_built_ahead_in_a_child_is_the_one_rank_0_builds(tmp_path):
     script = tmp_path / "ahead.py"
     script.write_text(SCRIPT)
     out = tmp_path / "ahead.npz"
@@ -67,7 +72,9 @@ def test_a_mesh_built_ahead_on_rank_1_is_the_one_rank_0_builds(tmp_path):
     assert process.returncode == 0, process.stderr[-3000:]
     result = np.load(out)
     assert list(result["gmsh"]) == [2, 2]  # the probe's surface needed its own gmsh mesh in both
-    assert list(result["ahead"]) == [1, 1]  # built on rank 1 while rank 0 made the first, and taken
+    assert list(result["ahead"]) == [1, 1]  # built by the child while rank 0 made the first, and taken
     assert result["same"].all(), result["same"]  # the same mesh, so the same field, bit for bit
     # three step starts meshed ahead: the two probes that moved their mesh dropped rank 1's, the third took it
     assert list(result["dropped"]) == [4, 3, 1]
+    # the nudged probes' meshes ended with the step's own mesh, the inflated probe's kept for it
+    assert list(result["pending"]) == [False, False, True]

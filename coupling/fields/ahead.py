@@ -1,64 +1,133 @@
-"""A gmsh mesh built ahead on rank 1 while rank 0 builds the one it needs now (the FEM field's meshing).
+"""A gmsh mesh built ahead, in a child process of rank 0, while rank 0 builds the one it needs now (the FEM field's
+meshing).
 
-Rank 0 meshes alone and the other ranks wait (the shell and the mesh live on rank 0). Where a voltage step starts on
-a new gmsh mesh, the step's spring probe (coupling.stabilisation) moves it next by 1e-3 um, and where that move
-breaks the new mesh (the 1.5 V step of the default run: a sliver at the membrane inverts, docs/field_reuse.md) the
-probe needs a second gmsh mesh, made on the probed net. Rank 1 builds that one while rank 0 builds the first; the
-probe takes it if it is needed, else it is dropped. gmsh is deterministic, so the mesh is the one rank 0 would have
-made (tests/test_mesh_ahead.py): the run is unchanged, bit for bit. Measured on the default run (docs/coupled_floor.md):
-the 1.5 V step's second mesh, 2.4 s of gmsh and its high-order optimiser on rank 0, costs its receipt instead.
+Where a voltage step starts on a new gmsh mesh, the step's spring probe (coupling.stabilisation) moves it next by
+1e-3 um, and where that move breaks the new mesh (the 1.5 V step of the default run: a sliver at the membrane
+inverts, docs/field_reuse.md) the probe needs a second gmsh mesh, made on the probed net. A child process builds that
+one while rank 0 builds the first; the probe takes it if it is needed. Whether it is is known as soon as rank 0's own
+mesh exists (the probe's move is a function of that mesh), so rank 0 then ends the child at once where the probe will
+not need it: before, rank 1 built it and every rank waited for it in the next collective, 2-3.5 s of the 1.625 V
+step, whose probe mesh gmsh untangles and whose probe never needed it (docs/coupled_floor.md, fourth session).
+
+gmsh is deterministic where it does not untangle, so the mesh is the one rank 0 would have made
+(tests/test_mesh_ahead.py); where it untangles, its optimiser ends 1e-8 um apart in another process, as before on
+rank 1. One child builds one mesh and exits, so its history, and with it an untangled mesh, is the same in every
+run; the next child is started at once and waits with its imports done.
+
+`python -m coupling.fields.ahead` is the child: one pickled request (membrane, surface, mesh arguments) on stdin, the
+pickled build_mesh outcome on stdout.
 """
 from __future__ import annotations
 
+import copy
+import os
+import pickle
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 
-TAG = 2121  # the message tag of a mesh sent ahead
+MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
+
+
+def build_mesh(membrane, surface, mesh_args: dict):
+    """(mesh, None, membrane size) or (None, error, None) by gmsh in this process; when curving a size-h mesh onto a
+    tightly bent membrane fails (gmsh's high-order untangling can give up), retry finer, which resolves the
+    curvature: h, 0.8 h, 0.64 h."""
+    error = None
+    for factor in MESH_RETRY_FACTORS:
+        args = dict(mesh_args, membrane_size=mesh_args["membrane_size"] * factor)
+        try:
+            return membrane.build(surface, **args), None, args["membrane_size"]
+        except ValueError as err:  # MeshQualityError included: the run must not wait for a mesh
+            error = str(err)
+    return None, error, None
 
 
 class MeshAhead:
-    """One mesh at a time built ahead on rank 1; build(net) -> any picklable result (the caller's gmsh outcome).
+    """At most one mesh at a time built ahead in a child process; rank 0's (a run on one rank builds none: its
+    second core, if any, is not the run's).
 
-    start(net) is collective (rank 0 says which net, or None); take(net) and drop() are rank 0's, and drop() is
-    collective too: every result sent is received, so no send is pending when the run ends."""
+    start(membrane, surface, mesh_args) hands the child a mesh to build; take(net) returns its outcome if it was that
+    net's, else None; drop() ends the child's build (the outcome is not wanted)."""
 
-    def __init__(self, comm, build):
-        self.comm, self.build = comm, build
-        self.net = None  # rank 0: the net rank 1 is meshing (its result still to be received)
-        self.request = None  # rank 1: the send of its last result
+    def __init__(self, active: bool):
+        self.active = active
+        self.net = None  # the net the child is meshing (its outcome not yet read)
+        self.child = None  # the child process, started and waiting, or building self.net
+        self._spawn()
 
-    @property
-    def active(self) -> bool:
-        return self.comm.size > 1
+    def _spawn(self):
+        if self.active and self.child is None:
+            # this package's own copy, whatever the working directory and the installed one
+            path = os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])
+            self.child = subprocess.Popen([sys.executable, "-m", "coupling.fields.ahead"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": path})
 
-    def start(self, net, surface) -> bool:
-        """Collective: rank 0's net (array) or None; rank 1 meshes surface's structure with that net's points.
-        Whether a mesh is built ahead."""
+    def start(self, membrane, surface, mesh_args: dict) -> bool:
+        """Mesh surface in the child (rank 0); whether a mesh is built ahead."""
         if not self.active:
             return False
-        net = self.comm.bcast(None if net is None or self.comm.rank != 0 else np.asarray(net))
-        if net is None:
-            return False
         self.drop()  # one at a time
-        if self.comm.rank == 0:
-            self.net = net
-        elif self.comm.rank == 1:
-            self.request = self.comm.isend(self.build(net, surface), dest=0, tag=TAG)
+        light = copy.copy(membrane)
+        light.quad = None  # what building needs is the surface (and the triangles), not the shell's quadrature
+        try:
+            pickle.dump((light, surface, mesh_args), self.child.stdin)
+            self.child.stdin.close()
+        except OSError:  # the child has died: no mesh ahead, rank 0 builds its own
+            self._end()
+            return False
+        self.net = np.array(membrane.control_points(surface))
         return True
 
     def take(self, net):
-        """Rank 0: rank 1's result for net if it was built ahead, else None (another net's result stays)."""
+        """The child's build_mesh outcome for net if it was built ahead, else None (another net's build goes on)."""
         if self.net is None or not np.array_equal(self.net, net):
             return None
-        self.net = None
-        return self.comm.recv(source=1, tag=TAG)
+        try:
+            outcome = pickle.load(self.child.stdout)
+        except (EOFError, pickle.UnpicklingError, OSError):
+            outcome = None  # the child failed: rank 0 builds it itself
+        self._end()
+        return outcome
 
     def drop(self):
-        """Collective: receive and forget a result rank 0 did not take; rank 1's send completes."""
-        if not self.active:
-            return
-        if self.comm.rank == 0 and self.net is not None:
-            self.comm.recv(source=1, tag=TAG)
-            self.net = None
-        if self.request is not None:
-            self.request.wait()
-            self.request = None
+        """End a build not taken (rank 0)."""
+        if self.net is not None:
+            self.child.kill()
+            self._end()
+
+    def _end(self):
+        self.child.wait()
+        self.child.stdout.close()
+        self.child, self.net = None, None
+        self._spawn()  # the next child imports while the run goes on
+
+    def close(self):
+        """End the child (it also ends by itself when rank 0 exits: its stdin closes)."""
+        if self.child is not None:
+            self.child.kill()
+            self.child.wait()
+            self.child.stdout.close()
+            self.child, self.net = None, None
+
+
+def _child():
+    # a Ctrl-C reaches the whole process group: the run records its stop; this build is not wanted any more
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    out = os.fdopen(os.dup(1), "wb")  # the outcome's pipe; anything a library prints goes to stderr instead
+    os.dup2(2, 1)
+    import coupling.fields.membranes  # noqa: F401  (gmsh and the NURBS, imported before the request comes)
+
+    try:
+        membrane, surface, mesh_args = pickle.load(sys.stdin.buffer)
+    except EOFError:  # rank 0 ended (or never needed this child)
+        return
+    pickle.dump(build_mesh(membrane, surface, mesh_args), out)
+    out.close()
+
+
+if __name__ == "__main__":
+    _child()

@@ -11,9 +11,10 @@ import numpy as np
 from mpi4py import MPI
 
 from coupling.errors import RunFailed
-from coupling.fields.ahead import MeshAhead
+from coupling.fields.ahead import MeshAhead, build_mesh
 from coupling.fields.interface import MembraneField, exact_sphere
 from coupling.fields.membranes import NurbsMembrane, TriangleMembrane
+from coupling.ranks import wait_for_root
 from coupling.scene import typed
 from field_fem.potential import ElectricalParameters, PotentialSolver, import_mesh, move_mesh
 from field_fem.traction import Anchors, membrane_traction
@@ -28,7 +29,6 @@ def _not_the_compiler(record: logging.LogRecord) -> bool:
 
 logging.getLogger().addFilter(_not_the_compiler)
 
-MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 MESH_INPUT_DECIMALS = 3
 MIN_QUALITY = 0.02  # mean ratio below which a moved mesh is broken whatever the step (the mover's own floor)
 # The Krylov tolerance of the coupled run's field solves. Measured on the default run (docs/field_reuse.md): at 1e-7
@@ -79,7 +79,7 @@ class FieldSolver:
         self.base = None  # the (rounded) control net that mesh was made on: with it a resumed run rebuilds it
         self.anchors = {}  # per parameter set (its bytes: the quadrature, output grids): anchors in the last mesh
         self.generation = 0  # gmsh meshes made so far: a new value tells the fixed point its map has changed
-        # gmsh and moved meshes on the rank that meshes (of the gmsh meshes, those rank 1 built ahead, and of those
+        # gmsh and moved meshes on the rank that meshes (of the gmsh meshes, those its child built ahead, and of those
         # the ones taken); GMRES iterations and GAMG set-ups of the field solves
         self.counts = {"gmsh_meshes": 0, "moved_meshes": 0, "ahead_meshes": 0, "ahead_taken": 0,
                        "krylov_iterations": 0, "pc_setups": 0}
@@ -87,7 +87,7 @@ class FieldSolver:
         self.potential, self.potential_generation = None, None  # PotentialSolver of the current gmsh mesh
         self.quadrature_anchors = None  # the quadrature points' Anchors in that solver's field mesh
         self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
-        self.ahead = MeshAhead(comm, lambda net, surface: self._build(self.membrane.with_points(surface, net)))
+        self.ahead = MeshAhead(active=comm.size > 1 and comm.rank == 0)
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
@@ -147,7 +147,7 @@ class FieldSolver:
         return None
 
     def _gmsh(self, surface):
-        """gmsh's mesh of surface (or the error), rank 1's where it was built ahead (coupling.fields.ahead)."""
+        """gmsh's mesh of surface (or the error), the child's where it was built ahead (coupling.fields.ahead)."""
         built = self.ahead.take(self.membrane.control_points(surface))
         self.counts["ahead_taken"] += built is not None
         mesh, error, size = self._build(surface) if built is None else built
@@ -156,17 +156,16 @@ class FieldSolver:
         return mesh, error
 
     def _build(self, surface):
-        """(mesh, None, membrane size) or (None, error, None) by gmsh on this rank; when curving a size-h mesh onto
-        a tightly bent membrane fails (gmsh's high-order untangling can give up), retry finer, which resolves the
-        curvature: h, 0.8 h, 0.64 h."""
-        error = None
-        for factor in MESH_RETRY_FACTORS:
-            args = dict(self.mesh_args, membrane_size=self.mesh_args["membrane_size"] * factor)
-            try:
-                return self.membrane.build(surface, **args), None, args["membrane_size"]
-            except ValueError as err:  # MeshQualityError included: the other ranks must not wait for a mesh
-                error = str(err)
-        return None, error, None
+        """(mesh, None, membrane size) or (None, error, None) by gmsh on this rank (coupling.fields.ahead)."""
+        return build_mesh(self.membrane, surface, self.mesh_args)
+
+    def _survives(self, surface) -> bool:
+        """Rank 0: whether the last gmsh mesh moves onto surface within a step (a probe's move, as _move makes it)."""
+        try:
+            self.mover.move(self.membrane.targets(surface, self.uv), MIN_QUALITY, 0.0, self.remesh_stretch ** 2)
+            return True
+        except MeshQualityError:
+            return False
 
     def _anchors(self, uv):
         """Per side (corners, barycentric) of the parameter points uv (None: the shell's quadrature points) in the
@@ -198,12 +197,15 @@ class FieldSolver:
         if self.comm.rank == 0:
             mesh_data = self._move(surface, step_start, same_mesh)
         fresh = self.comm.rank == 0 and mesh_data is None
-        self.counts["ahead_meshes"] += self.ahead.start(
-            self.membrane.control_points(self._rounded(ahead)) if fresh and ahead is not None else None, surface)
+        if fresh and ahead is not None:
+            self.counts["ahead_meshes"] += self.ahead.start(self.membrane, self._rounded(ahead), self.mesh_args)
         if fresh:
             mesh_data, error = self._mesh(surface)
+            if error is not None or ahead is None or self._survives(ahead):
+                self.ahead.drop()  # the probe will not need it: end its gmsh now, not when the probe moves
         if self.comm.rank == 0 and error is None:
             anchors = self._anchors(None)
+        wait_for_root(self.comm, poll_s=0.001)  # the other ranks sleep while rank 0 meshes: the child has a core
         error, self.generation = self.comm.bcast((error, self.generation))
         if same_mesh or error is not None:
             self.ahead.drop()
@@ -228,7 +230,7 @@ class FieldSolver:
                                             fresh=step_start and not same_mesh)
         except RuntimeError as err:  # the Krylov solver's failure, raised on every rank together
             self.potential = None  # its warm start and preconditioner are suspect: the next solve starts afresh
-            self.ahead.drop()  # no probe follows: no send may be left pending when the run ends
+            self.ahead.drop()  # no probe follows
             raise RunFailed(f"field solve at load {load:g} failed: {err}") from None
         t2 = time.perf_counter()
         self.counts["krylov_iterations"] += solution.iterations
