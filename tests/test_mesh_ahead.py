@@ -32,7 +32,8 @@ SCRIPT = textwrap.dedent("""
         solver = FieldSolver(scene, gauss_quadrature(surface), comm)
         first = solver.solve(surface, load, step_start=True, ahead=inflated if ahead and comm.rank == 0 else None)
         probe = solver.solve(inflated, load, step_start=False, same_mesh=True)
-        mesh = solver.mover.mesh if comm.rank == 0 else None
+        # rank 0's: the probe's mesh, its membrane nodes' (u, v) and the quadrature's anchors (the child's, ahead)
+        mesh = (solver.mover.mesh, solver.uv, solver.anchors[None]) if comm.rank == 0 else None
         results[ahead] = (first.traction, probe.traction, mesh, dict(solver.counts))
     # a probe that the new mesh survives (1e-3 um): the child's mesh is dropped at once, before the probe, and the
     # next one built ahead is taken
@@ -50,10 +51,12 @@ SCRIPT = textwrap.dedent("""
     solver.solve(inflated, load, step_start=False, same_mesh=True)
     dropped = [solver.counts[k] for k in ("gmsh_meshes", "ahead_meshes", "ahead_taken")]
     if comm.rank == 0:
-        (t1, p1, m1, c1), (t2, p2, m2, c2) = results[False], results[True]
+        (t1, p1, (m1, uv1, a1), c1), (t2, p2, (m2, uv2, a2), c2) = results[False], results[True]
+        anchors = [np.array_equal(x, y) for side1, side2 in zip(a1, a2) for x, y in zip(side1, side2)]
         np.savez(sys.argv[1], same=[np.array_equal(t1, t2), np.array_equal(p1, p2),
                                     np.array_equal(m1.points, m2.points), np.array_equal(m1.cells, m2.cells),
-                                    np.array_equal(m1.facets, m2.facets), np.array_equal(m1.cell_tags, m2.cell_tags)],
+                                    np.array_equal(m1.facets, m2.facets), np.array_equal(m1.cell_tags, m2.cell_tags),
+                                    np.array_equal(uv1, uv2), len(anchors) == 4 and all(anchors)],
                  gmsh=[c1["gmsh_meshes"], c2["gmsh_meshes"]], ahead=[c2["ahead_meshes"], c2["ahead_taken"]],
                  dropped=dropped, pending=pending)
 """)
@@ -73,7 +76,8 @@ def test_a_mesh_built_ahead_in_a_child_is_the_one_rank_0_builds(tmp_path):
     result = np.load(out)
     assert list(result["gmsh"]) == [2, 2]  # the probe's surface needed its own gmsh mesh in both
     assert list(result["ahead"]) == [1, 1]  # built by the child while rank 0 made the first, and taken
-    assert result["same"].all(), result["same"]  # the same mesh, so the same field, bit for bit
+    # the same mesh, parameters and anchors, so the same field, bit for bit
+    assert result["same"].all(), result["same"]
     # three step starts meshed ahead: the two probes that moved their mesh dropped rank 1's, the third took it
     assert list(result["dropped"]) == [4, 3, 1]
     # the nudged probes' meshes ended with the step's own mesh, the inflated probe's kept for it

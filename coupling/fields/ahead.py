@@ -15,7 +15,8 @@ rank 1. One child builds one mesh and exits, so its history, and with it an unta
 run; the next child is started at once and waits with its imports done.
 
 `python -m coupling.fields.ahead` is the child: one pickled request (membrane, surface, mesh arguments) on stdin, the
-pickled build_mesh outcome on stdout.
+pickled build_mesh outcome on stdout, with what rank 0 would compute next from the mesh: its membrane nodes, their
+(u, v) and the anchors of the shell's quadrature points (0.4-0.5 s of rank 0's at load 5), the same bits.
 """
 from __future__ import annotations
 
@@ -25,7 +26,9 @@ import pickle
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -46,17 +49,32 @@ def build_mesh(membrane, surface, mesh_args: dict):
     return None, error, None
 
 
+def ahead_outcome(membrane, surface, mesh_args: dict):
+    """build_mesh's outcome and the mesh placed on the membrane: (membrane nodes, their parameters, the quadrature
+    points' anchors), as coupling.fields.fem.FieldSolver places a mesh it built (None where none was built)."""
+    from meshes.moving import membrane_nodes
+
+    mesh, error, size = build_mesh(membrane, surface, mesh_args)
+    if mesh is None:
+        return mesh, error, size, None
+    nodes = membrane_nodes(mesh)
+    uv = membrane.parameters(surface, mesh, nodes)
+    return mesh, error, size, (nodes, uv, membrane.quadrature_anchors(mesh, nodes, uv))
+
+
 class MeshAhead:
     """At most one mesh at a time built ahead in a child process; rank 0's (a run on one rank builds none: its
     second core, if any, is not the run's).
 
     start(membrane, surface, mesh_args) hands the child a mesh to build; take(net) returns its outcome if it was that
-    net's, else None; drop() ends the child's build (the outcome is not wanted)."""
+    net's (build_mesh's and the placed nodes: ahead_outcome), else None; drop() ends the child's build (the outcome
+    is not wanted)."""
 
     def __init__(self, active: bool):
         self.active = active
         self.net = None  # the net the child is meshing (its outcome not yet read)
         self.child = None  # the child process, started and waiting, or building self.net
+        self.request = None  # the thread writing the request (the child may still be importing: no wait for it)
         self._spawn()
 
     def _spawn(self):
@@ -72,13 +90,19 @@ class MeshAhead:
             return False
         self.drop()  # one at a time
         light = copy.copy(membrane)
-        light.quad = None  # what building needs is the surface (and the triangles), not the shell's quadrature
-        try:
-            pickle.dump((light, surface, mesh_args), self.child.stdin)
-            self.child.stdin.close()
-        except OSError:  # the child has died: no mesh ahead, rank 0 builds its own
-            self._end()
-            return False
+        light.quad = SimpleNamespace(uv=getattr(membrane.quad, "uv", None))  # the anchors need (u, v), not bases
+        request = pickle.dumps((light, surface, mesh_args))
+        stdin = self.child.stdin
+
+        def write():
+            try:
+                stdin.write(request)
+                stdin.close()
+            except OSError:  # the child has died (or was ended): take() finds no outcome, rank 0 builds its own
+                pass
+
+        self.request = threading.Thread(target=write, daemon=True)
+        self.request.start()
         self.net = np.array(membrane.control_points(surface))
         return True
 
@@ -101,6 +125,7 @@ class MeshAhead:
 
     def _end(self):
         self.child.wait()
+        self.request.join()
         self.child.stdout.close()
         self.child, self.net = None, None
         self._spawn()  # the next child imports while the run goes on
@@ -125,7 +150,7 @@ def _child():
         membrane, surface, mesh_args = pickle.load(sys.stdin.buffer)
     except EOFError:  # rank 0 ended (or never needed this child)
         return
-    pickle.dump(build_mesh(membrane, surface, mesh_args), out)
+    pickle.dump(ahead_outcome(membrane, surface, mesh_args), out)
     out.close()
 
 

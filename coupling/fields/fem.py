@@ -136,24 +136,26 @@ class FieldSolver:
         # per control point.
         m = self.membrane
         rounded = self._rounded(surface)
-        mesh, error = self._gmsh(rounded)
+        mesh, error, placed = self._gmsh(rounded)
         if mesh is None:
             return error
         self.counts["gmsh_meshes"] += count
         self.generation += 1
-        nodes = membrane_nodes(mesh)
-        self.mover, self.uv = MeshMover(mesh, nodes), m.parameters(rounded, mesh, nodes)
-        self.base, self.anchors = np.array(m.control_points(rounded)), {}
+        # a mesh built ahead comes with its membrane nodes, their (u, v) and the quadrature's anchors
+        nodes, uv, anchors = placed or (membrane_nodes(mesh), None, None)
+        self.mover, self.uv = MeshMover(mesh, nodes), m.parameters(rounded, mesh, nodes) if uv is None else uv
+        self.base, self.anchors = np.array(m.control_points(rounded)), {} if anchors is None else {None: anchors}
         return None
 
     def _gmsh(self, surface):
-        """gmsh's mesh of surface (or the error), the child's where it was built ahead (coupling.fields.ahead)."""
+        """gmsh's mesh of surface (or the error) and, where the child built it ahead (coupling.fields.ahead), its
+        membrane nodes, their parameters and the quadrature's anchors (else None)."""
         built = self.ahead.take(self.membrane.control_points(surface))
         self.counts["ahead_taken"] += built is not None
-        mesh, error, size = self._build(surface) if built is None else built
+        mesh, error, size, placed = (*self._build(surface), None) if built is None else built
         if mesh is not None:
             self.membrane_sizes.append(size)
-        return mesh, error
+        return mesh, error, placed
 
     def _build(self, surface):
         """(mesh, None, membrane size) or (None, error, None) by gmsh on this rank (coupling.fields.ahead)."""
