@@ -143,3 +143,28 @@ def test_kept_anchors_sample_a_moved_mesh_as_anchors_made_afresh_on_it():
     assert solver.quadrature_anchors is kept and solver.counts["gmsh_meshes"] == 1
     afresh = membrane_traction(field.solution, field.points, field.normals, solver._anchors(None))
     assert np.array_equal(field.traction, afresh["traction"]) and np.array_equal(field.jump, afresh["jump"])
+
+
+def test_sample_keeps_a_grids_anchors_while_the_mesh_only_moves():
+    # FieldSolver.sample (the ParaView grid's traction, at every step) keeps the last grid's Anchors across the
+    # moves of a gmsh mesh: the moved mesh's sample is bit for bit that of anchors found afresh in it; another grid
+    # is anchored afresh
+    from field_fem.traction import membrane_traction
+
+    scene, surface, solver = sphere_solver(0.8)
+    load = scene["electric"]["field_V_per_m"]
+    grid, other = random_uv(50), random_uv(30)
+    field = solver.solve(surface, load, step_start=True)
+    solver.sample(field.solution, surface, grid)
+    kept = solver.sample_anchors
+    moved = surface.with_control_points(surface.control_points * 1.01)
+    field = solver.solve(moved, load, step_start=False)
+    sample = solver.sample(field.solution, moved, grid)
+    assert solver.sample_anchors is kept and solver.counts["gmsh_meshes"] == 1
+    points, normals = solver.membrane.sample_points(moved, grid)
+    afresh = membrane_traction(field.solution, points, normals, solver._anchors(grid))
+    assert np.array_equal(sample["traction"], afresh["traction"]) and np.array_equal(sample["jump"], afresh["jump"])
+    points, normals = solver.membrane.sample_points(moved, other)
+    assert np.array_equal(solver.sample(field.solution, moved, other)["traction"],
+                          membrane_traction(field.solution, points, normals, solver._anchors(other))["traction"])
+    assert solver.sample_anchors is not kept

@@ -86,6 +86,7 @@ class FieldSolver:
         self.solve_split = ("assembly_s", "pc_setup_s", "linear_solve_s")  # the parts of solve_s
         self.potential, self.potential_generation = None, None  # PotentialSolver of the current gmsh mesh
         self.quadrature_anchors = None  # the quadrature points' Anchors in that solver's field mesh
+        self.sample_anchors, self.sample_key = None, None  # sample's: the last parameter set's Anchors, its bytes
         self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
         self.ahead = MeshAhead(active=comm.size > 1 and comm.rank == 0)
 
@@ -180,12 +181,20 @@ class FieldSolver:
         return self.anchors[key]
 
     def sample(self, solution, surface, uv) -> dict:
-        """membrane_traction at the surface points of parameters uv (n, 2) (a collective call; rank 0's data)."""
-        points = normals = anchors = None
+        """membrane_traction at the surface points of parameters uv (n, 2) (a collective call; rank 0's data). The
+        last parameter set's Anchors are kept while the field mesh only moves (the ParaView grid's, sampled at every
+        step: 0.03-0.05 s a step at load 3 to find their cells again; the same tractions, tests/test_anchors.py)."""
+        points = normals = anchors = key = None
         if self.comm.rank == 0:
             points, normals = self.membrane.sample_points(surface, uv)
             anchors = self._anchors(uv)
-        return membrane_traction(solution, points, normals, anchors)
+            key = np.ascontiguousarray(uv, dtype=float).tobytes()
+        other = self.comm.bcast(key != self.sample_key if self.comm.rank == 0 else None)
+        kept = self.sample_anchors
+        if other or kept is None or kept.field_mesh is not solution.field_mesh:
+            kept = self.sample_anchors = Anchors(solution.placed(), anchors)
+            self.sample_key = key
+        return membrane_traction(solution, points, normals, kept)
 
     def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False,
               ahead=None) -> MembraneField:
