@@ -73,7 +73,7 @@ class MeshAhead:
     def __init__(self, active: bool):
         self.active = active
         self.net = None  # the net the child is meshing (its outcome not yet read)
-        self.child = None  # the child process, started and waiting, or building self.net
+        self.child = None  # the child process, waiting (it ends when rank 0 does: its stdin closes) or building
         self.request = None  # the thread writing the request (the child may still be importing: no wait for it)
         self._spawn()
 
@@ -130,14 +130,6 @@ class MeshAhead:
         self.child, self.net = None, None
         self._spawn()  # the next child imports while the run goes on
 
-    def close(self):
-        """End the child (it also ends by itself when rank 0 exits: its stdin closes)."""
-        if self.child is not None:
-            self.child.kill()
-            self.child.wait()
-            self.child.stdout.close()
-            self.child, self.net = None, None
-
 
 def _child():
     # a Ctrl-C reaches the whole process group: the run records its stop; this build is not wanted any more
@@ -150,8 +142,12 @@ def _child():
         membrane, surface, mesh_args = pickle.load(sys.stdin.buffer)
     except EOFError:  # rank 0 ended (or never needed this child)
         return
-    pickle.dump(ahead_outcome(membrane, surface, mesh_args), out)
-    out.close()
+    outcome = ahead_outcome(membrane, surface, mesh_args)
+    try:
+        pickle.dump(outcome, out)
+        out.close()
+    except BrokenPipeError:  # rank 0 ended or dropped the build meanwhile: nobody wants it
+        pass
 
 
 if __name__ == "__main__":
