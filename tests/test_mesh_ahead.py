@@ -82,3 +82,41 @@ def test_a_mesh_built_ahead_in_a_child_is_the_one_rank_0_builds(tmp_path):
     assert list(result["dropped"]) == [4, 3, 1]
     # the nudged probes' meshes ended with the step's own mesh, the inflated probe's kept for it
     assert list(result["pending"]) == [False, False, True]
+
+
+DROP_SCRIPT = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from coupling.api import load_scene
+    from coupling.fields.ahead import MeshAhead
+    from coupling.fields.fem import FieldSolver  # PETSc, with its signal handlers
+    from coupling.model import membrane_patch
+    from shell_iga.quadrature import gauss_quadrature
+
+    # the cell's 7056 quadrature points: their (u, v) in the request (113 KB) are more than a pipe holds
+    scene = load_scene("scenes/electrodeformation.toml", ["field_mesh.membrane_size_um=0.8"])
+    surface, _ = membrane_patch(scene)
+    solver = FieldSolver(scene, gauss_quadrature(surface))
+    assert len(solver.membrane.quad.uv) == 7056
+    ahead = MeshAhead(active=True)
+    net = solver._rounded(surface)
+    for _ in range(3):  # dropped while the child still imports, before it has read its request
+        ahead.start(solver.membrane, net, solver.mesh_args)
+        ahead.drop()
+    ahead.start(solver.membrane, net, solver.mesh_args)
+    mesh, error, size, (nodes, uv, anchors) = ahead.take(solver.membrane.control_points(net))
+    own = solver._build(net)[0]
+    print(np.array_equal(mesh.points, own.points) and np.array_equal(mesh.cells, own.cells))
+""")
+
+
+def test_a_mesh_ahead_dropped_at_once_ends_quietly(tmp_path):
+    # a drop can come while the child still imports: rank 0's write of the request then meets a closed pipe, whose
+    # SIGPIPE PETSc's handler turned into an abort of the run (seen); the next mesh ahead is still taken, and equal
+    script = tmp_path / "drop.py"
+    script.write_text(DROP_SCRIPT)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    done = subprocess.run([sys.executable, str(script)], env=child_env(OPENBLAS_NUM_THREADS="1"), cwd=root,
+                          timeout=300, capture_output=True, text=True)
+    assert done.returncode == 0 and "PETSC ERROR" not in done.stderr, done.stderr[-3000:]
+    assert done.stdout.split() == ["True"]

@@ -12,7 +12,7 @@ step, whose probe mesh gmsh untangles and whose probe never needed it (docs/coup
 gmsh is deterministic where it does not untangle, so the mesh is the one rank 0 would have made
 (tests/test_mesh_ahead.py); where it untangles, its optimiser ends 1e-8 um apart in another process, as before on
 rank 1. One child builds one mesh and exits, so its history, and with it an untangled mesh, is the same in every
-run; the next child is started at once and waits with its imports done.
+run; each child is started with its request (its imports, 0.9 s, then overlap rank 0's own mesh).
 
 `python -m coupling.fields.ahead` is the child: one pickled request (membrane, surface, mesh arguments) on stdin, the
 pickled build_mesh outcome on stdout, with what rank 0 would compute next from the mesh: its membrane nodes, their
@@ -73,28 +73,30 @@ class MeshAhead:
     def __init__(self, active: bool):
         self.active = active
         self.net = None  # the net the child is meshing (its outcome not yet read)
-        self.child = None  # the child process, waiting (it ends when rank 0 does: its stdin closes) or building
+        self.child = None  # the child process building self.net
         self.request = None  # the thread writing the request (the child may still be importing: no wait for it)
-        self._spawn()
-
-    def _spawn(self):
-        if self.active and self.child is None:
-            # this package's own copy, whatever the working directory and the installed one
-            path = os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])
-            self.child = subprocess.Popen([sys.executable, "-m", "coupling.fields.ahead"], stdin=subprocess.PIPE,
-                                          stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": path})
 
     def start(self, membrane, surface, mesh_args: dict) -> bool:
         """Mesh surface in the child (rank 0); whether a mesh is built ahead."""
         if not self.active:
             return False
         self.drop()  # one at a time
+        # started here, not beforehand: its imports (0.9 s CPU) then run while rank 0 meshes and the other ranks
+        # sleep, where a child started after the last take or drop imported during the field solves that follow
+        # (measured: the 1.625 V step's mesh_s 2.1-4.5 s against main's 1.0-2.4 s at load 5-10); this package's
+        # own copy, whatever the working directory and the installed one
+        path = os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])
+        self.child = subprocess.Popen([sys.executable, "-m", "coupling.fields.ahead"], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": path})
         light = copy.copy(membrane)
         light.quad = SimpleNamespace(uv=getattr(membrane.quad, "uv", None))  # the anchors need (u, v), not bases
         request = pickle.dumps((light, surface, mesh_args))
         stdin = self.child.stdin
 
         def write():
+            # a write to a child already ended raises SIGPIPE in this thread, and PETSc's handler of it aborts the
+            # process (seen: a drop while the child still imported): blocked here, the write fails with EPIPE
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGPIPE})
             try:
                 stdin.write(request)
                 stdin.close()
@@ -128,7 +130,6 @@ class MeshAhead:
         self.request.join()
         self.child.stdout.close()
         self.child, self.net = None, None
-        self._spawn()  # the next child imports while the run goes on
 
 
 def _child():
