@@ -12,7 +12,7 @@ step, whose probe mesh gmsh untangles and whose probe never needed it (docs/coup
 gmsh is deterministic where it does not untangle, so the mesh is the one rank 0 would have made
 (tests/test_mesh_ahead.py); where it untangles, its optimiser ends 1e-8 um apart in another process, as before on
 rank 1. One child builds one mesh and exits, so its history, and with it an untangled mesh, is the same in every
-run; each child is started with its request (its imports, 0.9 s, then overlap rank 0's own mesh).
+run; the next child is started at once, at the lowest priority, and waits with its imports done.
 
 `python -m coupling.fields.ahead` is the child: one pickled request (membrane, surface, mesh arguments) on stdin, the
 pickled build_mesh outcome on stdout, with what rank 0 would compute next from the mesh: its membrane nodes, their
@@ -73,21 +73,25 @@ class MeshAhead:
     def __init__(self, active: bool):
         self.active = active
         self.net = None  # the net the child is meshing (its outcome not yet read)
-        self.child = None  # the child process building self.net
+        self.child = None  # the child process: building self.net, or waiting for a request (it ends with rank 0)
         self.request = None  # the thread writing the request (the child may still be importing: no wait for it)
+
+    def _spawn(self):
+        """The next child, started now so that its imports (0.9 s CPU) are done when it is asked; at the lowest
+        priority, so that it takes only a core the ranks leave (an unniced child started after a take or a drop
+        imported during the field solves that followed: the 1.625 V step's mesh_s 2.1-4.5 s against main's
+        1.0-2.4 s at load 5-10). This package's own copy, whatever the working directory and the installed one."""
+        if self.child is None:
+            path = os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])
+            self.child = subprocess.Popen([sys.executable, "-m", "coupling.fields.ahead"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": path})
 
     def start(self, membrane, surface, mesh_args: dict) -> bool:
         """Mesh surface in the child (rank 0); whether a mesh is built ahead."""
         if not self.active:
             return False
         self.drop()  # one at a time
-        # started here, not beforehand: its imports (0.9 s CPU) then run while rank 0 meshes and the other ranks
-        # sleep, where a child started after the last take or drop imported during the field solves that follow
-        # (measured: the 1.625 V step's mesh_s 2.1-4.5 s against main's 1.0-2.4 s at load 5-10); this package's
-        # own copy, whatever the working directory and the installed one
-        path = os.pathsep.join([str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])
-        self.child = subprocess.Popen([sys.executable, "-m", "coupling.fields.ahead"], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": path})
+        self._spawn()  # the first one (a run that never meshes ahead, as a field-only one, starts none)
         light = copy.copy(membrane)
         light.quad = SimpleNamespace(uv=getattr(membrane.quad, "uv", None))  # the anchors need (u, v), not bases
         request = pickle.dumps((light, surface, mesh_args))
@@ -130,11 +134,13 @@ class MeshAhead:
         self.request.join()
         self.child.stdout.close()
         self.child, self.net = None, None
+        self._spawn()
 
 
 def _child():
     # a Ctrl-C reaches the whole process group: the run records its stop; this build is not wanted any more
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+    os.nice(19)  # see MeshAhead._spawn
     out = os.fdopen(os.dup(1), "wb")  # the outcome's pipe; anything a library prints goes to stderr instead
     os.dup2(2, 1)
     import coupling.fields.membranes  # noqa: F401  (gmsh and the NURBS, imported before the request comes)
