@@ -10,9 +10,11 @@ not need it: before, rank 1 built it and every rank waited for it in the next co
 step, whose probe mesh gmsh untangles and whose probe never needed it (docs/coupled_floor.md, fourth session).
 
 gmsh is deterministic where it does not untangle, so the mesh is the one rank 0 would have made
-(tests/test_mesh_ahead.py); where it untangles, its optimiser ends 1e-8 um apart in another process, as before on
-rank 1. One child builds one mesh and exits, so its history, and with it an untangled mesh, is the same in every
-run; the next child is started at once, at the lowest priority, and waits with its imports done.
+(tests/test_mesh_ahead.py); where it untangles, its optimiser does not repeat itself from one process to the next,
+however alike (the 1.5 V probe's net: two fresh children 1.06e-8 um apart, a child and rank 0 8.4e-9 um), as on
+rank 1 before and in every run of main: default runs end 4e-13 .. 2.4e-12 apart (relative) on the same path
+(docs/coupled_floor.md, fourth session). Each child builds one mesh; the next is started at once, at the lowest
+priority, and waits with its imports done.
 
 `python -m coupling.fields.ahead` is the child: one pickled request (membrane, surface, mesh arguments) on stdin, the
 pickled build_mesh outcome on stdout, with what rank 0 would compute next from the mesh: its membrane nodes, their
