@@ -500,7 +500,7 @@ def test_the_field_solver_records_the_membrane_size_a_retry_used(monkeypatch):
         return "mesh"
 
     monkeypatch.setattr(solver.membrane, "build", first_fails)  # the mesher behind either shell's membrane
-    assert solver._gmsh(surface) == ("mesh", None)
+    assert solver._gmsh(surface) == ("mesh", None, None)  # built here: no placement from a child
     assert sizes == [1.0, 0.8] and solver.membrane_sizes == [0.8]
     info = solver.info(SimpleNamespace(stats={"krylov_iterations": 3, "min_quality": 0.2}))
     assert info["membrane_size_um_used"] == 0.8 and info["membrane_sizes_um_used"] == [0.8]  # in results.json
