@@ -12,7 +12,7 @@ step, whose probe mesh gmsh untangles and whose probe never needed it (docs/coup
 gmsh is deterministic where it does not untangle, so the mesh is the one rank 0 would have made
 (tests/test_mesh_ahead.py); where it untangles, its optimiser does not repeat itself from one process to the next,
 however alike (the 1.5 V probe's net: two fresh children 1.06e-8 um apart, a child and rank 0 8.4e-9 um), as on
-rank 1 before and in every run of main: default runs end 4e-13 .. 2.4e-12 apart (relative) on the same path
+rank 1 before and in every run of main: default runs end up to 2.6e-12 apart (relative) on the same path
 (docs/coupled_floor.md, fourth session). Each child builds one mesh; the next is started at once, at the lowest
 priority, and waits with its imports done.
 
