@@ -95,17 +95,25 @@ def _cells_at_facets(msh, facets):
     return np.unique(_links(msh.topology.connectivity(2, 3), facets)).astype(np.int32)
 
 
-def facet_dirichlet_bc(space, field, collapsed, active, facet_tags, tag, values):
-    """Phi_field = values(x) on the facets tagged `tag` (only the dofs of the field's own region)."""
-    sub_space, to_parent = collapsed
-    facets = facet_tags.indices[facet_tags.values == tag]
-    parent, local = fem.locate_dofs_topological((space.sub(field), sub_space), 2, facets)
-    keep = active[local]
-    data = fem.Function(sub_space)
-    # only the cells at these facets: the data need not exist elsewhere (the exact sphere's is singular at r = 0)
-    data.interpolate(lambda x: np.asarray(values(x.T), dtype=np.complex128) * np.ones(x.shape[1]),
-                     cells=_cells_at_facets(space.mesh, facets))
-    return fem.dirichletbc(data, [parent[keep].astype(np.int32), local[keep].astype(np.int32)], space.sub(field))
+class FacetCondition:
+    """Phi_field = values(x) on the facets tagged `tag` (only the dofs of the field's own region). The dofs are
+    located and the condition made once per mesh topology (0.03 s a solve before, at load 3, 2026-12-21); `set`
+    interpolates the values on the current points."""
+
+    def __init__(self, space, field, collapsed, active, facet_tags, tag):
+        sub_space, _ = collapsed
+        facets = facet_tags.indices[facet_tags.values == tag]
+        parent, local = fem.locate_dofs_topological((space.sub(field), sub_space), 2, facets)
+        keep = active[local]
+        self.data = fem.Function(sub_space)
+        # only the cells at these facets: the data need not exist elsewhere (the exact sphere's is singular at r = 0)
+        self.cells = _cells_at_facets(space.mesh, facets)
+        self.bc = fem.dirichletbc(self.data, [parent[keep].astype(np.int32), local[keep].astype(np.int32)],
+                                  space.sub(field))
+
+    def set(self, values):
+        self.data.interpolate(lambda x: np.asarray(values(x.T), dtype=np.complex128) * np.ones(x.shape[1]),
+                              cells=self.cells)
 
 
 def jump_forms(space, cell_tags, facet_tags, tags, sigma_in, sigma_out, membrane_admittance, electrodes):
@@ -168,15 +176,21 @@ def restore_points(msh, x):
 
 
 class LinearSystem:
-    """A w = b of one mesh topology and one pair of forms, reused while the mesh's points move: the matrix and its
-    sparsity, the vector, the KSP and (GMRES + GAMG) the preconditioner, and w, the last solution, the next warm
-    start. solver 'gamg' (GMRES + smoothed aggregation), 'mumps' (direct LU, refactorised at every solve) or
-    'kept-lu' (GMRES on a MUMPS LU of an earlier matrix, refactorised when reuse_preconditioner is False)."""
+    """A w = b of one mesh topology, one pair of forms and one set of Dirichlet conditions (their values may change),
+    reused while the mesh's points move: the matrix and its sparsity, the vector, the KSP and (GMRES + GAMG) the
+    preconditioner, and w, the last solution, the next warm start. solver 'gamg' (GMRES + smoothed aggregation),
+    'mumps' (direct LU, refactorised at every solve) or 'kept-lu' (GMRES on a MUMPS LU of an earlier matrix,
+    refactorised when reuse_preconditioner is False).
 
-    def __init__(self, space, a, L, nullspace, solver):
-        self.space, self.a, self.L, self.solver = space, a, L, solver
+    bcs: every solve's conditions; lifted: those of them whose values are not zero (the pinned dofs' zeros lift
+    nothing, and their cells are most of the mesh: apply_lifting took 0.034 s a solve over them)."""
+
+    def __init__(self, space, collapsed, a, L, nullspace, solver, bcs, lifted):
+        self.space, self.collapsed, self.a, self.L, self.solver = space, collapsed, a, L, solver
+        self.bcs, self.lifted = list(bcs), list(lifted)
         self.A = fem_petsc.create_matrix(a)
         self.A.setNearNullSpace(nullspace)
+        self.free = None  # gamg: the matrix on the free dofs' pattern (made at the first assembly)
         self.b = fem_petsc.create_vector(L)
         self.b_last = self.b.duplicate()
         self.w = fem.Function(space)
@@ -203,28 +217,76 @@ class LinearSystem:
             ksp.setType("gmres")
             ksp.setGMRESRestart(200)
             ksp.getPC().setType("gamg")
+            # GMRES and the finest level's smoother multiply by `free` (Amat), GAMG coarsens A (Pmat)
+            ksp.getPC().setUseAmat(True)
         ksp.setOptionsPrefix("field_")  # PETSc options -field_... may override, e.g. for a solver study
         ksp.setFromOptions()
         # reset at every solve: the decades per iteration below are this solve's, not those of every solve since
         # the KSP was made (the reuse rule compares them)
         ksp.setConvergenceHistory(reset=True)
 
-    def solve(self, bcs, rtol, reuse_preconditioner=False, warm=True):
+    def _free_matrix(self):
+        """A copy of the assembled A on the couplings of the free dofs and the diagonal only. The two-field space
+        stores every cell's 20 x 20 block, but the pinned dofs' rows and columns (half the dofs) and the Dirichlet
+        ones are zero off the diagonal after assembly: 163k of A's 576k entries on the default mesh. A product with
+        it is A's to the last bit (the dropped terms are exact zeros in a sum PETSc's AIJ kernel adds in column
+        order; I-nodes off, whose kernel pairs terms), in 0.4 ms against 1.4 ms (one rank, 10,926 unknowns)."""
+        A = self.A
+        indptr, columns, values = A.getValuesCSR()
+        first, last = A.getOwnershipRange()
+        index_map = self.space.dofmap.index_map
+        owned = []
+        for bc in self.bcs:
+            dofs, n_owned = bc.dof_indices()
+            owned.append(index_map.local_to_global(np.asarray(dofs[:n_owned], dtype=np.int32)))
+        fixed = np.zeros(A.getSize()[0], dtype=bool)
+        fixed[np.concatenate(self.space.mesh.comm.allgather(np.concatenate(owned)))] = True
+        rows = np.repeat(np.arange(first, last), np.diff(indptr))
+        keep = (~fixed[rows] & ~fixed[columns]) | (rows == columns)
+        counts = np.bincount(rows[keep] - first, minlength=last - first)
+        self.csr = (np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType),
+                    columns[keep].astype(PETSc.IntType))
+        local = (self.csr[1] >= first) & (self.csr[1] < last)
+        diagonal_block = np.bincount(rows[keep][local] - first, minlength=last - first).astype(PETSc.IntType)
+        M = PETSc.Mat().create(A.getComm())
+        M.setSizes(A.getSizes())
+        M.setType("aij")
+        M.setPreallocationNNZ((diagonal_block, (counts - diagonal_block).astype(PETSc.IntType)))
+        M.setOption(PETSc.Mat.Option.USE_INODES, False)  # set on the made blocks, before their assembly
+        M.setLGMap(*A.getLGMap())
+        M.setValuesCSR(*self.csr, values[keep])
+        M.assemble()
+        # dolfinx then assembles into it directly: the entries outside its pattern (all zero) are dropped
+        M.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATIONS, False)
+        M.setNearNullSpace(A.getNearNullSpace())
+        return M
+
+    def solve(self, rtol, reuse_preconditioner=False, warm=True):
         """Assemble on the current points and solve; (w's two fields, iterations, size, timings).
 
         warm: start from the last solution scaled by the least-squares ratio of the right-hand sides (eq. 39 is
         linear in the applied potential, so across a voltage step the scaled guess is as close as within one).
         """
         t0 = time.perf_counter()
-        A, b = self.A, self.b
-        A.zeroEntries()
-        fem_petsc.assemble_matrix(A, self.a, bcs=bcs)
-        A.assemble()
+        A, b, bcs = self.A, self.b, self.bcs
+        if self.free is None:
+            A.zeroEntries()
+            fem_petsc.assemble_matrix(A, self.a, bcs=bcs)
+            A.assemble()
+            if self.solver == "gamg":
+                self.free = self._free_matrix()
+        else:
+            self.free.zeroEntries()
+            fem_petsc.assemble_matrix(self.free, self.a, bcs=bcs)
+            self.free.assemble()
+            # GAMG's Pmat: A's other entries are the zeros of its first assembly
+            A.setValuesCSR(*self.csr, self.free.getValuesCSR()[2])
+            A.assemble()
         b.copy(self.b_last)
         with b.localForm() as local:
             local.set(0.0)
         fem_petsc.assemble_vector(b, self.L)
-        fem_petsc.apply_lifting(b, [self.a], [bcs])
+        fem_petsc.apply_lifting(b, [self.a], [self.lifted])
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         fem_petsc.set_bc(b, bcs)
         t1 = time.perf_counter()
@@ -233,7 +295,7 @@ class LinearSystem:
         if self.solver == "gamg" and not reuse:
             self._new_ksp()  # not for the LUs: a kept KSP keeps MUMPS's symbolic analysis, 0.08 s a factorisation
         ksp, w = self.ksp, self.w.vector
-        ksp.setOperators(A)
+        ksp.setOperators(A if self.free is None else self.free, A)
         if iterative:
             ksp.setTolerances(rtol=rtol, atol=0.0, max_it=1000)
             ksp.getPC().setReusePreconditioner(reuse)
@@ -257,12 +319,23 @@ class LinearSystem:
         # decades of the (preconditioned) residual per iteration: what a reused preconditioner keeps or loses
         rate = float(np.log10(history[0] / history[-1]) / (len(history) - 1)) if len(history) > 1 and history[-1] > 0 \
             else np.inf
-        return ([self.w.sub(k).collapse() for k in range(2)], ksp.getIterationNumber(), A.getSize()[0], rate,
+        return (self._fields(), ksp.getIterationNumber(), A.getSize()[0], rate,
                 {"assembly_s": t1 - t0, "pc_setup_s": t2 - t1, "linear_solve_s": t3 - t2})
 
+    def _fields(self):
+        """w's two fields on the kept collapsed spaces (Function.collapse would build each space's dof map again,
+        0.01 s a field): new Functions, since a solution outlives the next solve."""
+        fields = []
+        for sub_space, to_parent in self.collapsed:
+            u = fem.Function(sub_space)
+            u.x.array[:] = self.w.x.array[to_parent]
+            fields.append(u)
+        return fields
+
     def destroy(self):
-        for petsc_object in (self.ksp, self.A, self.b, self.b_last):
-            petsc_object.destroy()
+        for petsc_object in (self.ksp, self.A, self.free, self.b, self.b_last):
+            if petsc_object is not None:
+                petsc_object.destroy()
 
 
 def owned_cells_near(cell_tags, facet_tags, region_tag, facet_tag):

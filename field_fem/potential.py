@@ -153,7 +153,7 @@ class PotentialSolver:
                         for k, r in enumerate(("cell", "fluid"))]
         self.pinned = [_dolfinx.pinned_dofs_bc(self.space, k, self.collapsed[k], self.actives[k]) for k in range(2)]
         self.nullspace = _dolfinx.near_nullspace(self.space, self.collapsed, self.actives)
-        self.key, self.system = None, None  # the forms' coefficients and (forms, potentials, LinearSystem)
+        self.key, self.system = None, None  # the forms' coefficients and (Dirichlet conditions, potentials, LinearSystem)
         self.fresh_rate = None  # decades per iteration of the first solve with the current preconditioner
         self.setups = 0  # preconditioner set-ups
 
@@ -175,10 +175,6 @@ class PotentialSolver:
         electrode_y = units.admittance(params.electrode_conductance, params.electrode_capacitance, f)
         electrodes = [] if TAGS["top"] in dirichlet else [(TAGS["top"], electrode_y, params.voltage)]
         fm, space, collapsed = self.field_mesh, self.space, self.collapsed
-        bcs = list(self.pinned)
-        for tag, values in sorted(dirichlet.items()):  # their data may depend on the points: made per solve
-            bcs += [_dolfinx.facet_dirichlet_bc(space, k, collapsed[k], self.actives[k], fm.facet_tags, tag, values)
-                    for k in range(2)]
         # eq. (39) is homogeneous in its coefficients: dividing them by |sigma_in| leaves Phi unchanged and brings
         # the rows from 1e-7 (S/um) to the unit diagonal of the Dirichlet rows, so the Krylov residual weighs both
         # alike
@@ -186,18 +182,25 @@ class PotentialSolver:
         key = (sigma_in, sigma_out, membrane_y, electrode_y, tuple(sorted(dirichlet)))
         if key != self.key:
             if self.system is not None:
-                self.system[3].destroy()
+                self.system[2].destroy()
             a, L, potentials = _dolfinx.jump_forms(space, fm.cell_tags, fm.facet_tags, TAGS, sigma_in / s,
                                                    sigma_out / s, membrane_y / s,
                                                    [(tag, y / s, 0.0) for tag, y, _ in electrodes])
-            self.key, self.system = key, (a, L, potentials, _dolfinx.LinearSystem(space, a, L, self.nullspace,
-                                                                                  self.solver))
+            # the conditions' dofs are the topology's; their values are set per solve (they may depend on the points)
+            conditions = [(tag, _dolfinx.FacetCondition(space, k, collapsed[k], self.actives[k], fm.facet_tags, tag))
+                          for tag in sorted(dirichlet) for k in range(2)]
+            lifted = [c.bc for _, c in conditions]
+            system = _dolfinx.LinearSystem(space, collapsed, a, L, self.nullspace, self.solver,
+                                           [*self.pinned, *lifted], lifted)
+            self.key, self.system = key, (conditions, potentials, system)
             self.fresh_rate = None
-        _, _, potentials, system = self.system
+        conditions, potentials, system = self.system
+        for tag, condition in conditions:
+            condition.set(dirichlet[tag])
         for constant, (_, _, potential) in zip(potentials, electrodes):
             constant.value = potential
         reuse = self.reuse_growth > 0 and self.fresh_rate is not None and not fresh
-        (phi_in, phi_out), iterations, n_dofs, rate, timings = system.solve(bcs, rtol, reuse_preconditioner=reuse,
+        (phi_in, phi_out), iterations, n_dofs, rate, timings = system.solve(rtol, reuse_preconditioner=reuse,
                                                                             warm=not fresh)
         if not reuse:
             self.fresh_rate, self.setups = rate, self.setups + 1
@@ -211,7 +214,7 @@ class PotentialSolver:
 
     def destroy(self):
         if self.system is not None:
-            self.system[3].destroy()
+            self.system[2].destroy()
         self.system, self.key = None, None
 
 
