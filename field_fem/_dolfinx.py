@@ -175,6 +175,11 @@ def restore_points(msh, x):
         msh.geometry.x[:] = x
 
 
+# GMRES + GAMG multiply by the matrix on the free dofs' pattern (LinearSystem._free_matrix); False: by the full one
+# (the same numbers, slower: kept for the test that says so)
+FREE_PATTERN = True
+
+
 class LinearSystem:
     """A w = b of one mesh topology, one pair of forms and one set of Dirichlet conditions (their values may change),
     reused while the mesh's points move: the matrix and its sparsity, the vector, the KSP and (GMRES + GAMG) the
@@ -269,19 +274,20 @@ class LinearSystem:
         """
         t0 = time.perf_counter()
         A, b, bcs = self.A, self.b, self.bcs
+        reuse = bool(reuse_preconditioner and self.solved)
         if self.free is None:
             A.zeroEntries()
             fem_petsc.assemble_matrix(A, self.a, bcs=bcs)
             A.assemble()
-            if self.solver == "gamg":
+            if self.solver == "gamg" and FREE_PATTERN:
                 self.free = self._free_matrix()
         else:
             self.free.zeroEntries()
             fem_petsc.assemble_matrix(self.free, self.a, bcs=bcs)
             self.free.assemble()
-            # GAMG's Pmat: A's other entries are the zeros of its first assembly
-            A.setValuesCSR(*self.csr, self.free.getValuesCSR()[2])
-            A.assemble()
+            if not reuse:  # GAMG's Pmat, read by its set-up only: A's other entries are its first assembly's zeros
+                A.setValuesCSR(*self.csr, self.free.getValuesCSR()[2])
+                A.assemble()
         b.copy(self.b_last)
         with b.localForm() as local:
             local.set(0.0)
@@ -291,7 +297,6 @@ class LinearSystem:
         fem_petsc.set_bc(b, bcs)
         t1 = time.perf_counter()
         iterative = self.solver != "mumps"
-        reuse = bool(reuse_preconditioner and self.solved)
         if self.solver == "gamg" and not reuse:
             self._new_ksp()  # not for the LUs: a kept KSP keeps MUMPS's symbolic analysis, 0.08 s a factorisation
         ksp, w = self.ksp, self.w.vector
@@ -307,6 +312,11 @@ class LinearSystem:
             w.set(0.0)
         ksp.setInitialGuessNonzero(start)
         ksp.setUp()
+        pc = ksp.getPC()
+        if self.free is not None and not reuse and pc.getType() == "gamg" and pc.getMGLevels() > 1:
+            # the finest smoother's Jacobi is set up again from its Pmat at every solve on changed values (the
+            # reused ones too): from `free`, whose diagonal is A's, so that A need not follow the reused solves
+            pc.getMGSmoother(pc.getMGLevels() - 1).setOperators(self.free, self.free)
         t2 = time.perf_counter()
         ksp.solve(b, w)
         t3 = time.perf_counter()

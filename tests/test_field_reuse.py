@@ -95,3 +95,57 @@ def test_kept_lu_solves_the_moved_mesh_as_a_fresh_direct_solve():
     again = solver.solve(replace(PARAMS, voltage=1.5), rtol=1e-10)
     assert again.fresh_preconditioner and again.iterations <= 1
     solver.destroy()
+
+
+def test_free_pattern_matrix_changes_no_bit_of_the_solves(monkeypatch):
+    # GMRES and the finest smoother multiply by the matrix without the pinned and Dirichlet dofs' stored zeros; a
+    # product with it adds the same nonzero terms in the same order as the full matrix's, so the fresh, the warm
+    # reused and the moved solves are those on the full matrix to the last bit
+    from field_fem import _dolfinx
+
+    data, moved = sphere_meshes()
+    runs = {}
+    for free in (False, True):
+        monkeypatch.setattr(_dolfinx, "FREE_PATTERN", free)
+        solver = PotentialSolver(import_mesh(data), degree=2, solver="gamg", reuse_growth=1.5)
+        solutions = [solver.solve(PARAMS, fresh=True)]
+        move_mesh(solver.field_mesh, moved.points)
+        solutions.append(solver.solve(replace(PARAMS, voltage=1.5)))
+        move_mesh(solver.field_mesh, 0.5 * (data.points + moved.points))
+        solutions.append(solver.solve(replace(PARAMS, voltage=2.0)))
+        assert [s.fresh_preconditioner for s in solutions] == [True, False, False]
+        assert (solver.system[2].free is not None) == free
+        runs[free] = [(s.iterations, s.phi_in.x.array.copy(), s.phi_out.x.array.copy()) for s in solutions]
+        solver.destroy()
+    for (its_full, in_full, out_full), (its_free, in_free, out_free) in zip(runs[False], runs[True]):
+        assert its_full == its_free > 0
+        assert np.array_equal(in_full, in_free) and np.array_equal(out_full, out_free)
+
+
+def test_kept_dirichlet_conditions_follow_the_moved_points():
+    # the conditions' dofs are located once per mesh; their values, a function of the points, are interpolated on
+    # the moved ones: a fresh solve on the moved mesh is the solve of the moved mesh imported afresh, bit for bit
+    from field_fem.potential import TAGS
+
+    def values(x):
+        return 0.5 + 0.1 * x[:, 0] - 0.05 * x[:, 1]
+
+    dirichlet = {TAGS["sym_z"]: values}
+    data, moved = sphere_meshes()
+    solver = PotentialSolver(import_mesh(data), degree=2, solver="gamg", reuse_growth=1.5)
+    before = solver.solve(PARAMS, dirichlet, fresh=True)
+    move_mesh(solver.field_mesh, moved.points)
+    kept = solver.solve(PARAMS, dirichlet, fresh=True)
+    afresh = PotentialSolver(import_mesh(moved), degree=2, solver="gamg", reuse_growth=1.5)
+    reference = afresh.solve(PARAMS, dirichlet, fresh=True)
+    assert np.array_equal(kept.phi_out.x.array, reference.phi_out.x.array)
+    assert np.array_equal(kept.phi_in.x.array, reference.phi_in.x.array)
+    assert not np.allclose(kept.phi_out.x.array, before.phi_out.x.array, rtol=1e-6)
+    # and the potential on z = 0 (the fluid's dofs there) is the condition at the moved nodes
+    points = kept.phi_out.function_space.tabulate_dof_coordinates()
+    on_plane = np.flatnonzero((np.abs(points[:, 2]) < 1e-12) & solver.actives[1])
+    assert len(on_plane) > 10  # and they moved: the condition's values there changed with them
+    assert not np.allclose(before.phi_out.x.array[on_plane], kept.phi_out.x.array[on_plane], rtol=1e-6, atol=0)
+    assert np.allclose(kept.phi_out.x.array[on_plane], values(points[on_plane]), rtol=1e-9, atol=0)
+    solver.destroy()
+    afresh.destroy()
