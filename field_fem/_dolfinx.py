@@ -97,7 +97,7 @@ def _cells_at_facets(msh, facets):
 
 class FacetCondition:
     """Phi_field = values(x) on the facets tagged `tag` (only the dofs of the field's own region). The dofs are
-    located and the condition made once per mesh topology (0.03 s a solve before, at load 3, 2026-12-21); `set`
+    located and the condition made once per mesh topology (0.065 s a solve for the two of z = 0 at load 5); `set`
     interpolates the values on the current points."""
 
     def __init__(self, space, field, collapsed, active, facet_tags, tag):
