@@ -8,6 +8,8 @@ scatter maps) are built once in the constructor. The points are grouped by eleme
 vectors and K_loc are batched matrix products per element. K_loc is symmetric: only its component pairs k <= l
 (energies.COMPONENT_PAIRS) are computed from the packed Hessian, and the pairs l > k are scattered from them.
 """
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +27,32 @@ CHUNK_POINTS = 4096
 """Points per block of whole elements in residual_and_tangent. The packed Hessians and K_loc of all points at once
 are arrays of 40 to 100 MB on a 40 x 40 net, which the allocator maps afresh (zero-filled pages) at every call.
 Measured there (p = 3, 1369 elements, one tangent and one residual, CPU seconds user + system): one block 0.100 +
-0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002."""
+0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002. The blocks are of equal size (+-1 element), so that two threads
+share a 24 x 24 net's two blocks evenly (256 + 185 elements would bound their gain at 441 / 256 = 1.72)."""
+
+THREADS_ENV = "SHELL_IGA_THREADS"
+"""Environment variable: threads of the element loop (ShellEnergy.threads' default); docs/shell_cost.md "Two threads"."""
+
+
+def default_threads():
+    """SHELL_IGA_THREADS if set, else 2 where the process may run on 2 or more cores, else 1."""
+    value = os.environ.get(THREADS_ENV)
+    if value is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return 2 if cores >= 2 else 1
+    if not value.strip().isdigit() or int(value) < 1:
+        raise ValueError(f"{THREADS_ENV}: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+_POOLS = {}
+
+
+def _pool(threads):
+    """One executor per thread count for the process (started at the first threaded assembly)."""
+    if threads not in _POOLS:
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="shell_iga")
+    return _POOLS[threads]
 
 
 @dataclass(frozen=True)
@@ -144,10 +171,13 @@ class ShellEnergy:
 
     copies: how many copies of the patch make the full cell (8 for the octant). k_v is set by the full-cell volume
     copies * V and W_v = k_v (v - V)^2 / (2 V) with the patch's own v and V, so the patch energy is 1/copies of the
-    full cell's. Attributes: reference (ReferenceGeometry at the points sorted by element), reference_volume V, k_v.
+    full cell's. threads: how many threads compute residual_and_tangent's element blocks (default_threads(); the
+    attribute may be set later); every block writes its own rows of the element arrays and the calling thread
+    scatters them all in one order, so the results do not depend on it, bit for bit. Attributes: reference
+    (ReferenceGeometry at the points sorted by element), reference_volume V, k_v.
     """
 
-    def __init__(self, quad, X_ctrl, params, terms=TERMS, copies=1):
+    def __init__(self, quad, X_ctrl, params, terms=TERMS, copies=1, threads=None):
         terms = tuple(terms)
         unknown = sorted(set(terms) - set(TERMS))
         if unknown:
@@ -173,11 +203,13 @@ class ShellEnergy:
             (self._B * self.weight[:, None, None]).reshape(sc.n_el, sc.n_qe * 6, sc.n_loc), 1, 2))
         self.reference = _reordered(reference_geometry(quad, X_ctrl), order)
         self._constants = point_constants(self.reference)
-        per_chunk = max(1, CHUNK_POINTS // sc.n_qe)  # the points are sorted by element: a block is a slice
-        self._chunks = [(slice(e0, min(e0 + per_chunk, sc.n_el)),
-                         slice(e0 * sc.n_qe, min(e0 + per_chunk, sc.n_el) * sc.n_qe))
-                        for e0 in range(0, sc.n_el, per_chunk)]
+        n_blocks = -(-sc.n_el // max(1, CHUNK_POINTS // sc.n_qe))
+        bounds = [k * sc.n_el // n_blocks for k in range(n_blocks + 1)]  # sorted by element: a block is a slice
+        self._chunks = [(slice(e0, e1), slice(e0 * sc.n_qe, e1 * sc.n_qe)) for e0, e1 in zip(bounds, bounds[1:])]
         self._chunk_constants = [constants_of_points(self._constants, points) for _, points in self._chunks]
+        if threads is not None and (int(threads) != threads or threads < 1):
+            raise ValueError(f"threads must be a positive integer, got {threads}")
+        self.threads = default_threads() if threads is None else int(threads)
         self._cache = (None, None)
         self.reference_volume = self._volume_of(self._local_state(X_ctrl))
         self.k_v = params.k_v(copies * self.reference_volume) if "volume" in terms else 0.0
@@ -267,16 +299,29 @@ class ShellEnergy:
         rank_one = has_volume and with_tangent
         v_el = np.empty((sc.n_el, sc.n_loc, 3)) if rank_one else None
         K_el = np.empty((sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)) if with_tangent else None
-        for (elements, points), const in zip(self._chunks, self._chunk_constants):
-            part = st.points(points)
-            # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
-            _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1, p / 3.0)
-            if with_residual:
-                r_el[elements] = self._element_vectors(grad, elements)
-            if rank_one:
-                v_el[elements] = self._element_vectors(volume_gradient(part), elements)
-            if with_tangent:
-                self._element_matrix(packed, elements, out=K_el[elements])
+        errors = np.geterr()  # numpy's error state is per thread: the caller's (newton's errstate) holds in workers
+
+        def block(chunk):
+            (elements, points), const = chunk
+            with np.errstate(**errors):
+                part = st.points(points)
+                # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
+                _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1,
+                                              p / 3.0)
+                if with_residual:
+                    r_el[elements] = self._element_vectors(grad, elements)
+                if v_el is not None:
+                    v_el[elements] = self._element_vectors(volume_gradient(part), elements)
+                if with_tangent:
+                    self._element_matrix(packed, elements, out=K_el[elements])
+
+        chunks = list(zip(self._chunks, self._chunk_constants))
+        threads = min(int(self.threads), len(chunks))
+        if threads > 1:  # numpy releases the GIL in its array loops and BLAS calls, the bulk of a block
+            list(_pool(threads).map(block, chunks))
+        else:
+            for chunk in chunks:
+                block(chunk)
         q_int = sc.vector(r_el) if with_residual else None
         if not with_tangent:
             return q_int, None

@@ -1,15 +1,18 @@
 """Assembled W_int, q_int (eq. 34) and K_int (A.1) on the RBC octant: consistency by finite differences, symmetry,
 objectivity, equilibrium of the unloaded reference, and the octant's share of the volume penalty."""
 import dataclasses
+import os
 import time
+import warnings
 
 import numpy as np
 import pytest
 
-from shell_iga.assembly import TERMS, ShellEnergy
+from shell_iga.assembly import TERMS, THREADS_ENV, ShellEnergy, default_threads
 from shell_iga.constitutive import PARAMETER_SETS
 from shell_iga.geometry import rbc_octant, sphere_octant
 from shell_iga.quadrature import gauss_quadrature
+from shell_iga.symmetry import symmetry_reduction
 
 SET1 = PARAMETER_SETS["set1"]
 CASES = [(t,) for t in TERMS] + [TERMS]
@@ -142,3 +145,55 @@ def test_speed_p3_24x24():
         shell.residual_and_tangent(x)
         times.append(time.process_time() - start)
     assert min(times) < 0.3
+
+
+@pytest.fixture(scope="module")
+def net24():
+    """The coupled default's net (p = 3, 24 x 24: two element blocks) at a deformed state, its symmetry T."""
+    surface, _ = rbc_octant(3, 24)
+    X = surface.control_points.reshape(-1)
+    T = symmetry_reduction(*surface.shape, surface.control_points).tocsr()
+    x = X + T @ (5e-3 * np.random.default_rng(11).standard_normal(T.shape[1]))
+    return gauss_quadrature(surface), X, x, T
+
+
+def test_two_threads_give_the_one_thread_results_bit_for_bit(net24):
+    """Each element block is computed on its own and all are scattered on the calling thread in one order, so the
+    energy, q_int and K_int (full and reduced, sparse and rank-one parts) of two threads are the one thread's, bit
+    for bit: a run's path must not depend on the thread count."""
+    quad, X, x, T = net24
+    one, two = (ShellEnergy(quad, X, SET1, TERMS, copies=8, threads=n) for n in (1, 2))
+    assert len(two._chunks) == 2 and np.isfinite(one.energy(x))
+    assert one.energy(x) == two.energy(x) and one.max_stretch_ratio(x) == two.max_stretch_ratio(x)
+    assert np.array_equal(one.residual(x), two.residual(x))
+    for reduction in (None, one.reduction(T)):
+        (q1, K1), (q2, K2) = (s.residual_and_tangent(x, reduction=reduction) for s in (one, two))
+        assert np.array_equal(q1, q2)
+        assert np.array_equal(K1.sparse.indptr, K2.sparse.indptr)
+        assert np.array_equal(K1.sparse.indices, K2.sparse.indices)
+        assert np.array_equal(K1.sparse.data, K2.sparse.data)
+        ((c1, v1),), ((c2, v2),) = K1.rank_one, K2.rank_one
+        assert c1 == c2 and np.array_equal(v1, v2)
+
+
+def test_the_callers_numpy_error_state_holds_in_the_threads(net24):
+    """numpy's error state is per thread: the blocks run under the caller's (newton evaluates trial points under
+    errstate(all="ignore"), and a raise must reach the caller as it does from one thread)."""
+    quad, X, x, _ = net24
+    shell = ShellEnergy(quad, X, SET1, TERMS, copies=8, threads=2)
+    collapsed = 0.0 * x  # every point at the origin: a = 0, 0 / 0 in the integrands
+    with np.errstate(all="raise"), pytest.raises(FloatingPointError):
+        shell.residual_and_tangent(collapsed)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        shell.residual_and_tangent(collapsed)
+
+
+def test_thread_count_from_the_environment(monkeypatch):
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert default_threads() == 3
+    monkeypatch.setenv(THREADS_ENV, "0")
+    with pytest.raises(ValueError, match=THREADS_ENV):
+        default_threads()
+    monkeypatch.delenv(THREADS_ENV)
+    assert default_threads() == (2 if len(os.sched_getaffinity(0)) >= 2 else 1)
