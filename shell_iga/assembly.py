@@ -48,11 +48,11 @@ def default_threads():
 _POOLS = {}
 
 
-def _pool(threads):
-    """One executor per thread count for the process (started at the first threaded assembly)."""
-    if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="shell_iga")
-    return _POOLS[threads]
+def _pool(workers):
+    """The process's executor of that many worker threads (started at the first threaded assembly)."""
+    if workers not in _POOLS:
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="shell_iga")
+    return _POOLS[workers]
 
 
 @dataclass(frozen=True)
@@ -299,29 +299,27 @@ class ShellEnergy:
         rank_one = has_volume and with_tangent
         v_el = np.empty((sc.n_el, sc.n_loc, 3)) if rank_one else None
         K_el = np.empty((sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)) if with_tangent else None
-        errors = np.geterr()  # numpy's error state is per thread: the caller's (newton's errstate) holds in workers
-
-        def block(chunk):
-            (elements, points), const = chunk
-            with np.errstate(**errors):
-                part = st.points(points)
-                # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
-                _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1,
-                                              p / 3.0)
-                if with_residual:
-                    r_el[elements] = self._element_vectors(grad, elements)
-                if v_el is not None:
-                    v_el[elements] = self._element_vectors(volume_gradient(part), elements)
-                if with_tangent:
-                    self._element_matrix(packed, elements, out=K_el[elements])
-
-        chunks = list(zip(self._chunks, self._chunk_constants))
-        threads = min(int(self.threads), len(chunks))
-        if threads > 1:  # numpy releases the GIL in its array loops and BLAS calls, the bulk of a block
-            list(_pool(threads).map(block, chunks))
-        else:
-            for chunk in chunks:
-                block(chunk)
+        # Two threads: the element products of a block (_element_matrix, two batched BLAS calls that hold the GIL
+        # once each) on the worker while this thread computes the next block's integrands. The integrands are
+        # numpy passes of a few microseconds each on a block: on two threads they contend for the GIL at every pass
+        # (24 x 24: 15.7 -> 32.8 ms CPU, wall 26 -> 50 ms, docs/shell_cost.md "Two threads").
+        worker = _pool(1) if with_tangent and self.threads > 1 and len(self._chunks) > 1 else None
+        errors, products = np.geterr(), []  # numpy's error state is per thread: the worker takes the caller's
+        for (elements, points), const in zip(self._chunks, self._chunk_constants):
+            part = st.points(points)
+            # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
+            _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1, p / 3.0)
+            if with_residual:
+                r_el[elements] = self._element_vectors(grad, elements)
+            if v_el is not None:
+                v_el[elements] = self._element_vectors(volume_gradient(part), elements)
+            if worker is not None:
+                products.append(worker.submit(_in_errstate(errors, self._element_matrix), packed, elements,
+                                              K_el[elements]))
+            elif with_tangent:
+                self._element_matrix(packed, elements, out=K_el[elements])
+        for product in products:  # every block's rows written before the scatter; raises what a product raised
+            product.result()
         q_int = sc.vector(r_el) if with_residual else None
         if not with_tangent:
             return q_int, None
@@ -351,6 +349,13 @@ class ShellEnergy:
     def max_stretch_ratio(self, x_ctrl):
         """max over points and links of lam L_0 / L_max; the membrane energy is finite only below 1 (16_2)."""
         return float(link_stretch_ratio_local(self._local_state(x_ctrl), self._constants, self.params).max())
+
+
+def _in_errstate(errors, function):
+    def call(*args):
+        with np.errstate(**errors):
+            return function(*args)
+    return call
 
 
 def _reordered(ref, order):

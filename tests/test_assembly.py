@@ -158,9 +158,9 @@ def net24():
 
 
 def test_two_threads_give_the_one_thread_results_bit_for_bit(net24):
-    """Each element block is computed on its own and all are scattered on the calling thread in one order, so the
-    energy, q_int and K_int (full and reduced, sparse and rank-one parts) of two threads are the one thread's, bit
-    for bit: a run's path must not depend on the thread count."""
+    """Each block's element matrices are computed on their own (on the second thread) and all are scattered on the
+    calling thread in one order, so the energy, q_int and K_int (full and reduced, sparse and rank-one parts) of two
+    threads are the one thread's, bit for bit: a run's path must not depend on the thread count."""
     quad, X, x, T = net24
     one, two = (ShellEnergy(quad, X, SET1, TERMS, copies=8, threads=n) for n in (1, 2))
     assert len(two._chunks) == 2 and np.isfinite(one.energy(x))
@@ -177,8 +177,8 @@ def test_two_threads_give_the_one_thread_results_bit_for_bit(net24):
 
 
 def test_the_callers_numpy_error_state_holds_in_the_threads(net24):
-    """numpy's error state is per thread: the blocks run under the caller's (newton evaluates trial points under
-    errstate(all="ignore"), and a raise must reach the caller as it does from one thread)."""
+    """numpy's error state is per thread: the second thread's products run under the caller's (newton evaluates
+    trial points under errstate(all="ignore")), and a raise reaches the caller as from one thread."""
     quad, X, x, _ = net24
     shell = ShellEnergy(quad, X, SET1, TERMS, copies=8, threads=2)
     collapsed = 0.0 * x  # every point at the origin: a = 0, 0 / 0 in the integrands
