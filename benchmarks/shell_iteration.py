@@ -7,7 +7,8 @@ the tangent), the residual-only assemblies and energies of the line search and p
 main's reduction T^T K T (ShellModel._reduce_matrix, within the tangent's assembly since docs/shell_cost.md), the
 factorisation (TangentSolver) and its solves; `rest` is the load path's CPU outside them (Newton's and the line
 search's vector algebra, Python). Per iteration = part / factorisations; process_time counts every thread of the
-process, so each part's wall seconds (perf_counter) are kept beside. `--profile` adds cProfile's split
+process, so each part's wall seconds (perf_counter) are kept beside, and the tangent's CPU on the calling thread
+(thread_time; the rest of it is the second thread's). `--profile` adds cProfile's split
 (process_time) of the shell_iga functions. `--threads 1 2` times each net with ShellEnergy.threads 1 and then 2
 (interleaved, `--repeat` rounds of all nets and thread counts; a checkout without the attribute ignores it).
 
@@ -45,11 +46,12 @@ PARTS = {  # part: (class, method)
 
 class Timers:
     def __init__(self):
-        self.cpu, self.wall, self.calls = {}, {}, {}
+        self.cpu, self.wall, self.own, self.calls = {}, {}, {}, {}
 
-    def add(self, part, seconds, wall):
+    def add(self, part, seconds, wall, own=None):
         self.cpu[part] = self.cpu.get(part, 0.0) + seconds
         self.wall[part] = self.wall.get(part, 0.0) + wall
+        self.own[part] = self.own.get(part, 0.0) + (seconds if own is None else own)
         self.calls[part] = self.calls.get(part, 0) + 1
 
     def install(self):
@@ -72,12 +74,12 @@ class Timers:
         inner = assembly.ShellEnergy.residual_and_tangent
 
         def assembled(shell, x, with_tangent=True, *args, **kwargs):
-            t0, w0 = time.process_time(), time.perf_counter()
+            t0, w0, o0 = time.process_time(), time.perf_counter(), time.thread_time()
             try:
                 return inner(shell, x, with_tangent, *args, **kwargs)
             finally:
                 self.add("tangent" if with_tangent else "residual", time.process_time() - t0,
-                         time.perf_counter() - w0)
+                         time.perf_counter() - w0, time.thread_time() - o0)
         assembly.ShellEnergy.residual_and_tangent = assembled
         undo.append((assembly.ShellEnergy, "residual_and_tangent", inner))
         return undo
@@ -119,6 +121,7 @@ def measure(overrides, steps=None, profile=False, threads=None):
         "cpu_per_iteration_ms": 1e3 * cpu / iterations, "wall_per_iteration_ms": 1e3 * wall / iterations,
         "parts_per_iteration_ms": {k: 1e3 * v / iterations for k, v in parts.items()},
         "parts_wall_per_iteration_ms": {k: 1e3 * v / iterations for k, v in walls.items()},
+        "tangent_calling_thread_ms": 1e3 * timers.own.get("tangent", 0.0) / iterations,
         "calls_per_iteration": {k: v / iterations for k, v in timers.calls.items()},
         "load_average": list(os.getloadavg()),
     }
@@ -151,7 +154,8 @@ def main(argv=None):
                           for k, v in rec["parts_per_iteration_ms"].items())
         print(f"{rec['resolution']:14s} threads {rec['threads']}  iterations {rec['iterations']:4d}  cpu "
               f"{rec['cpu_s']:7.2f} s  wall {rec['wall_s']:7.2f} s  {rec['cpu_per_iteration_ms']:6.1f} / "
-              f"{rec['wall_per_iteration_ms']:6.1f} ms/it cpu/wall  [{split}]  axial {rec['axial_um']:.12f}  "
+              f"{rec['wall_per_iteration_ms']:6.1f} ms/it cpu/wall  [{split}]  tangent on the calling thread "
+              f"{rec['tangent_calling_thread_ms']:.1f}  axial {rec['axial_um']:.12f}  "
               f"load {rec['load_average'][0]:.2f}", flush=True)
         if args.profile:
             for name, ncalls, tot, cum in rec["profile_per_iteration_ms"]:
