@@ -13,9 +13,9 @@ process, so each part's wall seconds (perf_counter) are kept beside, and the tan
 (interleaved, `--repeat` rounds of all nets and thread counts; a checkout without the attribute ignores it).
 
 `.venv/bin/python benchmarks/shell_iteration.py [--ctrl 10 24 40] [--set key=value ...] [--steps N] [--profile]
-[--threads N ...] [--repeat R]` prints one line per run and writes benchmarks/out/shell_iteration.json. Run with another checkout's Python from
-that checkout (cd DIR && DIR/.venv/bin/python /path/to/this/script) to time its shell_iga: the script adds no path
-of its own, and wraps only the names the checkout has. OPENBLAS_NUM_THREADS=1, as coupling.run sets.
+[--threads N ...] [--repeat R]` prints one line per run and writes benchmarks/out/shell_iteration.json. Run with
+another checkout's Python from that checkout (cd DIR && DIR/.venv/bin/python /path/to/this/script) to time its
+shell_iga: the script adds no path of its own, and wraps only the names the checkout has. OPENBLAS_NUM_THREADS=1, as coupling.run sets.
 """
 import os
 

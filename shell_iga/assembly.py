@@ -27,11 +27,11 @@ CHUNK_POINTS = 4096
 """Points per block of whole elements in residual_and_tangent. The packed Hessians and K_loc of all points at once
 are arrays of 40 to 100 MB on a 40 x 40 net, which the allocator maps afresh (zero-filled pages) at every call.
 Measured there (p = 3, 1369 elements, one tangent and one residual, CPU seconds user + system): one block 0.100 +
-0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002. The blocks are of equal size (+-1 element), so that two threads
-share a 24 x 24 net's two blocks evenly (256 + 185 elements would bound their gain at 441 / 256 = 1.72)."""
+0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002. The
+blocks are of equal size (+-1 element): a 24 x 24 net's are 221 + 220 elements, not 256 + 185."""
 
 THREADS_ENV = "SHELL_IGA_THREADS"
-"""Environment variable: threads of the element loop (ShellEnergy.threads' default); docs/shell_cost.md "Two threads"."""
+"""Environment variable: ShellEnergy.threads' default (docs/shell_cost.md "Two threads")."""
 
 
 def default_threads():
@@ -171,10 +171,10 @@ class ShellEnergy:
 
     copies: how many copies of the patch make the full cell (8 for the octant). k_v is set by the full-cell volume
     copies * V and W_v = k_v (v - V)^2 / (2 V) with the patch's own v and V, so the patch energy is 1/copies of the
-    full cell's. threads: how many threads compute residual_and_tangent's element blocks (default_threads(); the
-    attribute may be set later); every block writes its own rows of the element arrays and the calling thread
-    scatters them all in one order, so the results do not depend on it, bit for bit. Attributes: reference
-    (ReferenceGeometry at the points sorted by element), reference_volume V, k_v.
+    full cell's. threads: 1, or 2 (any value above 1) to compute the tangent's element matrices on a second thread
+    while this one computes the next block's integrands (default_threads(); the attribute may be set later); the
+    calling thread scatters all blocks in one order, so the results do not depend on it, bit for bit. Attributes:
+    reference (ReferenceGeometry at the points sorted by element), reference_volume V, k_v.
     """
 
     def __init__(self, quad, X_ctrl, params, terms=TERMS, copies=1, threads=None):
@@ -311,7 +311,7 @@ class ShellEnergy:
             _, grad, packed = local_terms(part, const, self.params, self._local, 2 if with_tangent else 1, p / 3.0)
             if with_residual:
                 r_el[elements] = self._element_vectors(grad, elements)
-            if v_el is not None:
+            if rank_one:
                 v_el[elements] = self._element_vectors(volume_gradient(part), elements)
             if worker is not None:
                 products.append(worker.submit(_in_errstate(errors, self._element_matrix), packed, elements,
