@@ -8,6 +8,8 @@ scatter maps) are built once in the constructor. The points are grouped by eleme
 vectors and K_loc are batched matrix products per element. K_loc is symmetric: only its component pairs k <= l
 (energies.COMPONENT_PAIRS) are computed from the packed Hessian, and the pairs l > k are scattered from them.
 """
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +27,32 @@ CHUNK_POINTS = 4096
 """Points per block of whole elements in residual_and_tangent. The packed Hessians and K_loc of all points at once
 are arrays of 40 to 100 MB on a 40 x 40 net, which the allocator maps afresh (zero-filled pages) at every call.
 Measured there (p = 3, 1369 elements, one tangent and one residual, CPU seconds user + system): one block 0.100 +
-0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002."""
+0.124, blocks of 16384 points 0.118 + 0.067, 4096 0.121 + 0.002, 1024 0.139 + 0.002, 256 0.182 + 0.002. The
+blocks are of equal size (+-1 element): a 24 x 24 net's are 221 + 220 elements, not 256 + 185."""
+
+THREADS_ENV = "SHELL_IGA_THREADS"
+"""Environment variable: ShellEnergy.threads' default (docs/shell_cost.md "Two threads")."""
+
+
+def default_threads():
+    """SHELL_IGA_THREADS if set, else 2 where the process may run on 2 or more cores, else 1."""
+    value = os.environ.get(THREADS_ENV)
+    if value is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        return 2 if cores >= 2 else 1
+    if not value.strip().isdigit() or int(value) < 1:
+        raise ValueError(f"{THREADS_ENV}: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+_POOLS = {}
+
+
+def _pool(workers):
+    """The process's executor of that many worker threads (started at the first threaded assembly)."""
+    if workers not in _POOLS:
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="shell_iga")
+    return _POOLS[workers]
 
 
 @dataclass(frozen=True)
@@ -144,10 +171,13 @@ class ShellEnergy:
 
     copies: how many copies of the patch make the full cell (8 for the octant). k_v is set by the full-cell volume
     copies * V and W_v = k_v (v - V)^2 / (2 V) with the patch's own v and V, so the patch energy is 1/copies of the
-    full cell's. Attributes: reference (ReferenceGeometry at the points sorted by element), reference_volume V, k_v.
+    full cell's. threads: 1, or 2 (any value above 1) to compute the tangent's element matrices on a second thread
+    while this one computes the next block's integrands (default_threads(); the attribute may be set later); the
+    calling thread scatters all blocks in one order, so the results do not depend on it, bit for bit. Attributes:
+    reference (ReferenceGeometry at the points sorted by element), reference_volume V, k_v.
     """
 
-    def __init__(self, quad, X_ctrl, params, terms=TERMS, copies=1):
+    def __init__(self, quad, X_ctrl, params, terms=TERMS, copies=1, threads=None):
         terms = tuple(terms)
         unknown = sorted(set(terms) - set(TERMS))
         if unknown:
@@ -173,11 +203,13 @@ class ShellEnergy:
             (self._B * self.weight[:, None, None]).reshape(sc.n_el, sc.n_qe * 6, sc.n_loc), 1, 2))
         self.reference = _reordered(reference_geometry(quad, X_ctrl), order)
         self._constants = point_constants(self.reference)
-        per_chunk = max(1, CHUNK_POINTS // sc.n_qe)  # the points are sorted by element: a block is a slice
-        self._chunks = [(slice(e0, min(e0 + per_chunk, sc.n_el)),
-                         slice(e0 * sc.n_qe, min(e0 + per_chunk, sc.n_el) * sc.n_qe))
-                        for e0 in range(0, sc.n_el, per_chunk)]
+        n_blocks = -(-sc.n_el // max(1, CHUNK_POINTS // sc.n_qe))
+        bounds = [k * sc.n_el // n_blocks for k in range(n_blocks + 1)]  # sorted by element: a block is a slice
+        self._chunks = [(slice(e0, e1), slice(e0 * sc.n_qe, e1 * sc.n_qe)) for e0, e1 in zip(bounds, bounds[1:])]
         self._chunk_constants = [constants_of_points(self._constants, points) for _, points in self._chunks]
+        if threads is not None and (int(threads) != threads or threads < 1):
+            raise ValueError(f"threads must be a positive integer, got {threads}")
+        self.threads = default_threads() if threads is None else int(threads)
         self._cache = (None, None)
         self.reference_volume = self._volume_of(self._local_state(X_ctrl))
         self.k_v = params.k_v(copies * self.reference_volume) if "volume" in terms else 0.0
@@ -267,6 +299,12 @@ class ShellEnergy:
         rank_one = has_volume and with_tangent
         v_el = np.empty((sc.n_el, sc.n_loc, 3)) if rank_one else None
         K_el = np.empty((sc.n_el, sc.n_loc, len(COMPONENT_PAIRS), sc.n_loc)) if with_tangent else None
+        # Two threads: the element products of a block (_element_matrix, two batched BLAS calls that hold the GIL
+        # once each) on the worker while this thread computes the next block's integrands. The integrands are
+        # numpy passes of a few microseconds each on a block: on two threads they contend for the GIL at every pass
+        # (24 x 24: 15.7 -> 32.8 ms CPU, wall 26 -> 50 ms, docs/shell_cost.md "Two threads").
+        worker = _pool(1) if with_tangent and self.threads > 1 and len(self._chunks) > 1 else None
+        errors, products = np.geterr(), []  # numpy's error state is per thread: the worker takes the caller's
         for (elements, points), const in zip(self._chunks, self._chunk_constants):
             part = st.points(points)
             # the local terms plus the pointwise part p/3 x . (g_1 x g_2) of the volume term (eq. 25)
@@ -275,8 +313,13 @@ class ShellEnergy:
                 r_el[elements] = self._element_vectors(grad, elements)
             if rank_one:
                 v_el[elements] = self._element_vectors(volume_gradient(part), elements)
-            if with_tangent:
+            if worker is not None:
+                products.append(worker.submit(_in_errstate(errors, self._element_matrix), packed, elements,
+                                              K_el[elements]))
+            elif with_tangent:
                 self._element_matrix(packed, elements, out=K_el[elements])
+        for product in products:  # every block's rows written before the scatter; raises what a product raised
+            product.result()
         q_int = sc.vector(r_el) if with_residual else None
         if not with_tangent:
             return q_int, None
@@ -306,6 +349,13 @@ class ShellEnergy:
     def max_stretch_ratio(self, x_ctrl):
         """max over points and links of lam L_0 / L_max; the membrane energy is finite only below 1 (16_2)."""
         return float(link_stretch_ratio_local(self._local_state(x_ctrl), self._constants, self.params).max())
+
+
+def _in_errstate(errors, function):
+    def call(*args):
+        with np.errstate(**errors):
+            return function(*args)
+    return call
 
 
 def _reordered(ref, order):
