@@ -8,7 +8,6 @@ cut in half (adaptive substepping), at most `solver.max_cuts` times in a row.
 """
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -31,7 +30,6 @@ from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import DiametersPlotter, RunOutput
 from coupling.scene import Scene, typed
-from shell_iga.assembly import THREADS_ENV
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
 from shell_iga.newton import NewtonOptions, solve_equilibrium, solve_pseudo_transient, solve_with_homotopy
@@ -186,10 +184,6 @@ class CoupledRun:
         scene = typed(scene)
         self.comm, self.root = comm, comm.rank == 0
         self.model, self.surface, self.fit_error = coupled_shell(scene)
-        if comm.size > 1 and THREADS_ENV not in os.environ and hasattr(self.model, "shell"):
-            # the other ranks spin in the shell's bcast (MPI's busy wait) while rank 0 solves it: a second shell
-            # thread would share a core with that spin (docs/shell_cost.md "Two threads")
-            self.model.shell.threads = 1
         self.field = make_field_solver(scene, self.model.quad, comm)
         settings = SchemeSettings.from_scene(scene)
         self.options, self.max_cuts = settings.newton, settings.max_cuts

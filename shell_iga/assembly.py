@@ -35,11 +35,11 @@ THREADS_ENV = "SHELL_IGA_THREADS"
 
 
 def default_threads():
-    """SHELL_IGA_THREADS if set, else 2 where the process may run on 2 or more cores, else 1."""
+    """SHELL_IGA_THREADS if set, else 2 on a machine of 2 or more cores, else 1 (the machine's, not the process's
+    affinity: mpirun binds rank 0 to one core, and the worker leaves it, any_core)."""
     value = os.environ.get(THREADS_ENV)
     if value is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        return 2 if cores >= 2 else 1
+        return 2 if (os.cpu_count() or 1) >= 2 else 1
     if not value.strip().isdigit() or int(value) < 1:
         raise ValueError(f"{THREADS_ENV}: expected a positive integer, got {value!r}")
     return int(value)
@@ -48,10 +48,21 @@ def default_threads():
 _POOLS = {}
 
 
+def any_core():
+    """Let the calling thread (and what it starts) run on any core. mpirun binds each rank to one core (Open MPI's
+    default at 2 ranks), and threads and children inherit it: the shell's worker then shared rank 0's core while
+    rank 1 slept in the shell's wait (the coupled default's shell_s 7.6-7.8 s on one thread, 7.2-7.4 s unbound on
+    two, idle), and so did the mesh built ahead (coupling.fields.ahead)."""
+    try:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except (AttributeError, OSError):  # no affinity on this platform, or no core of those ours: keep the set
+        pass
+
+
 def _pool(workers):
     """The process's executor of that many worker threads (started at the first threaded assembly)."""
     if workers not in _POOLS:
-        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="shell_iga")
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="shell_iga", initializer=any_core)
     return _POOLS[workers]
 
 

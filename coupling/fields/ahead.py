@@ -34,6 +34,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from shell_iga.assembly import any_core
+
 MESH_RETRY_FACTORS = (1.0, 0.8, 0.64)
 
 
@@ -139,21 +141,11 @@ class MeshAhead:
         self._spawn()
 
 
-def _unbind():
-    """Let this child run on any core: mpirun binds each rank to one core (Open MPI's default at 2 ranks: rank 0 on
-    {0}), and a child inherits it, so it shared rank 0's core while rank 1's slept (the 1.5 V step 7.0-7.8 s against
-    5.7 s with rank 1 meshing, idle)."""
-    try:
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
-    except (AttributeError, OSError):  # no affinity on this platform, or a core not ours: keep the inherited set
-        pass
-
-
 def _child():
     # a Ctrl-C reaches the whole process group: the run records its stop; this build is not wanted any more
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     os.nice(19)  # see MeshAhead._spawn
-    _unbind()
+    any_core()  # it inherited rank 0's core: the 1.5 V step 7.0-7.8 s on it, 4.3-5.2 s unbound (idle, 2 runs each)
     out = os.fdopen(os.dup(1), "wb")  # the outcome's pipe; anything a library prints goes to stderr instead
     os.dup2(2, 1)
     import coupling.fields.membranes  # noqa: F401  (gmsh and the NURBS, imported before the request comes)
