@@ -72,21 +72,32 @@ def _locate(zeta_facets, zeta, order):
     candidates = candidates.reshape(len(zeta), k)
     nodes = zeta_facets[candidates.ravel()]  # (n k, 3 | 6, 2)
     target = np.repeat(zeta, k, axis=0)
-    xi = np.linalg.solve(np.transpose(nodes[:, 1:3] - nodes[:, :1], (0, 2, 1)),
-                         (target - nodes[:, 0])[..., None])[..., 0]
+    xi = _solve2(np.transpose(nodes[:, 1:3] - nodes[:, :1], (0, 2, 1)), target - nodes[:, 0])
+    active = np.arange(len(xi))  # Newton on the points not yet converged only (most are after 2-3 steps)
     for _ in range(NEWTON_STEPS if order == 2 else 0):
-        N, dN = shape_functions(2, 2, xi)
+        N, dN = shape_functions(2, 2, xi[active])
+        corners = nodes[active]
         # batched matmuls, not einsum: 0.32 -> 0.05 s for the default shell's 7056 points x 8 candidates
-        residual = (N[:, None, :] @ nodes)[:, 0] - target
-        J = nodes.transpose(0, 2, 1) @ dN
-        step = np.linalg.solve(J, residual[..., None])[..., 0]
-        xi -= step
-        if np.abs(step).max() < 1e-13:
+        residual = (N[:, None, :] @ corners)[:, 0] - target[active]
+        step = _solve2(corners.transpose(0, 2, 1) @ dN, residual)
+        xi[active] -= step
+        active = active[np.abs(step).max(axis=1) >= 1e-13]
+        if not len(active):
             break
     score = np.minimum(xi.min(axis=1), 1.0 - xi.sum(axis=1)).reshape(len(zeta), k)
+    score[~np.isfinite(score)] = -np.inf  # a candidate flat in the chart (det 0) is never the one
     pick = np.argmax(score, axis=1)
     rows = np.arange(len(zeta))
     return xi.reshape(len(zeta), k, 2)[rows, pick], candidates[rows, pick]
+
+
+def _solve2(A, b):
+    """x with A x = b for stacks of 2 x 2 systems A (n, 2, 2), b (n, 2), by Cramer's rule: np.linalg.solve's LAPACK
+    call per matrix took 0.29 of _locate's 0.9 s in a default coupled run (6 calls of 56k systems, idle)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+        return np.column_stack([A[:, 1, 1] * b[:, 0] - A[:, 0, 1] * b[:, 1],
+                                A[:, 0, 0] * b[:, 1] - A[:, 1, 0] * b[:, 0]]) / det[:, None]
 
 
 def facet_cells(mesh: MeshData, triangles: np.ndarray) -> np.ndarray:
