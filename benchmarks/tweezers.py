@@ -43,9 +43,9 @@ class AssemblyClock:
     def __enter__(self):
         original = self._original = ShellEnergy.residual_and_tangent
 
-        def timed(shell, x_ctrl, with_tangent=True):
+        def timed(shell, x_ctrl, with_tangent=True, *args, **kwargs):
             t0 = time.perf_counter()
-            result = original(shell, x_ctrl, with_tangent)
+            result = original(shell, x_ctrl, with_tangent, *args, **kwargs)
             self.seconds[bool(with_tangent)] += time.perf_counter() - t0
             self.calls[bool(with_tangent)] += 1
             return result
