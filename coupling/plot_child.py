@@ -6,7 +6,14 @@ import signal
 import sys
 from pathlib import Path
 
-import matplotlib
+# a Ctrl-C (SIGINT) or a `timeout` (SIGTERM) reaches the whole process group: the run records its stop and still has
+# this child draw its plot, so neither may end it, from the first line on (matplotlib's import takes 0.7 s; a
+# SIGTERM there made the run's stop a traceback, "the plotting process failed: exit code -15"). It ends with the run:
+# its stdin closes.
+for _signal in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(_signal, signal.SIG_IGN)
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot  # noqa: E402,F401  (the import this process exists to get out of the run's way)
@@ -14,7 +21,5 @@ import matplotlib.pyplot  # noqa: E402,F401  (the import this process exists to 
 from coupling.outputs import plot_diameters  # noqa: E402
 
 if __name__ == "__main__":
-    # a Ctrl-C reaches the whole process group: the run records its stop and still has this child draw its plot
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
     request = json.load(sys.stdin)
     plot_diameters(Path(request.pop("path")), **request)

@@ -1,6 +1,7 @@
 """Interrupted runs (issue 22, item 1): Ctrl-C of one process and of mpirun ends with one line, a `stopped` record
 and `remaining_steps`, and the folder resumes."""
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -123,3 +124,27 @@ except KeyboardInterrupt:
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
     assert out.stdout.split("\n")[:2] == ["committed", "raised after interrupted (SIGINT) after step 3 13"], out
     assert out.stderr.strip().endswith("interrupted after step 3 of 16; continue with --resume " + str(tmp_path))
+
+
+def test_a_sigterm_to_the_process_group_is_recorded_like_a_ctrl_c(tmp_path):
+    """`timeout` (and a kill of the group) sends SIGTERM to the run and its plotting child alike: the run must still
+    record the stop in one line, the child still draw the plot (it ended with -15 before, a traceback)."""
+    folder = tmp_path / "tw"
+    proc = start([sys.executable, "-m", "coupling.run", "scenes/optical_tweezers.toml",
+                  "--set", "discretization.ctrl_per_dir=16", "--set", "output.surface_samples_per_element=0",
+                  "--out", str(folder)])
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if "step  1/16" in line:
+            break
+    else:
+        pytest.fail("the run ended before its first step: " + "".join(seen) + proc.stderr.read())
+    os.killpg(proc.pid, signal.SIGTERM)  # the group: the run and the plotting child
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    results = json.loads((folder / "results.json").read_text())
+    done = len(results["steps"])
+    assert "interrupted (SIGTERM)" in results["stopped"] and results["remaining_steps"] == 16 - done
+    assert err.strip().splitlines() == [f"interrupted after step {done} of 16; continue with --resume {folder}"]
+    assert (folder / "diameters.png").stat().st_size > 0
