@@ -1,5 +1,5 @@
 """How many of Mills et al.'s 24 scatter bars (12 forces, axial and transverse) a fitted tweezers curve crosses, and
-its rms misfit per diameter. `python docs/bead_contact/mills_bars.py DIR [DIR ...]`: coupling.fit --out folders,
+its rms misfit per diameter. `python docs/bead_contact/mills_bars.py DIR [DIR ...]`: studies.fit --out folders,
 whose best run (least cost) is taken, or coupling.run --out folders (one run at its own material, e.g. set 1);
 the run is interpolated at the data's loads by a cubic spline, as the fit does."""
 import csv
