@@ -18,7 +18,7 @@ from coupling.scene import Scene, SceneError, typed
 from coupling.state import load_state, save_state
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
-from shell_iga.bead import RigidBeadModel, bead_axis_bead_model, rigid_bead_model
+from shell_iga.bead import PoleRingError, RigidBeadModel, bead_axis_bead_model, rigid_bead_model
 from shell_iga.bead_patch import edge_knot
 from shell_iga.model import ShellModel, tweezers_model
 from shell_iga.newton import LoadStepError, follow_load_path
@@ -39,9 +39,7 @@ def iga_tweezers_setup(scene: Scene) -> tuple:
         try:
             model = build(surface, parameter_set(scene.material), energy_terms(scene),
                           contact_diameter_um=tw.contact_diameter_um)
-        except ValueError as err:
-            if "pole ring" not in str(err):
-                raise
+        except PoleRingError:
             # the glued set is every control point whose support meets the contact; with few spans (7 x 7 at p = 5:
             # 2 a direction) that reaches the pole's ring of the polar patch, i.e. nearly the whole octant
             d = scene.discretization

@@ -45,7 +45,7 @@ def default_threads():
     return int(value)
 
 
-_POOLS = {}
+_WORKER = []  # the one worker thread of the pipeline, started at the first threaded assembly
 
 
 def any_core():
@@ -59,11 +59,12 @@ def any_core():
         pass
 
 
-def _pool(workers):
-    """The process's executor of that many worker threads (started at the first threaded assembly)."""
-    if workers not in _POOLS:
-        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="shell_iga", initializer=any_core)
-    return _POOLS[workers]
+def _worker():
+    """The process's one worker thread: the pipeline runs the element products of the next block on it while the
+    calling thread scatters the last one, so one is all it uses."""
+    if not _WORKER:
+        _WORKER.append(ThreadPoolExecutor(1, thread_name_prefix="shell_iga", initializer=any_core))
+    return _WORKER[0]
 
 
 @dataclass(frozen=True)
@@ -314,7 +315,7 @@ class ShellEnergy:
         # once each) on the worker while this thread computes the next block's integrands. The integrands are
         # numpy passes of a few microseconds each on a block: on two threads they contend for the GIL at every pass
         # (24 x 24: 15.7 -> 32.8 ms CPU, wall 26 -> 50 ms, docs/shell_cost.md "Two threads").
-        worker = _pool(1) if with_tangent and self.threads > 1 and len(self._chunks) > 1 else None
+        worker = _worker() if with_tangent and self.threads > 1 and len(self._chunks) > 1 else None
         errors, products = np.geterr(), []  # numpy's error state is per thread: the worker takes the caller's
         for (elements, points), const in zip(self._chunks, self._chunk_constants):
             part = st.points(points)

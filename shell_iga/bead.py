@@ -44,7 +44,7 @@ def rigid_reduction(T, rigid):
     T_csc = T.tocsc()
     weights = T_csc[:, bead].data
     if not np.allclose(weights, 1.0):  # the pole ring's affine columns: the cap never reaches the pole
-        raise ValueError("the contact region reaches a weighted (pole ring) dof")
+        raise PoleRingError("the contact region reaches a weighted (pole ring) dof")
     keep = np.setdiff1d(np.arange(T.shape[1]), np.concatenate([held, bead]))
     n_new = keep.size + 1
     M = sp.csr_matrix((np.ones(keep.size + bead.size), (np.concatenate([keep, bead]),
@@ -52,6 +52,10 @@ def rigid_reduction(T, rigid):
                                                                        np.full(bead.size, n_new - 1)]))),
                       shape=(T.shape[1], n_new))
     return (T @ M).tocsr(), n_new - 1
+
+
+class PoleRingError(ValueError):
+    """The glued set reaches the pole ring's weighted (affine, C1) dofs: too few knot spans for the contact."""
 
 
 class RigidBeadModel(ShellModel):
