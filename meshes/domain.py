@@ -19,9 +19,11 @@ if getattr(gmsh, "oldsig", None) is not None and threading.current_thread() is t
 
 from meshes.quality import MeshQualityError, check_quality, jacobian_ratio, mean_ratio
 from meshes.second_order import NotAsGmsh, curve_membrane, membrane_midpoints
-from meshes.simplex import TETRAHEDRON_EDGES, simplex_order
+from meshes.simplex import simplex_order
 from meshes.traces import check_traces
 
+# Iterations per pass of gmsh's HighOrder optimiser (its default 100): see _untangle
+HIGH_ORDER_ITERATIONS = 20
 # Cell tags.
 CELL, FLUID = 1, 2
 # Facet tags: the membrane gamma, the top electrode (z = Lz), the symmetry planes and the outer insulating walls.
@@ -96,10 +98,7 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
                 curvature = jacobian_ratio(mesh[0], mesh[1])  # once: 0.2-0.5 s a mesh
             if curvature.min() <= 0.0:
                 # Curving mid-edge nodes onto a tightly curved membrane can invert thin cells: untangle them.
-                gmsh.model.mesh.optimize("HighOrderElastic")
-                gmsh.model.mesh.optimize("HighOrder")
-                mesh = _extract(volume_tags, face_tags)
-                curvature = jacobian_ratio(mesh[0], mesh[1])
+                mesh, curvature = _untangle(volume_tags, face_tags)
         except Exception as error:
             if type(error) is not Exception:  # gmsh's API raises plain Exception; a programming error goes through
                 raise
@@ -118,17 +117,15 @@ def build_octant_domain(patch, box=(25.0, 25.0, 10.0), membrane_size=0.5, growth
 
 def _own_second_order(order, project, points, volume_tags, face_tags):
     """(mesh, Jacobian ratio) at order 2 by gmsh's straight second order and the membrane's nodes curved as its
-    setOrder curves them (meshes.second_order: the same nodes to 1e-13 um, 0.3-0.4 s less CPU a mesh); (None, None)
-    where gmsh should curve: no projection given, or a mesh that its untangling must see."""
+    setOrder curves them (meshes.second_order: the same nodes to 1e-13 um, 0.3-0.9 s less CPU a mesh); (None, None)
+    where gmsh should curve: no projection given, or an edge where gmsh's rule leaves its plain branch."""
     if order != 2 or project is None:
         return None, None
     onto = functools.partial(project, points)  # the patch OCC has (its round-off snapped to the planes)
     membrane = [f for f, t in face_tags.items() if t == MEMBRANE]
     try:
-        # gmsh's untangling (a curved cell inverted) starts from nodes it made itself, with their (u, v) on their
-        # entity, and on another allocation history ends 1e-8 um elsewhere: decide on the first-order mesh
-        if _curved_jacobian_ratio(onto, membrane, volume_tags).min() <= 0.0:
-            return None, None
+        for face in membrane:  # decided on the first-order mesh: after setOrder the curving cannot be handed back
+            membrane_midpoints(face, onto)
     except NotAsGmsh:
         return None, None
     gmsh.option.setNumber("Mesh.SecondOrderLinear", 1)
@@ -140,27 +137,34 @@ def _own_second_order(order, project, points, volume_tags, face_tags):
     return mesh, jacobian_ratio(mesh[0], mesh[1])
 
 
-def _curved_jacobian_ratio(project, membrane, volume_tags):
-    """The Jacobian ratio of the first-order mesh's cells with the mid-edge nodes setOrder(2) would make."""
-    tags, coords, _ = gmsh.model.mesh.getNodes()
-    row = np.full(int(tags.max()) + 1, -1)
-    row[tags.astype(np.int64)] = np.arange(len(tags))
-    x = np.reshape(coords, (-1, 3))
-    tets = np.vstack([np.asarray(gmsh.model.mesh.getElements(3, v)[2][0], dtype=np.int64).reshape(-1, 4)
-                      for v in volume_tags])
-    ends = tets[:, np.array(TETRAHEDRON_EDGES)]  # (n, 6, 2) node tags
-    mids = 0.5 * x[row[ends[..., 1]]] + 0.5 * x[row[ends[..., 0]]]
-    curved = {}
-    for face in membrane:
-        curved.update({k: p for k, (p, _) in membrane_midpoints(face, project).items()})
-    low, high = np.minimum(ends[..., 0], ends[..., 1]), np.maximum(ends[..., 0], ends[..., 1])
-    for c, e in zip(*np.nonzero(np.isin(low, [k[0] for k in curved]))):
-        point = curved.get((int(low[c, e]), int(high[c, e])))
-        if point is not None:
-            mids[c, e] = point
-    points = np.vstack([x, mids.reshape(-1, 3)])
-    cells = np.hstack([row[tets], len(x) + np.arange(6 * len(tets)).reshape(-1, 6)])
-    return jacobian_ratio(points, cells)
+def _untangle(volume_tags, face_tags):
+    """(mesh, Jacobian ratio) after gmsh's high-order untangling: its elastic analogy, then its local optimiser.
+
+    Why these and no cheaper: the run's path needs the untangled meshes as they are (docs/coupled_floor.md, fifth
+    session). Measured on the default run's 1.5 V meshes 2 and 3: HighOrder alone untangles them in 0.1-1.8 s
+    instead of 2.1-3.6 s CPU, but without the elastic analogy's global move (2949 of 5568 nodes, by up to 0.026 um)
+    the meshes differ by 0.02-0.03 um, the 1.5 V state by 3.7e-4 um, 104 of the 1.625 V mesh's rounded control
+    coordinates change, and the 2 V state moves by 2.4e-4. What is cut keeps the meshes: the own curving instead of
+    gmsh's setOrder before it (0.9 s CPU a mesh; 1.2e-8 / 6.3e-8 um from setOrder's start, gmsh's own spread across
+    processes being 1e-8), and HIGH_ORDER_ITERATIONS per pass of the local optimiser (mesh 2 never reaches its
+    target 0.1 and so runs every pass: 0.5 s CPU less, 4.3e-8 um from the default's 100).
+    """
+    gmsh.model.mesh.optimize("HighOrderElastic")
+    gmsh.option.setNumber("Mesh.HighOrderIterMax", HIGH_ORDER_ITERATIONS)
+    try:
+        gmsh.model.mesh.optimize("HighOrder")
+        mesh = _extract(volume_tags, face_tags)
+        curvature = jacobian_ratio(mesh[0], mesh[1])
+        if curvature.min() > 0.0:
+            return mesh, curvature
+    except Exception as error:
+        if type(error) is not Exception:
+            raise
+    finally:
+        gmsh.option.setNumber("Mesh.HighOrderIterMax", 100)  # gmsh's default: the fallback's
+    gmsh.model.mesh.optimize("HighOrder")  # on from where the short passes stopped
+    mesh = _extract(volume_tags, face_tags)
+    return mesh, jacobian_ratio(mesh[0], mesh[1])
 
 
 def _check_box(box):
