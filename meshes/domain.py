@@ -24,6 +24,7 @@ from meshes.traces import check_traces
 
 # Iterations per pass of gmsh's HighOrder optimiser (its default 100): see _untangle
 HIGH_ORDER_ITERATIONS = 20
+
 # Cell tags.
 CELL, FLUID = 1, 2
 # Facet tags: the membrane gamma, the top electrode (z = Lz), the symmetry planes and the outer insulating walls.

@@ -17,6 +17,7 @@ from meshes.domain import MEMBRANE, build_octant_domain
 from meshes.quality import det3, jacobian_ratio
 from meshes.simplex import TETRAHEDRON_EDGES, jacobians
 from shell_iga.nurbs import closest_parameters
+from test_second_order import closest_points
 
 NET = Path(__file__).parent / "data" / "net_1p5V_nm.txt"
 ALPHA = np.array([a for a in itertools.product(range(4), repeat=4) if sum(a) == 3])  # cubic Bernstein indices
@@ -33,14 +34,6 @@ def bernstein_ratio(points, cells):
     x = points[cells[:, :4]]
     straight = np.einsum("ci,ci->c", x[:, 1] - x[:, 0], np.cross(x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]))
     return (det @ TO_BERNSTEIN.T).min(axis=1) / straight
-
-
-def closest_points(patch):
-    def project(control_points, x):
-        surface = patch.with_control_points(control_points)
-        uv = closest_parameters(surface, x)
-        return surface.evaluate(uv[:, 0], uv[:, 1]), uv
-    return project
 
 
 def random_p2_cells(rng, n, bend):
