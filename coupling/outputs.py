@@ -5,7 +5,6 @@ keeps each converged step. Only the caller's rank 0 should construct a `RunOutpu
 """
 from __future__ import annotations
 
-import base64
 import csv
 import json
 import math
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from coupling.scene import typed
+from coupling.writer import VTK_TRIANGLE, write_vtu
 
 # The eight octants: sign flips of (x, y, z); the modelled one is (+, +, +).
 OCTANT_SIGNS = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=float)
@@ -58,6 +58,7 @@ class RunOutput:
         else:
             # results.json records the scene as resolved: the dict a Scene was made from (what --resume compares)
             self.results = {"scene": typed(scene).resolved, "steps": [], "wall_s": 0.0}
+        self.files = None  # the run's coupling.writer.FileWriter, drained when a stop is recorded
         RunOutput.active = self
 
     @property
@@ -170,34 +171,11 @@ def mirrored_cell_surface(points: np.ndarray, point_data: dict[str, np.ndarray] 
     return pts, cells, {k: np.concatenate(v) for k, v in data.items()}
 
 
-_VTK_TYPES = {"f8": "Float64", "f4": "Float32", "i8": "Int64", "i4": "Int32", "u1": "UInt8"}
-
-
-def _vtk_array(name: str, values: np.ndarray) -> bytes:
-    """One binary DataArray: base64 of a UInt32 byte count and the little-endian values."""
-    values = np.ascontiguousarray(values, dtype=values.dtype.newbyteorder("<"))
-    kind = _VTK_TYPES[values.dtype.str[1:]]
-    components = f' NumberOfComponents="{values.shape[1]}"' if values.ndim == 2 else ""
-    data = values.tobytes()
-    head = f'<DataArray type="{kind}" Name="{name}"{components} format="binary">\n'.encode()
-    return head + base64.b64encode(np.uint32(len(data)).tobytes() + data) + b"\n</DataArray>"
-
-
 def write_surface_vtu(path: Path, points: np.ndarray, triangles: np.ndarray, point_data: dict) -> None:
     """A triangle surface with point data as VTU, byte for byte what meshio writes (binary, uncompressed: zlib took
     longer than a load step of the shell) less its comment line. Written here because importing meshio was 0.15-0.26
     s of the tweezers scene's start (measured), while both writers take about 5 ms a file."""
-    triangles = np.asarray(triangles, dtype=np.int64)
-    cells = [_vtk_array("connectivity", triangles.ravel()),
-             _vtk_array("offsets", 3 * np.arange(1, len(triangles) + 1, dtype=np.int64)),
-             _vtk_array("types", np.full(len(triangles), 5, dtype=np.int64))]  # 5: VTK_TRIANGLE
-    data = [_vtk_array(name, np.asarray(values)) for name, values in point_data.items()]
-    head = ['<?xml version="1.0"?>', '<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">',
-            "<UnstructuredGrid>", f'<Piece NumberOfPoints="{len(points)}" NumberOfCells="{len(triangles)}">', "<Points>"]
-    parts = [*(line.encode() for line in head), _vtk_array("Points", np.asarray(points, dtype=float)),
-             b"</Points>", b"<Cells>", *cells, b"</Cells>", b"<PointData>", *data, b"</PointData>", b"</Piece>",
-             b"</UnstructuredGrid>", b"</VTKFile>", b""]
-    Path(path).write_bytes(b"\n".join(parts))
+    write_vtu(path, points, triangles, VTK_TRIANGLE, point_data)
 
 
 def write_pvd(path: Path, entries: list[tuple[float, str]]) -> None:

@@ -19,7 +19,7 @@ from coupling.acceleration import make_acceleration
 from coupling.errors import RunFailed
 from coupling.stabilisation import NoSpring, SoftModeSpring
 from coupling.fields.factory import make_field_solver
-from coupling.fields.interface import MembraneField, exact_sphere, field_info
+from coupling.fields.interface import WARM_STATE, MembraneField, exact_sphere, field_info
 from coupling.materials import parameter_set
 from coupling.membrane_norms import relative_l2
 from coupling.measured import measured_diameters
@@ -29,6 +29,7 @@ from coupling.ranks import wait_for_root
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
 from coupling.outputs import DiametersPlotter, RunOutput
+from coupling.writer import FileWriter
 from coupling.scene import Scene, typed
 from shell_iga.loads import traction_loads
 from shell_iga.model import ShellModel
@@ -376,15 +377,20 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
             print(f"[coupled] shell {shell} dofs={model.n_dof}; field {field}; "
                   f"{comm.size} rank(s); tolerance {run.tol:g}", flush=True)
     if resume:  # the acceleration's secant history and the predictor's second point live on every rank
-        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE + SPRING_STATE)
-                           if root else None)
+        saved = comm.bcast(saved_arrays(output.folder, ACCELERATION_STATE + PREVIOUS_STATE + SPRING_STATE
+                                        + WARM_STATE) if root else None)
         run.acceleration.restore({k: saved[k] for k in ACCELERATION_STATE if k in saved})
         run.restore_previous(saved)
         run.spring.restore(saved)
+        run.field.restore_warm(saved)
     targets = _loads(scene)
     # matplotlib loads beside the run, not at its end: the plot of a default run then takes 1.3-1.5 s at the end
     # instead of 2.2-2.35 s in-process (load 9, docs/coupled_floor.md); the PNG is the same file
     plotter = DiametersPlotter() if root else None
+    # the per-step files by a child of rank 0 on 2 ranks (coupling.writer), drained at every stop and at the end
+    files = FileWriter(child=comm.size > 1) if root else None
+    if root:
+        writer.files = output.files = files
     try:
         for step, target in enumerate(targets[first:stop_after], start=first + 1):
             t_step = time.perf_counter()
@@ -393,10 +399,11 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
             v = target
             surface = model.current_surface(a)
             samples = _grid_samples(writer, run.field, field, surface, comm)
-            run.field.write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu")
+            run.field.write_potential(field.solution, Path(out) / f"potential_{step:03d}.vtu", files)
+            warm = run.field.warm_state()  # the next step's first field solve starts there, a resumed run's too
             if not root:
                 continue
-            field.write_csv(output.folder / f"membrane_{step:03d}.csv")
+            field.write_csv(output.folder / f"membrane_{step:03d}.csv", files)
             record = {**state_record(model, step, v, a), "force_z_half_pN": field.force_z_half(),
                       "fixed_point_iterations": work["fixed_point_iterations"],
                       "newton_iterations": work["newton_iterations"], "substeps": work["substeps"],
@@ -410,7 +417,7 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
             with step_commit():
                 output.add_step(record)
                 save_state(output.folder, step, v, a, **({FIELD_MESH_BASE: base} if base is not None else {}),
-                           **run.acceleration.saved(), **run.saved_previous(), **run.spring.saved())
+                           **run.acceleration.saved(), **run.saved_previous(), **run.spring.saved(), **warm)
             if verbose:
                 print(f"[coupled] step {step:2d}/{len(targets)}  V = {v:5.3f} V  "
                       f"fixed-point {record['fixed_point_iterations']}  axial {record['axial_um']:6.3f}  transverse {record['transverse_um']:5.3f}  "
@@ -422,6 +429,7 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
         raise
     finally:
         if root:
+            files.close()
             plotter.plot(output.folder / "diameters.png", output.rows(), "top electrode voltage [V]",
                          extra=("force_z_half_pN", "half-cell z-force [pN]"),
                          reference={"paper, 2 V": ([2.0] * 3, [PAPER_2V[k] for k in

@@ -39,6 +39,8 @@ def record_stop(scene, folder, reason: str | None = None) -> RunOutput | None:
     output = RunOutput.active
     if output is None or output.folder.resolve() != Path(folder).resolve():
         return None
+    if output.files is not None:  # the converged steps' files on disk before the record says where it stopped
+        output.files.drain()
     with output.lock:
         if reason is not None:
             output.results["stopped"] = reason

@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 
 from coupling.model import state_record
-from coupling.outputs import RunOutput, mirrored_cell_surface, write_pvd, write_surface_vtu
+from coupling.outputs import RunOutput, mirrored_cell_surface, write_pvd
+from coupling.writer import VTK_TRIANGLE, FileWriter
 from shell_iga.energies import membrane_tension
 from shell_iga.kinematics import current_metric, current_state, reference_geometry
 from shell_iga.model import ShellModel
@@ -25,6 +26,7 @@ class SurfaceWriter:
     def __init__(self, output: RunOutput, reference, samples_per_element: int, model: ShellModel | None = None):
         self.enabled = samples_per_element > 0
         self.root = output.folder
+        self.files = FileWriter(child=False)  # a coupled run on 2 ranks hands its child's (coupling.writer)
         self.entries = [(r["load"], r["surface_file"]) for r in output.rows() if r.get("surface_file")]
         if not self.enabled:
             return
@@ -60,7 +62,7 @@ class SurfaceWriter:
         data = {k: v.reshape(self.shape[:2] + (-1,)) for k, v in data.items()}
         pts, tri, pdata = mirrored_cell_surface(x.reshape(self.shape), data, odd_in_z)
         name = f"surfaces/cell_{step:03d}.vtu"
-        write_surface_vtu(self.root / name, pts, tri, pdata)
+        self.files.write("vtu", self.root / name, pts, tri, VTK_TRIANGLE, pdata)
         self.entries.append((load, name))
         write_pvd(self.root / "cell.pvd", self.entries)
         return name

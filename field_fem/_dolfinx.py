@@ -332,6 +332,21 @@ class LinearSystem:
         return (self._fields(), ksp.getIterationNumber(), A.getSize()[0], rate,
                 {"assembly_s": t1 - t0, "pc_setup_s": t2 - t1, "linear_solve_s": t3 - t2})
 
+    def start(self):
+        """(w, b): this rank's owned parts of the last solution and of its right-hand side (copies), what the next
+        warm start is made of (None before a solve)."""
+        if not self.solved:
+            return None
+        return self.w.vector.getArray(readonly=True).copy(), self.b.getArray(readonly=True).copy()
+
+    def set_start(self, w, b):
+        """Make (w, b) of `start` (this rank's owned parts) the last solution and right-hand side, as if this system had
+        solved them: the next warm start is then the one the system that did would make, bit for bit."""
+        self.w.vector.setArray(w)  # the owned part (GMRES reads no ghost), then the ghosts from their owners
+        self.w.x.scatter_forward()
+        self.b.setArray(b)
+        self.solved = True
+
     def _fields(self):
         """w's two fields on the kept collapsed spaces (Function.collapse would build each space's dof map again,
         0.01 s a field): new Functions, since a solution outlives the next solve."""

@@ -156,11 +156,13 @@ class PotentialSolver:
         self.key, self.system = None, None  # the forms' coefficients and (Dirichlet conditions, potentials, LinearSystem)
         self.fresh_rate = None  # decades per iteration of the first solve with the current preconditioner
         self.setups = 0  # preconditioner set-ups
+        self.pending_start = None  # set_start's (w, b) until the system it belongs to is made
 
-    def solve(self, params, dirichlet=None, rtol=1e-10, fresh=False) -> "PotentialSolution":
-        """Phi for params on the mesh's current points (see solve_potential). fresh: from a zero start with a
-        preconditioner built for this matrix, a solve that depends on no earlier one (so that a resumed run, which
-        has none, repeats the uninterrupted one bit for bit)."""
+    def solve(self, params, dirichlet=None, rtol=1e-10, fresh=False, warm=None) -> "PotentialSolution":
+        """Phi for params on the mesh's current points (see solve_potential). fresh: with a preconditioner built
+        for this matrix, and (unless warm) from a zero start: a solve that depends on no earlier one. warm (default:
+        not fresh): from the last potential, scaled (LinearSystem.solve); a resumed run repeats the uninterrupted
+        one if it hands the last potential to set_start."""
         dirichlet = dict(dirichlet or {})
         for tag, values in dirichlet.items():
             if tag not in TAGS.values() or tag == TAGS["membrane"] or not callable(values):
@@ -194,14 +196,17 @@ class PotentialSolver:
                                            [*self.pinned, *lifted], lifted)
             self.key, self.system = key, (conditions, potentials, system)
             self.fresh_rate = None
+            if self.pending_start is not None:
+                system.set_start(*self.pending_start)
+                self.pending_start = None
         conditions, potentials, system = self.system
         for tag, condition in conditions:
             condition.set(dirichlet[tag])
         for constant, (_, _, potential) in zip(potentials, electrodes):
             constant.value = potential
         reuse = self.reuse_growth > 0 and self.fresh_rate is not None and not fresh
-        (phi_in, phi_out), iterations, n_dofs, rate, timings = system.solve(rtol, reuse_preconditioner=reuse,
-                                                                            warm=not fresh)
+        (phi_in, phi_out), iterations, n_dofs, rate, timings = system.solve(
+            rtol, reuse_preconditioner=reuse, warm=not fresh if warm is None else warm)
         if not reuse:
             self.fresh_rate, self.setups = rate, self.setups + 1
         elif (iterations > KEPT_LU_ITERATIONS if self.solver == "kept-lu"
@@ -211,6 +216,18 @@ class PotentialSolver:
                                  units.permittivity(params.eps_in), units.permittivity(params.eps_out),
                                  self.degree, iterations, n_dofs, _dolfinx.local_points(fm.mesh), timings,
                                  not reuse)
+
+    def start(self):
+        """This rank's owned parts (w, b) of the last potential and its right-hand side (None before a solve):
+        with set_start, a warm start carried to another PotentialSolver of the same mesh and rank count."""
+        return None if self.system is None else self.system[2].start()
+
+    def set_start(self, w, b):
+        """The next solve warm-starts from start()'s (w, b) of another solver of this mesh, as that one would."""
+        if self.system is None:
+            self.pending_start = (w, b)
+        else:
+            self.system[2].set_start(w, b)
 
     def destroy(self):
         if self.system is not None:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from coupling.outputs import DiametersPlotter, plot_diameters, write_surface_vtu
+from coupling.writer import VTK_TETRA, write_vtu
 
 
 def test_surface_vtu_is_the_file_meshio_writes(tmp_path):
@@ -19,6 +20,24 @@ def test_surface_vtu_is_the_file_meshio_writes(tmp_path):
     back = meshio.read(tmp_path / "own.vtu")
     assert np.array_equal(back.points, points) and np.array_equal(back.cells[0].data, triangles)
     assert all(np.array_equal(back.point_data[k].reshape(v.shape), v) for k, v in data.items())
+
+
+def test_tetrahedra_vtu_with_cell_data_is_the_file_meshio_writes(tmp_path):
+    # the coupled run's potential_<step>.vtu (coupling.fields.fem.FieldSolver.write_potential): the arrays
+    # field_fem.output.write_potential hands meshio, written without importing it
+    meshio = pytest.importorskip("meshio")
+    rng = np.random.default_rng(4)
+    points, tetrahedra = rng.random((48, 3)), np.arange(48).reshape(-1, 4)
+    data = {"phi_in_re_V": rng.random(48), "phi_abs_V": rng.random(48)}
+    tags = rng.integers(1, 3, 12).astype(np.int32)
+    write_vtu(tmp_path / "own.vtu", points, tetrahedra, VTK_TETRA, data, {"region": tags})
+    meshio.write(str(tmp_path / "meshio.vtu"), meshio.Mesh(points, [("tetra", tetrahedra)], point_data=data,
+                                                           cell_data={"region": [tags]}),
+                 file_format="vtu", binary=True, compression=None)
+    theirs = [line for line in (tmp_path / "meshio.vtu").read_bytes().splitlines() if not line.startswith(b"<!--")]
+    assert (tmp_path / "own.vtu").read_bytes().splitlines() == theirs
+    back = meshio.read(tmp_path / "own.vtu")
+    assert np.array_equal(back.cells[0].data, tetrahedra) and np.array_equal(back.cell_data["region"][0], tags)
 
 
 def test_plot_from_the_child_process_is_the_in_process_plot(tmp_path):

@@ -12,7 +12,7 @@ from mpi4py import MPI
 
 from coupling.errors import RunFailed
 from coupling.fields.ahead import MeshAhead, build_mesh
-from coupling.fields.interface import MembraneField, exact_sphere
+from coupling.fields.interface import WARM_STATE, MembraneField, exact_sphere
 from coupling.fields.membranes import NurbsMembrane, TriangleMembrane
 from coupling.ranks import wait_for_root
 from coupling.scene import typed
@@ -39,6 +39,10 @@ FIELD_RTOL = 1e-10
 # A moved mesh keeps the GAMG hierarchy of an earlier matrix of its step until the residual's decades per iteration
 # fall to 1 / 1.5 of those of the solve that built it: 12 set-ups for 56 solves on the default run.
 PC_REUSE_GROWTH = 1.5
+# A step's first solve on a moved mesh starts from the last potential (scaled by the ratio of the right-hand sides,
+# field_fem._dolfinx.LinearSystem.solve) instead of zero; its GAMG is still built for its own matrix. The state.npz
+# of a run carries that potential (warm_state), so a resumed run starts where the uninterrupted one did.
+WARM_STEP_START = True
 
 def electrical_parameters(scene, voltage: float) -> ElectricalParameters:
     """The scene's (a Scene or its resolved dict) media at this voltage, SI as the scene gives them."""
@@ -89,6 +93,29 @@ class FieldSolver:
         self.sample_anchors, self.sample_key = None, None  # sample's: the last parameter set's Anchors, its bytes
         self.membrane_sizes = []  # field_mesh.membrane_size_um, or a retry's finer size, of each gmsh mesh made
         self.ahead = MeshAhead(active=comm.size > 1 and comm.rank == 0)
+        self.pending_start = None  # restore_warm's (w, b) of this rank, for the mesh restore_base rebuilds
+
+    def warm_state(self) -> dict:
+        """The state.npz entries (WARM_STATE) of the last potential, on rank 0 ({} elsewhere, and where the next step
+        cannot start from it: no moving mesh, or no solve yet); a collective call."""
+        start = (self.potential.start() if self.motion == "move" and self.potential is not None
+                 and self.potential_generation == self.generation else None)
+        if not self.comm.bcast(start is not None if self.comm.rank == 0 else None) or not WARM_STEP_START:
+            return {}
+        parts = self.comm.gather(start, root=0)
+        if self.comm.rank != 0:
+            return {}
+        return dict(zip(WARM_STATE, (np.concatenate([w for w, _ in parts]), np.concatenate([b for _, b in parts]),
+                                     np.array([len(w) for w, _ in parts]))))
+
+    def restore_warm(self, saved: dict):
+        """warm_state's entries (on every rank): this rank's part becomes the last potential of the mesh that
+        restore_base rebuilt, if the run had this many ranks (else the resumed step starts from zero)."""
+        if not all(k in saved for k in WARM_STATE) or len(saved[WARM_STATE[2]]) != self.comm.size:
+            return
+        ends = np.cumsum(saved[WARM_STATE[2]])
+        part = slice(ends[self.comm.rank] - saved[WARM_STATE[2]][self.comm.rank], ends[self.comm.rank])
+        self.pending_start = (saved[WARM_STATE[0]][part], saved[WARM_STATE[1]][part])
 
     def restore_base(self, surface, control_points):
         """Rebuild the mesh to move from the control net it was made on, so that a resumed run continues as the
@@ -236,9 +263,13 @@ class FieldSolver:
                 self.potential = PotentialSolver(import_mesh(mesh_data, self.comm), self.degree, self.solver,
                                                  PC_REUSE_GROWTH)
                 self.potential_generation = self.generation
-            # a step's first solve is a fresh one: a resumed run starts there without the last potential
+                if self.pending_start is not None and self.generation == 1:  # the mesh restore_base rebuilt
+                    self.potential.set_start(*self.pending_start)
+                self.pending_start = None
+            # a step's first solve builds its own preconditioner (a resumed run starts there without the last one)
+            # and starts from the last potential, which state.npz carries
             solution = self.potential.solve(electrical_parameters(self.scene, load), dirichlet, FIELD_RTOL,
-                                            fresh=step_start and not same_mesh)
+                                            fresh=step_start and not same_mesh, warm=WARM_STEP_START or None)
         except RuntimeError as err:  # the Krylov solver's failure, raised on every rank together
             self.potential = None  # its warm start and preconditioner are suspect: the next solve starts afresh
             self.ahead.drop()  # no probe follows
@@ -258,11 +289,17 @@ class FieldSolver:
                               "krylov_iterations": int(solution.iterations),
                               "min_quality": float(stats.min_quality)})
 
-    def write_potential(self, solution, path):
-        """potential_<step>.vtu, Phi on both sides with region tags (a collective call)."""
-        from field_fem.output import write_potential
+    def write_potential(self, solution, path, files=None):
+        """potential_<step>.vtu, Phi on both sides with region tags (a collective call; rank 0 writes, or hands it
+        to files, a coupling.writer.FileWriter)."""
+        from coupling.writer import VTK_TETRA, FileWriter
+        from field_fem.output import potential_cells
 
-        return write_potential(solution, path)
+        cells = potential_cells(solution)
+        if cells is not None:
+            points, tetrahedra, data, tags = cells
+            (files or FileWriter(child=False)).write("vtu", path, points, tetrahedra, VTK_TETRA, data, {"region": tags})
+        return path
 
     def info(self, field: MembraneField) -> dict:
         """results.json `field`: what this method is and how big its last solve was (beside the common keys)."""

@@ -66,6 +66,13 @@ class IgaFieldSolver:
     def restore_base(self, surface, control_points):
         """Nothing to rebuild: the patches are made from each surface directly."""
 
+    def warm_state(self) -> dict:
+        """No iterative solve to start: the direct solve needs no last potential in state.npz."""
+        return {}
+
+    def restore_warm(self, saved: dict):
+        """Nothing to restore (warm_state)."""
+
     def solve(self, surface, load: float, step_start: bool = True, same_mesh: bool = False, ahead=None):
         """The field on surface at load (step_start, same_mesh and ahead concern the FEM mesh; the patches are made
         from each surface)."""
@@ -109,8 +116,9 @@ class IgaFieldSolver:
                    "assembly_s": solution.timings["assembly_s"], "linear_solve_s": solution.timings["solve_s"]}
         return (points, normals, area, sample["jump"], sample["traction"], timings, stats), solution
 
-    def write_potential(self, solution, path):
-        """potential_<step>.vtu sampled on the patches, by rank 0, which alone holds the solution."""
+    def write_potential(self, solution, path, files=None):
+        """potential_<step>.vtu sampled on the patches, by rank 0, which alone holds the solution (meshio's writer,
+        here: files, the coupled run's coupling.writer.FileWriter, is not used)."""
         return None if solution is None else write_potential(solution, path)
 
     def info(self, field: MembraneField) -> dict:

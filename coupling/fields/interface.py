@@ -2,9 +2,9 @@
 
 `electric.method` chooses (coupling.fields.factory): "fem" is coupling.fields.fem.FieldSolver (gmsh mesh + dolfinx), "iga" is
 coupling.fields.iga.IgaFieldSolver (field_iga: volumetric NURBS patches that share the membrane patch, spline
-potential, direct solve on rank 0). Both have solve, sample, info, write_potential, restore_base, base, generation,
-counts and solve_split. The fixed point, the outputs and the studies receive a MembraneField either way and never ask which
-they have.
+potential, direct solve on rank 0). Both have solve, sample, info, write_potential, restore_base, warm_state,
+restore_warm, base, generation, counts and solve_split. The fixed point, the outputs and the studies receive a
+MembraneField either way and never ask which they have.
 """
 from __future__ import annotations
 
@@ -14,9 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from coupling.membrane_csv import CSV_HEADER
+from coupling.writer import WRITERS
 from coupling.scene import typed
 from field_fem import units
 from field_fem.sphere import SingleShellSphere
+
+
+# state.npz entries: the FEM field's last potential and right-hand side, every rank's owned part in rank order, and
+# the parts' sizes (FieldSolver.warm_state): a resumed run's first field solve warm-starts as the uninterrupted one's
+WARM_STATE = ("field_warm_w", "field_warm_b", "field_warm_sizes")
 
 
 @dataclass
@@ -36,9 +42,10 @@ class MembraneField:
         """z-resultant of f_gamma over the half cell z > 0 (four octants; the x, y mirror images add equally)."""
         return 4.0 * float(self.traction[:, 2] @ self.area)
 
-    def write_csv(self, path: Path) -> None:
+    def write_csv(self, path: Path, files=None) -> None:
+        """membrane_<step>.csv, here or by files (a coupling.writer.FileWriter)."""
         table = np.column_stack([self.points, self.normals, self.jump.real, self.jump.imag, self.traction])
-        np.savetxt(path, table, delimiter=",", header=CSV_HEADER, comments="", fmt="%.9g")
+        (WRITERS["csv"] if files is None else lambda *args: files.write("csv", *args))(path, table, CSV_HEADER)
 
 
 def field_info(solver, field: MembraneField, ranks: int) -> dict:
