@@ -58,7 +58,6 @@ class RunOutput:
         else:
             # results.json records the scene as resolved: the dict a Scene was made from (what --resume compares)
             self.results = {"scene": typed(scene).resolved, "steps": [], "wall_s": 0.0}
-        self.files = None  # the run's coupling.writer.FileWriter, drained when a stop is recorded
         RunOutput.active = self
 
     @property

@@ -390,7 +390,7 @@ def run_coupled(scene: Scene, out: Path, resume: bool = False, verbose: bool = T
     # the per-step files by a child of rank 0 on 2 ranks (coupling.writer), drained at every stop and at the end
     files = FileWriter(child=comm.size > 1) if root else None
     if root:
-        writer.files = output.files = files
+        writer.files = files
     try:
         for step, target in enumerate(targets[first:stop_after], start=first + 1):
             t_step = time.perf_counter()

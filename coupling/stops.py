@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from coupling.outputs import RunOutput
+from coupling.writer import FileWriter
 from coupling.scene import typed
 
 INTERRUPTED = 130  # the shell's code for a process ended by SIGINT (128 + 2)
@@ -39,8 +40,7 @@ def record_stop(scene, folder, reason: str | None = None) -> RunOutput | None:
     output = RunOutput.active
     if output is None or output.folder.resolve() != Path(folder).resolve():
         return None
-    if output.files is not None:  # the converged steps' files on disk before the record says where it stopped
-        output.files.drain()
+    FileWriter.drain_active()  # the converged steps' files on disk before the record says where it stopped
     with output.lock:
         if reason is not None:
             output.results["stopped"] = reason

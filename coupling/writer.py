@@ -83,7 +83,11 @@ WRITERS = {"csv": _atomic(_samples_csv), "vtu": _atomic(write_vtu)}
 
 
 class FileWriter:
-    """write(kind, path, *args): WRITERS[kind](path, *args), in a child process (child=True) or here."""
+    """write(kind, path, *args): WRITERS[kind](path, *args), in a child process (child=True) or here.
+    `FileWriter.active` is the last child writer made in this process: the run in progress, whose files
+    coupling.stops drains when it records a stop."""
+
+    active: "FileWriter | None" = None
 
     def __init__(self, child: bool):
         self.child, self.pending = None, deque()  # the requests sent and not yet acknowledged, oldest first
@@ -97,6 +101,12 @@ class FileWriter:
             self.requests = queue.Queue()
             self.feeder = threading.Thread(target=self._feed, daemon=True, name="file-writer")
             self.feeder.start()
+            FileWriter.active = self
+
+    @classmethod
+    def drain_active(cls) -> None:
+        if cls.active is not None:
+            cls.active.drain()
 
     def _feed(self):
         # a write to a child that died raises SIGPIPE, which PETSc's handler turns into an abort (coupling.fields.

@@ -149,3 +149,30 @@ def test_kept_dirichlet_conditions_follow_the_moved_points():
     assert np.allclose(kept.phi_out.x.array[on_plane], values(points[on_plane]), rtol=1e-9, atol=0)
     solver.destroy()
     afresh.destroy()
+
+
+def test_a_warm_fresh_solve_is_the_cold_one_within_the_tolerance_and_carries_to_another_solver():
+    # a voltage step's first solve on the moved mesh (coupling.fields.fem.WARM_STEP_START): its own GAMG, started
+    # from the last potential scaled; the same potential as the zero start's to the Krylov tolerance, in fewer
+    # iterations. start()/set_start() hand that start to another solver of the same mesh (a resumed run's): the
+    # same bits and iterations
+    data, moved = sphere_meshes()
+    params = replace(PARAMS, voltage=1.5)
+    solvers = [PotentialSolver(import_mesh(data), degree=2, solver="gamg", reuse_growth=1.5) for _ in range(3)]
+    cold_solver, warm_solver, resumed = solvers
+    for solver in (cold_solver, warm_solver):
+        solver.solve(PARAMS, fresh=True)
+        move_mesh(solver.field_mesh, moved.points)
+    resumed.set_start(*warm_solver.start())  # before its system exists: kept until it is made
+    move_mesh(resumed.field_mesh, moved.points)
+    cold = cold_solver.solve(params, fresh=True)
+    warm, again = (s.solve(params, fresh=True, warm=True) for s in (warm_solver, resumed))
+    assert cold.fresh_preconditioner and warm.fresh_preconditioner
+    assert warm.iterations < cold.iterations
+    for a, b in ((warm.phi_in, cold.phi_in), (warm.phi_out, cold.phi_out)):
+        assert relative(a.x.array, b.x.array) < 1e-8
+    assert again.iterations == warm.iterations
+    assert np.array_equal(again.phi_in.x.array, warm.phi_in.x.array)
+    assert np.array_equal(again.phi_out.x.array, warm.phi_out.x.array)
+    for solver in solvers:
+        solver.destroy()
