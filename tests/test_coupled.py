@@ -109,6 +109,20 @@ def test_resumed_run_ends_where_the_uninterrupted_run_ends(serial_full_runs, tmp
     assert (part / "cell.pvd").read_text() == (full / "cell.pvd").read_text()
 
 
+def test_a_resumed_step_on_a_moved_mesh_warm_starts_as_the_uninterrupted_one(tmp_path):
+    # The first field solve of a step on a moved mesh starts from the last potential (coupling.fields.fem.
+    # WARM_STEP_START): state.npz carries it, so a run resumed before such a step repeats the uninterrupted one bit
+    # for bit, GMRES iterations included. In 4 steps to 1.2 V the fourth moves the third's mesh; in the 2-step
+    # runs above each step meshes afresh, where nothing is carried.
+    sets = SERIAL + ["--set", "electric.steps=4", "--set", "field_mesh.motion=move"]
+    coupled(str(SCENE), *sets, "--out", str(tmp_path / "full"), ranks=1)
+    coupled(str(SCENE), *sets, "--out", str(tmp_path / "part"), "--stop-after", "3", ranks=1)
+    coupled("--resume", str(tmp_path / "part"), "--quiet", ranks=1)
+    full, part = steps(tmp_path / "full"), steps(tmp_path / "part")
+    assert len(full) == 4 and full[3]["gmsh_meshes"] == 0 and full[3]["moved_meshes"] > 0
+    assert untimed(part) == untimed(full)
+
+
 def untimed(obj):
     """obj without its seconds (every key ending in _s)."""
     if isinstance(obj, dict):
