@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import child_env
+from test_interrupts import interrupt_after, start
 
 from coupling.membrane_csv import CSV_HEADER
 from coupling.writer import VTK_TETRA, VTK_TRIANGLE, FileWriter
@@ -108,19 +109,9 @@ COARSE = ["discretization.degree=2", "discretization.ctrl_per_dir=8", "electric.
 @pytest.mark.mpi
 def test_an_interrupted_two_rank_coupled_run_has_every_converged_steps_files(tmp_path):
     folder = tmp_path / "run"
-    proc = subprocess.Popen(["mpirun", "-n", "2", sys.executable, "-m", "coupling.run",
-                             "scenes/electrodeformation.toml", *[a for s in COARSE for a in ("--set", s)],
-                             "--out", str(folder)], cwd=ROOT, env=child_env(OPENBLAS_NUM_THREADS="1"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    seen = []
-    for line in proc.stdout:
-        seen.append(line)
-        if "[coupled] step  2/6" in line:
-            break
-    else:
-        pytest.fail("the run ended before its second step: " + "".join(seen) + proc.stderr.read())
-    proc.send_signal(signal.SIGINT)  # mpirun: SIGTERM to the ranks, SIGKILL a second later
-    _, err = proc.communicate(timeout=120)
+    proc = start(["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", "scenes/electrodeformation.toml",
+                  *[a for s in COARSE for a in ("--set", s)], "--out", str(folder)])
+    _, err = interrupt_after(proc, "[coupled] step  2/6")  # mpirun: SIGTERM to the ranks, SIGKILL a second later
     results = json.loads((folder / "results.json").read_text())
     done = len(results["steps"])
     assert 2 <= done < 6 and "interrupted" in results["stopped"], err
