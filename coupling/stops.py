@@ -40,11 +40,14 @@ def record_stop(scene, folder, reason: str | None = None) -> RunOutput | None:
     output = RunOutput.active
     if output is None or output.folder.resolve() != Path(folder).resolve():
         return None
-    FileWriter.drain_active()  # the converged steps' files on disk before the record says where it stopped
     with output.lock:
         if reason is not None:
             output.results["stopped"] = reason
         output.set("remaining_steps", total_steps(scene) - len(output.steps))
+    # then the converged steps' files: the record first, for mpirun kills the ranks a second after its SIGTERM and
+    # the child's backlog may take longer under load (a drain first lost the record: tests/test_writer.py); the
+    # child, in its own session, writes its files though its rank is killed
+    FileWriter.drain_active()
     return output
 
 
