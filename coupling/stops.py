@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from coupling.outputs import RunOutput
+from coupling.writer import FileWriter
 from coupling.scene import typed
 
 INTERRUPTED = 130  # the shell's code for a process ended by SIGINT (128 + 2)
@@ -43,6 +44,10 @@ def record_stop(scene, folder, reason: str | None = None) -> RunOutput | None:
         if reason is not None:
             output.results["stopped"] = reason
         output.set("remaining_steps", total_steps(scene) - len(output.steps))
+    # then the converged steps' files: the record first, for mpirun kills the ranks a second after its SIGTERM and
+    # the child's backlog may take longer under load (a drain first lost the record: tests/test_writer.py); the
+    # child, in its own session, writes its files though its rank is killed
+    FileWriter.drain_active()
     return output
 
 
