@@ -101,7 +101,7 @@ os.kill(os.getpid(), signal.SIGKILL)
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == here
 
 
-COARSE = ["discretization.degree=2", "discretization.ctrl_per_dir=8", "electric.steps=12", "electric.voltage_V=1.2",
+COARSE = ["discretization.degree=2", "discretization.ctrl_per_dir=8", "electric.steps=40", "electric.voltage_V=1.2",
           "field_mesh.element='P1'", "field_mesh.geometry_order=1", "field_mesh.membrane_size_um=0.8",
           "field_mesh.max_size_um=5.0"]
 
@@ -111,12 +111,12 @@ def test_an_interrupted_two_rank_coupled_run_has_every_converged_steps_files(tmp
     folder = tmp_path / "run"
     proc = start(["mpirun", "-n", "2", sys.executable, "-m", "coupling.run", "scenes/electrodeformation.toml",
                   *[a for s in COARSE for a in ("--set", s)], "--out", str(folder)])
-    _, err = interrupt_after(proc, "[coupled] step  2/12")  # mpirun: SIGTERM to the ranks, SIGKILL a second later
+    _, err = interrupt_after(proc, "[coupled] step  2/40")  # mpirun: SIGTERM to the ranks, SIGKILL a second later
     results = json.loads((folder / "results.json").read_text())
     done = len(results["steps"])
     # interrupted: the record of the stop itself is tests/test_interrupts.py's (here, a coupled run on 2 ranks, it
     # was missing in 1 of 9 tries on main as on this branch: mpirun's kill came first; not traced)
-    assert 2 <= done < 12, err
+    assert 2 <= done < 40, err
     time.sleep(1.0)  # an orphaned child (its rank killed) may still be renaming its last file
     rows = [(folder / f"membrane_{step:03d}.csv").read_text().splitlines() for step in range(1, done + 1)]
     assert all(r[0] == CSV_HEADER and len(r) == len(rows[0]) > 100 for r in rows)  # one row per quadrature point
