@@ -21,7 +21,7 @@ from coupling.surfaces import SurfaceWriter, write_rest
 from shell_iga.bead import RigidBeadModel, bead_axis_bead_model, rigid_bead_model
 from shell_iga.bead_patch import edge_knot
 from shell_iga.model import ShellModel, tweezers_model
-from shell_iga.newton import LoadStepError, follow_load_path
+from shell_iga.newton import LoadStepError, TangentSolver, follow_load_path, lowest_eigenpairs
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 
@@ -71,14 +71,14 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
     loads = np.linspace(0.0, tw.force_pN, tw.steps + 1)[first + 1:(stop_after or tw.steps) + 1]
     options, max_cuts = newton_options(scene)
-    clock = {"t": time.perf_counter(), "step": first, "a": a0}
+    clock = {"t": time.perf_counter(), "step": first, "a": a0, "previous": (load0, a0)}
     if verbose:
         print(f"[tweezers] {resolution} dofs={model.n_dof} terms={','.join(energy_terms(scene))} "
               f"set={scene.material.parameter_set} setup {time.perf_counter() - t_start:.2f} s", flush=True)
 
     def on_step(load, a, info):
         clock["step"] += 1
-        step, clock["a"] = clock["step"], a
+        step, clock["a"], clock["previous"] = clock["step"], a, (load, a)
         record = {**state_record(model, step, load, a), **bead_record(model, a), "newton_iterations": info.iterations,
                   "surface_file": surfaces.write(step, load, model.current_surface(a))}
         now = time.perf_counter()
@@ -102,12 +102,21 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         # Euler's predictor, the chord step and the round-off stop: 65-71 Newton iterations instead of 84-94 on
         # 16 to 40 control points, states within 8e-10 um of the equilibria (the secant's: up to 3.5e-8;
         # docs/bead_contact.md section 3b)
+        # min_step: an increment max_cuts halvings below the scene's step that fails ends the run (a limit point,
+        # where the halvings never come max_cuts in a row)
         follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
-                         on_cut=on_cut, predictor="tangent")
+                         on_cut=on_cut, predictor="tangent", min_step=tw.force_pN / tw.steps * 2.0 ** -max_cuts)
     except LoadStepError as err:
-        # the IGA traction contact's failure is named by the tip (the FEM shell and the rigid bead say Newton's)
+        # the IGA traction contact's failure is named by the tip, the glued bead's stall by its limit point (the FEM
+        # shell says Newton's)
         traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
-        reason = f"{tip_collapse(model, err) if traction_iga else err} (loads in pN)"
+        if traction_iga:
+            named = tip_collapse(model, err)
+        elif isinstance(model, RigidBeadModel):
+            named = limit_point(model, err, tw.contact, clock["previous"])
+        else:
+            named = str(err)
+        reason = f"{named} (loads in pN)"
         output.set("stopped", reason)  # where and why, beside the converged steps
         # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
         # more halvings of this one (solver.max_cuts may change on --resume)
@@ -141,6 +150,30 @@ def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
     return {"rigid_control_points": int(len(model.rigid)), "bead_displacement_um": model.bead_displacement(a),
             "reaction_pN": 4 * model.reaction_resultant(a), "reference_xyz_um": X.tolist(),
             "reaction_xyz_pN": reactions.tolist()}
+
+
+def limit_point(model: RigidBeadModel, err: LoadStepError, contact: str, previous: tuple) -> str:
+    """The glued bead's stall named by its cause where the last converged state is stable: its tangent positive
+    definite (banded Cholesky) while ever smaller increments beyond it fail, the signature of a limit point of the
+    load path. Of the tangent's four lowest modes there, the one that softened most since the last target
+    previous = (load, a) (its Rayleigh quotient there against its eigenvalue now) is named with where it lives: near
+    a fold its eigenvalue falls as sqrt(F_c - F), the others' hardly move (docs/bead_contact.md section 2f)."""
+    if not err.stalled:
+        return str(err)
+    tangent = model.tangent(err.state, err.load)
+    if TangentSolver(tangent).method != "cholesky":
+        return str(err)
+    values, modes = lowest_eigenpairs(tangent, k=min(4, model.n_dof - 1))
+    before = model.tangent(previous[1], previous[0])
+    quotients = np.einsum("ik,ik->k", modes, np.column_stack([before.matvec(m) for m in modes.T]))
+    soft = int(np.argmin(values / quotients))
+    moved = np.linalg.norm((model.T @ modes[:, soft]).reshape(-1, 3), axis=1)
+    X = model.X.reshape(-1, 3)[np.argmax(moved)]
+    return (f"the load path has a limit point near {err.load:.6g} pN: smaller and smaller increments beyond it fail "
+            f"from an equilibrium whose tangent is positive definite, a mode largest {np.hypot(X[0], X[1]):.3f} um "
+            f"from the bead axis softening from {quotients[soft]:.3g} at {previous[0]:g} pN to {values[soft]:.3g} "
+            f"pN/um" + (" (the membrane beside the clamped edge folds; tweezers.contact = 'hinged' does not clamp the "
+                        "edge's slope)" if contact == "rigid" else "") + f"; {err}")
 
 
 COMPRESSED_TIP = -0.2

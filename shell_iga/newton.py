@@ -1,6 +1,7 @@
 """Newton's method with a feasible backtracking line search for r(a) = q_ext(load) - q_int(a) = 0 (eq. 33,
 Appendix A), load stepping with adaptive step cutting, and a homotopy fallback for a fixed load."""
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.sparse as sp
@@ -43,12 +44,14 @@ class NewtonInfo:
 
 
 class LoadStepError(ValueError):
-    """A target load could not be reached; `load` and `state` are the last converged load and solution."""
+    """A target load could not be reached; `load` and `state` are the last converged load and solution. stalled:
+    the failed increment was below follow_load_path's min_step (the path creeps toward a load it does not pass)."""
 
-    def __init__(self, message, load, state):
+    def __init__(self, message, load, state, stalled=False):
         super().__init__(message)
         self.load = load
         self.state = state
+        self.stalled = stalled
 
 
 class TangentSolver:
@@ -102,6 +105,23 @@ class TangentSolver:
         if self._V is None:
             return y
         return y - self._Z @ np.linalg.solve(self._small, self._c * (self._V.T @ y))
+
+
+def lowest_eigenpairs(tangent, k=1, shift=-1e-3):
+    """The k eigenvalues of K = sparse + sum c v v^T nearest `shift` (below the spectrum of a positive-definite K:
+    its lowest) and their unit eigenvectors, ascending; ARPACK's shift-invert with one TangentSolver of K - shift I."""
+    K, pairs = sp.csr_matrix(tangent.sparse), list(tangent.rank_one)
+    n = K.shape[0]
+    shifted = TangentSolver(SimpleNamespace(sparse=sp.csr_matrix(K - shift * sp.identity(n)), rank_one=pairs,
+                                            ordering=getattr(tangent, "ordering", None)))
+
+    def matvec(y):
+        return K @ y + sum(c * v * (v @ y) for c, v in pairs)
+
+    values, vectors = spla.eigsh(spla.LinearOperator((n, n), matvec=matvec, dtype=float), k=k, sigma=shift,
+                                 OPinv=spla.LinearOperator((n, n), matvec=shifted.solve, dtype=float), which="LM")
+    order = np.argsort(values)
+    return values[order], vectors[:, order]
 
 
 BANDED_FILL = 4.0
@@ -332,7 +352,7 @@ PREDICTORS = ("secant", "tangent")
 
 
 def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), load0=0.0, max_cuts=8, on_cut=None,
-                     predictor="secant"):
+                     predictor="secant", min_step=None):
     """Solve at each target load in turn, from a0 in equilibrium at load0.
 
     A failed Newton solve halves the load increment (at most max_cuts times in a row); each success doubles it
@@ -349,6 +369,10 @@ def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), 
     "secant" (the default, the coupled run's homotopy's) is the path of before "tangent" existed, bit for bit.
     on_step(load, a, info) is called at every converged target, so the caller can write it at once; on_cut(trial_load,
     cuts, info) at every failed solve whose increment is then halved (minutes of cuts can pass without a step).
+    min_step: a failed solve whose increment is at most this raises LoadStepError(stalled=True) whatever the cuts
+    in a row. Near a limit point each success brings the load closer to the limit, the next increment fails, and
+    max_cuts in a row are never reached: the rigid bead's p = 3, 40 x 40 net crept from 73.2 to 73.3238 pN for 10
+    minutes in increments down to 1e-5 pN (docs/bead_contact.md section 2f). None (the default): no such stop.
     Returns the list of (load, a, info) at the targets; raises LoadStepError when a target cannot be reached.
     """
     if max_cuts < 0:
@@ -398,6 +422,10 @@ def follow_load_path(problem, a0, loads, on_step=None, options=NewtonOptions(), 
                 if cuts > max_cuts:
                     raise LoadStepError(f"load step to {target:g} failed after {max_cuts} cuts; last converged "
                                         f"load {load:g} ({info.reason})", load, a)
+                if min_step is not None and abs(trial_load - load) <= min_step:
+                    raise LoadStepError(f"load step to {target:g} stalled: an increment of {trial_load - load:.3g} "
+                                        f"failed; last converged load {load:.6g} ({info.reason})", load, a,
+                                        stalled=True)
                 if on_cut is not None:
                     on_cut(trial_load, cuts, info)
                 step = (trial_load - load) / 2

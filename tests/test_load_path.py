@@ -4,13 +4,15 @@ floor set by round-off, the chord step. The states it converges to are the equil
 fewer Newton iterations than from the secant's starts."""
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from scipy.optimize import brentq
 
 from coupling import api
 from coupling.mechanics import iga_tweezers_setup
 from coupling.model import newton_options
 from coupling.scene import typed
-from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path
+from shell_iga.assembly import Tangent
+from shell_iga.newton import LoadStepError, NewtonOptions, follow_load_path, lowest_eigenpairs
 from test_newton import Chain, Quadratic, wlc
 
 TIGHT = NewtonOptions(residual_rtol=1e-10, increment_rtol=1e-10)
@@ -88,3 +90,51 @@ def test_the_tweezers_tangent_path_lands_on_the_equilibria_in_fewer_iterations(t
     assert sum(iterations(tangent)) < 0.85 * sum(iterations(secant))
     for (_, a, _), (_, b, _) in zip(tangent, exact):
         assert np.allclose(diameters(model, a), diameters(model, b), rtol=0, atol=1e-9)
+
+
+class Fold:
+    """One dof with a limit point: q_int(a) = a - a^2 rises to its maximum 1/4 at a = 1/2 (the tangent 1 - 2a is
+    zero there) and no equilibrium exists above F_c = 1/4; a < 1 keeps the energy bounded below on the feasible set."""
+
+    F_C = 0.25
+
+    def energy(self, a, load):
+        return 0.5 * a[0] ** 2 - a[0] ** 3 / 3 - load * a[0]
+
+    def residual(self, a, load):
+        return np.array([load - a[0] + a[0] ** 2])
+
+    def tangent(self, a, load):
+        return Tangent(sp.csr_matrix([[1.0 - 2.0 * a[0]]]))
+
+    def feasible(self, a):
+        return a[0] < 1.0
+
+
+def test_the_load_path_stops_at_a_limit_point_within_its_increment_floor():
+    # without min_step each success creeps closer to F_c and max_cuts failures in a row never come (section 2f)
+    step = 0.1
+    floor = step * 2.0 ** -8
+    with pytest.raises(LoadStepError, match="stalled") as stop:
+        follow_load_path(Fold(), np.zeros(1), [step, 2 * step, 3 * step], max_cuts=8, predictor="tangent",
+                         min_step=floor)
+    assert stop.value.stalled
+    assert Fold.F_C - 4 * floor < stop.value.load <= Fold.F_C  # Newton converges at the fold itself (a double root)
+    a = stop.value.state[0]
+    assert abs(1 - 2 * a) < 2 * np.sqrt(4 * floor)  # the tangent at the last equilibrium: sqrt(4 (F_c - F)) -> 0
+
+
+def test_an_increment_floor_leaves_a_converging_path_unchanged():
+    chain, loads = Chain(), np.linspace(10.0, 160.0, 16)
+    plain = follow_load_path(chain, np.zeros(2), loads, options=TIGHT, predictor="tangent")
+    floored = follow_load_path(chain, np.zeros(2), loads, options=TIGHT, predictor="tangent", min_step=10.0 / 256)
+    assert iterations(plain) == iterations(floored)
+    assert all(np.array_equal(a, b) for (_, a, _), (_, b, _) in zip(plain, floored))
+
+
+def test_the_lowest_eigenpairs_are_the_dense_spectrum_s():
+    problem = Quadratic()
+    values, vectors = lowest_eigenpairs(problem.tangent(None, 0.0), k=3)
+    dense = np.linalg.eigvalsh(problem.matrix())[:3]
+    assert np.allclose(values, dense, rtol=1e-10)
+    assert np.allclose(problem.matrix() @ vectors, vectors * values, atol=1e-8 * dense[-1])
