@@ -119,11 +119,12 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         reason = f"{named} (loads in pN)"
         output.set("stopped", reason)  # where and why, beside the converged steps
         # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
-        # more halvings of this one (solver.max_cuts may change on --resume)
+        # more halvings of this one (solver.max_cuts may change on --resume); neither passes a limit point
+        hint = ("load steps end at a limit point: more steps or cuts only come closer to it" if named.startswith(
+            "the load path has a limit point") else f"try more load steps in a new run (--set tweezers.steps="
+            f"{2 * tw.steps}) or more cuts (--resume {output.folder} --set solver.max_cuts={max_cuts + 4})")
         raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
-                        f"{output.folder}; try more load steps in a new run (--set tweezers.steps="
-                        f"{2 * tw.steps}) or more cuts (--resume {output.folder} --set solver.max_cuts="
-                        f"{max_cuts + 4})") from None
+                        f"{output.folder}; {hint}") from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}

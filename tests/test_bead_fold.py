@@ -24,6 +24,7 @@ def test_the_rigid_contact_at_p3_40x40_stops_at_its_limit_point_in_one_line(tmp_
         run_tweezers(scene, tmp_path / "run", verbose=False)
     message = str(stop.value)
     assert "\n" not in message and "positive definite" in message and "clamped edge folds" in message
+    assert "only come closer to it" in message  # not the advice to take more steps or cuts
     load = float(message.split("last converged load ")[1].split()[0])
     # stalled within the increment floor below the fold (12.5 pN / 2^8 = 0.049 pN), never beyond it
     assert FOLD_P3_N40 - 4 * 12.5 / 2 ** 8 < load < FOLD_P3_N40
