@@ -52,9 +52,10 @@ def main(argv=None) -> int:
         tangent = model.tangent(a, load)
         values = lowest_eigenpairs(tangent, k=4)[0]
         edge = edge_measures(model, a, u_e)
+        stretch = model.shell.max_stretch_ratio(model.X + model.displacement(a))
         print(f"F {load:9.4f} pN  newton {info.iterations:2d}  {TangentSolver(tangent).method:8s} eigenvalues "
               f"{np.array2string(values, precision=5)}  w {model.bead_displacement(a):.6f} um  edge a/A "
-              f"{edge['edge_min_area_ratio']:.4f}  link stretch {model.shell.max_stretch_ratio(model.X + model.displacement(a)):.4f}"
+              f"{edge['edge_min_area_ratio']:.4f}  link stretch {stretch:.4f}"
               f"  {time.perf_counter() - t0:6.1f} s", flush=True)
 
     coarse = [f for f in np.linspace(0.0, scene.tweezers.force_pN, scene.tweezers.steps + 1)[1:] if f <= args.start]

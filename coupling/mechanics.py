@@ -157,8 +157,8 @@ def limit_point(model: RigidBeadModel, err: LoadStepError, contact: str, previou
     """The glued bead's stall named by its cause where the last converged state is stable: its tangent positive
     definite (banded Cholesky) while ever smaller increments beyond it fail, the signature of a limit point of the
     load path. Of the tangent's four lowest modes there, the one that softened most since the last target
-    previous = (load, a) (its Rayleigh quotient there against its eigenvalue now) is named with where it lives: near
-    a fold its eigenvalue falls as sqrt(F_c - F), the others' hardly move (docs/bead_contact.md section 2f)."""
+    previous = (load, a) is named (its Rayleigh quotient there against its eigenvalue now): near a fold its
+    eigenvalue falls as sqrt(F_c - F) (docs/bead_contact.md section 2f)."""
     if not err.stalled:
         return str(err)
     tangent = model.tangent(err.state, err.load)
@@ -168,13 +168,11 @@ def limit_point(model: RigidBeadModel, err: LoadStepError, contact: str, previou
     before = model.tangent(previous[1], previous[0])
     quotients = np.einsum("ik,ik->k", modes, np.column_stack([before.matvec(m) for m in modes.T]))
     soft = int(np.argmin(values / quotients))
-    moved = np.linalg.norm((model.T @ modes[:, soft]).reshape(-1, 3), axis=1)
-    X = model.X.reshape(-1, 3)[np.argmax(moved)]
+    cause = (" (the membrane beside the clamped edge folds, docs/bead_contact.md section 2f; tweezers.contact = "
+             "'hinged' does not clamp the edge's slope)") if contact == "rigid" else ""
     return (f"the load path has a limit point near {err.load:.6g} pN: smaller and smaller increments beyond it fail "
-            f"from an equilibrium whose tangent is positive definite, a mode largest {np.hypot(X[0], X[1]):.3f} um "
-            f"from the bead axis softening from {quotients[soft]:.3g} at {previous[0]:g} pN to {values[soft]:.3g} "
-            f"pN/um" + (" (the membrane beside the clamped edge folds; tweezers.contact = 'hinged' does not clamp the "
-                        "edge's slope)" if contact == "rigid" else "") + f"; {err}")
+            f"from an equilibrium whose tangent is positive definite, a mode of it softening from "
+            f"{quotients[soft]:.3g} at {previous[0]:g} pN to {values[soft]:.3g} pN/um{cause}; {err}")
 
 
 COMPRESSED_TIP = -0.2
