@@ -118,7 +118,8 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
                       f"{record['to_pN']:g} pN: {record['steps']} steps, {record['iterations']} iterations, "
                       f"{record['failures']} halvings, {record['wall_s']:.1f} s", flush=True)
 
-        through_limit_points(model, a0, list(loads), load0, load_control, on_step, clock, tw.contact, options, on_arc)
+        through_limit_points(model, a0, list(loads), load0, load_control, on_step, clock, tw.contact, options,
+                             on_arc if scene.solver.limit_points == "arc-length" else None)
     except LoadStepError as err:
         # the IGA traction contact's failure is named by the tip, the glued bead's stall by its limit point (the FEM
         # shell says Newton's)
@@ -133,7 +134,9 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         output.set("stopped", reason)  # where and why, beside the converged steps
         # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
         # more halvings of this one (solver.max_cuts may change on --resume); neither passes a limit point
-        hint = ("load steps end at a limit point: more steps or cuts only come closer to it" if named.startswith(
+        hint = ("load steps end at a limit point: more steps or cuts only come closer to it" + (
+            f"; arc length passes it (--resume {output.folder} --set solver.limit_points=arc-length)"
+            if scene.solver.limit_points == "stop" else "") if named.startswith(
             "the load path has a limit point") else f"try more load steps in a new run (--set tweezers.steps="
             f"{2 * tw.steps}) or more cuts (--resume {output.folder} --set solver.max_cuts={max_cuts + 4})")
         raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
@@ -158,7 +161,7 @@ def through_limit_points(model, a0, loads, load0, load_control, on_step, clock, 
         try:
             return load_control(a0, loads, load0)
         except LoadStepError as err:
-            if not (isinstance(model, RigidBeadModel) and err.stalled):
+            if on_arc is None or not (isinstance(model, RigidBeadModel) and err.stalled):
                 raise
             # the converged target before the stall (the one before it when the stall came in its first increment)
             previous = next(p for p in clock["targets"][::-1] if p[0] != err.load)
