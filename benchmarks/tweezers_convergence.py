@@ -111,17 +111,18 @@ def optimal_rate(p: int) -> dict:
     return {"point_value": p + 1, "energy_functional": 2 * p}
 
 
-def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_", inspect=None) -> dict:
+def run_scene(overrides: list[str], timeout_s: float, prefix: str = "tw_conv_", inspect=None,
+              checkout: Path | None = None) -> dict:
     """The tweezers scene with these overrides in its own `coupling.run` process, with a time limit: its
     results.json ({} when none), the last line of its error output ("" on success), wall and CPU time, and
-    inspect(run folder)'s entries (a dict) when given."""
+    inspect(run folder)'s entries (a dict) when given. checkout: another clone whose code runs (api.launch)."""
     row = {}
     with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
         usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         try:  # python -m coupling.run in a process of its own (api.launch, one rank: no mpirun)
             row["message"] = api.launch_failure(api.launch(SCENE, Path(tmp) / "run", overrides, ranks=1,
-                                                           timeout_s=timeout_s))
+                                                           timeout_s=timeout_s, checkout=checkout))
         except subprocess.TimeoutExpired:
             row["message"] = f"timeout after {timeout_s:g} s"
         row["wall_s"] = time.perf_counter() - t0

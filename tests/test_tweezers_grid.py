@@ -1,0 +1,29 @@
+"""benchmarks.tweezers_grid on its cheapest row (rigid, p = 2, 7 x 7 on the bead-axis patch): a run cut by the time
+limit is a failed row saying so, --rerun-failed runs it again to 200 pN, and a finished row is not run again."""
+import json
+
+from benchmarks.tweezers_grid import main
+
+R_UM = 3.91  # scenes/optical_tweezers.toml geometry.radius_um
+HINGED_CONVERGED_UM = 14.8322422  # docs/bead_contact.md section 2d
+
+
+def test_a_cut_row_is_recorded_rerun_and_then_kept(tmp_path):
+    out = tmp_path / "grid.json"
+    row = ["--contacts", "rigid", "--degrees", "2", "--ctrl", "7"]
+    main(row + ["--timeout", "0.5", "--out", str(out)])  # the interpreter alone takes longer to start
+    cut, = json.loads(out.read_text())["runs"]
+    assert cut["status"] == "failed" and cut["message"] == "timeout after 0.5 s" and cut["reached_pN"] == 0.0
+
+    main(row + ["--timeout", "300", "--rerun-failed", "--out", str(out)])
+    done, = json.loads(out.read_text())["runs"]
+    assert done["status"] == "ok" and done["reached_pN"] == 200.0 and done["message"] == ""
+    assert done["newton_iterations"] >= done["steps_done"] == 16  # at least one iteration per load step
+    assert 0.0 < done["cpu_s"] and done["n_dof"] > 0
+    # pulled along z it lengthens and narrows; the clamped glued edge, a conforming constraint of the hinged
+    # contact's admissible set, stays below the hinged contact's converged diameter (section 2c's energy bound)
+    assert 2 * R_UM < done["axial_um"] < HINGED_CONVERGED_UM
+    assert done["transverse_um"] < 2 * R_UM
+
+    main(row + ["--timeout", "300", "--out", str(out)])  # resumed: the finished row is kept as it was
+    assert json.loads(out.read_text())["runs"] == [done]
