@@ -5,8 +5,8 @@
 degree, ctrl_per_dir) of the grid, one `python -m coupling.run scenes/optical_tweezers.toml` process at a time under
 a wall-time limit (benchmarks.tweezers_convergence.run_scene), in the order given (contact, then degree, then net),
 and rewrites the JSON after every run: per row the reached load, the axial and transverse diameters of the last
-converged step, the Newton iterations of the converged steps, wall and CPU seconds, unknowns and the failure's last
-line. Rows already in --out are skipped (the grid resumes); --rerun-failed runs those that did not reach 200 pN
+converged step, the Newton iterations of the converged steps, wall and CPU seconds (and each step's wall), unknowns
+and the failure's last line. Rows already in --out are skipped (the grid resumes); --rerun-failed runs those that did not reach 200 pN
 again, with --checkout on another clone's code (coupling.api.launch).
 
 The grid is the tweezers study's (studies.refinement.tweezers_specs): p = 2..5 times 7, 10, 14, 20, 28, 40 control
@@ -63,6 +63,8 @@ def one_row(contact: str, knots: str, p: int, n: int, timeout_s: float, checkout
                 "reached_pN": last.get("load", 0.0), "axial_um": last.get("axial_um"),
                 "transverse_um": last.get("transverse_um"),
                 "newton_iterations": sum(s["newton_iterations"] for s in steps),
+                # a step's wall includes its cut attempts, whose iterations the converged steps do not count
+                "step_wall_s": [s.get("wall_s") for s in steps],
                 "load_average_after": list(os.getloadavg())})
     row["status"] = "ok" if row["reached_pN"] == 200.0 and not row["message"] else "failed"
     return row
