@@ -6,8 +6,8 @@ degree, ctrl_per_dir) of the grid, one `python -m coupling.run scenes/optical_tw
 a wall-time limit (benchmarks.tweezers_convergence.run_scene), in the order given (contact, then degree, then net),
 and rewrites the JSON after every run: per row the reached load, the axial and transverse diameters of the last
 converged step, the Newton iterations of the converged steps, wall and CPU seconds (and each step's wall), unknowns
-and the failure's last line. Rows already in --out are skipped (the grid resumes); --rerun-failed runs those that did not reach 200 pN
-again, with --checkout on another clone's code (coupling.api.launch).
+and the failure's last line. Rows already in --out are skipped (the grid resumes); --rerun-failed runs those that
+did not reach 200 pN again, with --checkout on another clone's code (coupling.api.launch).
 
 The grid is the tweezers study's (studies.refinement.tweezers_specs): p = 2..5 times 7, 10, 14, 20, 28, 40 control
 points per direction. Its uniform and graded rows differ by grading_ratio only, which the glued contacts' own patch
