@@ -21,8 +21,7 @@ from coupling.surfaces import SurfaceWriter, write_rest
 from shell_iga.bead import PoleRingError, RigidBeadModel, bead_axis_bead_model, rigid_bead_model
 from shell_iga.bead_patch import edge_knot
 from shell_iga.model import ShellModel, tweezers_model
-from shell_iga.arclength import continue_past_limit
-from shell_iga.newton import LoadStepError, NewtonInfo, TangentSolver, follow_load_path, lowest_eigenpairs
+from shell_iga.newton import LoadStepError, TangentSolver, follow_load_path, lowest_eigenpairs
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 
@@ -70,7 +69,7 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
     first, load0, a0 = load_state(output.folder, model.n_dof) if resume else (0, 0.0, np.zeros(model.n_dof))
     loads = np.linspace(0.0, tw.force_pN, tw.steps + 1)[first + 1:(stop_after or tw.steps) + 1]
     options, max_cuts = newton_options(scene)
-    clock = {"t": time.perf_counter(), "step": first, "a": a0, "previous": (load0, a0), "targets": [(load0, a0)]}
+    clock = {"t": time.perf_counter(), "step": first, "a": a0, "previous": (load0, a0)}
     if verbose:
         print(f"[tweezers] {resolution} dofs={model.n_dof} terms={','.join(energy_terms(scene))} "
               f"set={scene.material.parameter_set} setup {time.perf_counter() - t_start:.2f} s", flush=True)
@@ -78,7 +77,6 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
     def on_step(load, a, info):
         clock["step"] += 1
         step, clock["a"], clock["previous"] = clock["step"], a, (load, a)
-        clock["targets"] = [*clock["targets"][-1:], (load, a)]
         record = {**state_record(model, step, load, a), **bead_record(model, a), "newton_iterations": info.iterations,
                   "surface_file": surfaces.write(step, load, model.current_surface(a))}
         now = time.perf_counter()
@@ -104,20 +102,8 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         # docs/bead_contact.md section 3b)
         # min_step: an increment max_cuts halvings below the scene's step that fails ends the run (a limit point,
         # where the halvings never come max_cuts in a row)
-        def load_control(a, targets, start):
-            follow_load_path(model, a, targets, on_step=on_step, options=options, load0=start, max_cuts=max_cuts,
-                             on_cut=on_cut, predictor="tangent", min_step=tw.force_pN / tw.steps * 2.0 ** -max_cuts)
-
-        def on_arc(record):
-            output.set("arc_length", [*output.results.get("arc_length", []), record])
-            if verbose:
-                print(f"[tweezers]   arc length from {record['from_pN']:.6g} pN past the limit load "
-                      f"{record['limit_load_pN']:.6g} (snap-back to {record['lowest_load_pN']:.6g}) to "
-                      f"{record['to_pN']:g} pN: {record['steps']} steps, {record['iterations']} iterations, "
-                      f"{record['failures']} halvings, {record['wall_s']:.1f} s", flush=True)
-
-        through_limit_points(model, a0, list(loads), load0, load_control, on_step, clock, tw.contact, options,
-                             on_arc if scene.solver.limit_points == "arc-length" else None)
+        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
+                         on_cut=on_cut, predictor="tangent", min_step=tw.force_pN / tw.steps * 2.0 ** -max_cuts)
     except LoadStepError as err:
         # the IGA traction contact's failure is named by the tip, the glued bead's stall by its limit point (the FEM
         # shell says Newton's)
@@ -132,9 +118,7 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         output.set("stopped", reason)  # where and why, beside the converged steps
         # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
         # more halvings of this one (solver.max_cuts may change on --resume); neither passes a limit point
-        hint = ("load steps end at a limit point: more steps or cuts only come closer to it" + (
-            f"; arc length passes it (--resume {output.folder} --set solver.limit_points=arc-length)"
-            if scene.solver.limit_points == "stop" else "") if named.startswith(
+        hint = ("load steps end at a limit point: more steps or cuts only come closer to it" if named.startswith(
             "the load path has a limit point") else f"try more load steps in a new run (--set tweezers.steps="
             f"{2 * tw.steps}) or more cuts (--resume {output.folder} --set solver.max_cuts={max_cuts + 4})")
         raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
@@ -148,31 +132,6 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
         output.set("contact", contact_distribution(model, clock["a"]))
     output.finish(tw.steps, "tweezers", verbose)
     return output
-
-
-def through_limit_points(model, a0, loads, load0, load_control, on_step, clock, contact, options, on_arc):
-    """load_control(a, targets, load0) along the targets; where it stalls at a glued bead's limit point (named by
-    limit_point), arc length (shell_iga.arclength) from the last converged state past the fold to the next target on
-    the far branch, then load control again for the rest. A path without a limit point is load control's alone, bit
-    for bit; any other failure is load control's LoadStepError, an arc length's that fails its own."""
-    while True:
-        try:
-            return load_control(a0, loads, load0)
-        except LoadStepError as err:
-            if on_arc is None or not (isinstance(model, RigidBeadModel) and err.stalled):
-                raise
-            # the converged target before the stall (the one before it when the stall came in its first increment)
-            previous = next(p for p in clock["targets"][::-1] if p[0] != err.load)
-            if not limit_point(model, err, contact, previous).startswith("the load path has a limit point"):
-                raise
-            remaining = [t for t in loads if t > err.load]
-            started = time.perf_counter()
-            a0, info = continue_past_limit(model, err.state, err.load, previous, remaining[0], options)
-            on_arc({"from_pN": err.load, "to_pN": remaining[0], "limit_load_pN": info.limit_load,
-                    "lowest_load_pN": info.lowest_load, "steps": info.steps, "iterations": info.iterations,
-                    "failures": info.failures, "wall_s": time.perf_counter() - started})
-            on_step(remaining[0], a0, NewtonInfo(True, info.iterations, (), (), ()))
-            load0, loads = remaining[0], remaining[1:]
 
 
 def bead_record(model: ShellModel, a: np.ndarray) -> dict:

@@ -17,7 +17,7 @@ from coupling.scene import SceneError, load_scene, resolve
 # converges to (each step is still solved to solver.tolerance / coupling.tolerance, which may not change).
 # The output keys change what is drawn, not what is solved.
 SAFE_ON_RESUME = {("scene", "description"), ("solver", "max_iterations"), ("solver", "max_cuts"),
-                  ("solver", "limit_points"), ("coupling", "max_iterations"), ("output", "surface_samples_per_element"),
+                  ("coupling", "max_iterations"), ("output", "surface_samples_per_element"),
                   ("output", "measured_csv")}
 
 

@@ -204,9 +204,6 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "tolerance": Key(_NUM, 1e-8, _MECH, _positive),
         "max_iterations": Key(int, 30, _MECH, _at_least(1)),
         "max_cuts": Key(int, 8, _MECH, _non_negative),
-        # where load control stalls at a glued bead's limit point: continue by arc length past the fold (shell_iga.
-        # arclength, docs/bead_contact.md section 2h) or stop there with the limit point named
-        "limit_points": Key(str, "arc-length", _MECH, _one_of("arc-length", "stop")),
         # where Newton fails in the coupled run's shell solve: pseudo-transient continuation (the membrane relaxing
         # in the fluid) or the residual homotopy r(a) = (1 - t) r(a0)
         "fallback": Key(str, "pseudo-transient", _ELECTRIC, _one_of("pseudo-transient", "homotopy")),

@@ -19,7 +19,7 @@ FOLD_P3_N40 = 73.324  # pN, measured: fine load steps stall at 73.32380, the mod
 def test_the_rigid_contact_at_p3_40x40_stops_at_its_limit_point_in_one_line(tmp_path):
     scene = typed(api.load_scene(SCENE, ["discretization.degree=3", "discretization.ctrl_per_dir=40",
                                          "discretization.grade_toward='contact_knot'", "tweezers.contact='rigid'",
-                                         "output.surface_samples_per_element=0", "solver.limit_points='stop'"]))
+                                         "output.surface_samples_per_element=0"]))
     with pytest.raises(RunFailed, match="limit point near 73") as stop:
         run_tweezers(scene, tmp_path / "run", verbose=False)
     message = str(stop.value)
