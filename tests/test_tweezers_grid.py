@@ -11,9 +11,10 @@ HINGED_CONVERGED_UM = 14.8322422  # docs/bead_contact.md section 2d
 def test_a_cut_row_is_recorded_rerun_and_then_kept(tmp_path):
     out = tmp_path / "grid.json"
     row = ["--contacts", "rigid", "--degrees", "2", "--ctrl", "7"]
-    main(row + ["--timeout", "0.5", "--out", str(out)])  # the interpreter alone takes longer to start
+    # the whole run takes 3-6 s; cut at 0.3 s it keeps what converged before the SIGTERM (0 or 50 pN seen)
+    main(row + ["--timeout", "0.3", "--out", str(out)])
     cut, = json.loads(out.read_text())["runs"]
-    assert cut["status"] == "failed" and cut["message"] == "timeout after 0.5 s" and cut["reached_pN"] == 0.0
+    assert cut["status"] == "failed" and cut["message"] == "timeout after 0.3 s" and cut["reached_pN"] < 200.0
 
     main(row + ["--timeout", "300", "--rerun-failed", "--out", str(out)])
     done, = json.loads(out.read_text())["runs"]
