@@ -18,10 +18,10 @@ from coupling.scene import Scene, SceneError, typed
 from coupling.state import load_state, save_state
 from coupling.stops import step_commit
 from coupling.surfaces import SurfaceWriter, write_rest
-from shell_iga.bead import PoleRingError, RigidBeadModel, bead_axis_bead_model, rigid_bead_model
+from shell_iga.bead import PoleRingError, RigidBeadModel, bead_axis_bead_model, edge_measures, rigid_bead_model
 from shell_iga.bead_patch import edge_knot
 from shell_iga.model import ShellModel, tweezers_model
-from shell_iga.newton import LoadStepError, TangentSolver, follow_load_path, lowest_eigenpairs
+from shell_iga.newton import LoadStepError, TangentSolver, follow_load_path, lowest_eigenpairs, minimise_energy
 
 PAPER_AXIAL_200PN = 15.894  # um, Sec. 5.1 converged k-refinement value
 
@@ -97,32 +97,54 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
 
     plotter = DiametersPlotter()  # matplotlib loads beside the solve; started where nothing can fail before plot()
     try:
-        # Euler's predictor, the chord step and the round-off stop: 65-71 Newton iterations instead of 84-94 on
-        # 16 to 40 control points, states within 8e-10 um of the equilibria (the secant's: up to 3.5e-8;
-        # docs/bead_contact.md section 3b)
-        # min_step: an increment max_cuts halvings below the scene's step that fails ends the run (a limit point,
-        # where the halvings never come max_cuts in a row)
-        follow_load_path(model, a0, loads, on_step=on_step, options=options, load0=load0, max_cuts=max_cuts,
-                         on_cut=on_cut, predictor="tangent", min_step=tw.force_pN / tw.steps * 2.0 ** -max_cuts)
-    except LoadStepError as err:
-        # the IGA traction contact's failure is named by the tip, the glued bead's stall by its limit point (the FEM
-        # shell says Newton's)
-        traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
-        if traction_iga:
-            named = tip_collapse(model, err)
-        elif isinstance(model, RigidBeadModel):
-            named = limit_point(model, err, tw.contact, clock["previous"])
-        else:
-            named = str(err)
-        reason = f"{named} (loads in pN)"
-        output.set("stopped", reason)  # where and why, beside the converged steps
-        # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's steps), or
-        # more halvings of this one (solver.max_cuts may change on --resume); neither passes a limit point
-        hint = ("load steps end at a limit point: more steps or cuts only come closer to it" if named.startswith(
-            "the load path has a limit point") else f"try more load steps in a new run (--set tweezers.steps="
-            f"{2 * tw.steps}) or more cuts (--resume {output.folder} --set solver.max_cuts={max_cuts + 4})")
-        raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
-                        f"{output.folder}; {hint}") from None
+        start, pending = (load0, a0), loads
+        while True:
+            try:
+                # Euler's predictor, the chord step and the round-off stop: 65-71 Newton iterations instead of 84-94
+                # on 16 to 40 control points, states within 8e-10 um of the equilibria (the secant's: up to 3.5e-8;
+                # docs/bead_contact.md section 3b)
+                # min_step: an increment max_cuts halvings below the scene's step that fails ends the run (a limit
+                # point, where the halvings never come max_cuts in a row)
+                follow_load_path(model, start[1], pending, on_step=on_step, options=options, load0=start[0],
+                                 max_cuts=max_cuts, on_cut=on_cut, predictor="tangent",
+                                 min_step=tw.force_pN / tw.steps * 2.0 ** -max_cuts)
+                break
+            except LoadStepError as err:
+                # the IGA traction contact's failure is named by the tip, the glued bead's stall by its limit point
+                # (the FEM shell says Newton's)
+                traction_iga = isinstance(model, ShellModel) and not isinstance(model, RigidBeadModel)
+                if traction_iga:
+                    named = tip_collapse(model, err)
+                elif isinstance(model, RigidBeadModel):
+                    named = limit_point(model, err, tw.contact, clock["previous"])
+                else:
+                    named = str(err)
+                fold = named.startswith(LIMIT_POINT)
+                if fold and scene.solver.limit_points == "jump":
+                    target = float(pending[pending > err.load][0])
+                    a, jump, minimised = snap_through(model, err, target, options, scene)
+                    if minimised.converged:
+                        output.results.setdefault("snap_throughs", []).append(jump)
+                        if verbose:
+                            print(f"[tweezers]   limit point near {err.load:.6g} pN: the energy minimiser at "
+                                  f"{target:g} pN jumps to the far branch in {jump['iterations']} factorisations, "
+                                  f"energy -{jump['energy_drop_pN_um']:.4g} pN um, edge a/A "
+                                  f"{jump['edge_min_area_ratio_before']} -> {jump['edge_min_area_ratio_after']}, "
+                                  f"{jump['wall_s']:.2f} s", flush=True)
+                        on_step(target, a, minimised)
+                        start, pending = (target, a), pending[pending > target]
+                        continue
+                    named = f"{named}; the energy minimiser at {target:g} pN: {minimised.reason}"
+                reason = f"{named} (loads in pN)"
+                output.set("stopped", reason)  # where and why, beside the converged steps
+                # what to try: shorter increments from the start (a new run: tweezers.steps changes the problem's
+                # steps), or more halvings of this one (solver.max_cuts may change on --resume); neither passes a
+                # limit point
+                hint = ("load steps end at a limit point: more steps or cuts only come closer to it" if fold else
+                        f"try more load steps in a new run (--set tweezers.steps={2 * tw.steps}) or more cuts "
+                        f"(--resume {output.folder} --set solver.max_cuts={max_cuts + 4})")
+                raise RunFailed(f"tweezers stopped: {reason}; {len(output.steps)} converged steps kept in "
+                                f"{output.folder}; {hint}") from None
     finally:
         plotter.plot(output.folder / "diameters.png", output.rows(), "bead force F [pN]",
                      reference={"paper, 200 pN": ([200.0], [PAPER_AXIAL_200PN])}
@@ -151,6 +173,10 @@ def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
             "reaction_xyz_pN": reactions.tolist()}
 
 
+LIMIT_POINT = "the load path has a limit point"
+"""How limit_point's message begins."""
+
+
 def limit_point(model: RigidBeadModel, err: LoadStepError, contact: str, previous: tuple) -> str:
     """The glued bead's stall named by its cause where the last converged state is stable: its tangent positive
     definite (banded Cholesky) while ever smaller increments beyond it fail, the signature of a limit point of the
@@ -168,9 +194,27 @@ def limit_point(model: RigidBeadModel, err: LoadStepError, contact: str, previou
     soft = int(np.argmin(values / quotients))
     cause = (" (the membrane beside the clamped edge folds, docs/bead_contact.md section 2f; tweezers.contact = "
              "'hinged' does not clamp the edge's slope)") if contact == "rigid" else ""
-    return (f"the load path has a limit point near {err.load:.6g} pN: smaller and smaller increments beyond it fail "
+    return (f"{LIMIT_POINT} near {err.load:.6g} pN: smaller and smaller increments beyond it fail "
             f"from an equilibrium whose tangent is positive definite, a mode of it softening from "
             f"{quotients[soft]:.3g} at {previous[0]:g} pN to {values[soft]:.3g} pN/um{cause}; {err}")
+
+
+def snap_through(model: RigidBeadModel, err: LoadStepError, target: float, options, scene: Scene) -> tuple:
+    """The quasi-static jump past a limit point: beyond the fold the loading branch no longer exists, and the
+    membrane at the next target load settles in a minimiser of its energy there (shell_iga.newton.minimise_energy,
+    from the last converged state err.state; on p = 3, 33 x 28 from 80 pN it lands at 81.25 pN on the branch load
+    control's 12.5-pN steps reach, docs/bead_contact.md section 2f). Returns (a, the results.json record, the
+    minimiser's NewtonInfo)."""
+    t0 = time.perf_counter()
+    a, info = minimise_energy(model, err.state, target, options)
+    edge = {}
+    if scene.discretization.grade_toward == "contact_knot":  # edge_measures reads the bead-axis patch's edge knot
+        u_e = edge_knot(scene.tweezers.contact_diameter_um, scene.geometry.radius_um)
+        edge = {f"edge_min_area_ratio_{when}": round(edge_measures(model, state, u_e)["edge_min_area_ratio"], 4)
+                for when, state in (("before", err.state), ("after", a))}
+    return a, {"from_pN": err.load, "to_pN": target, "iterations": info.iterations,
+               "energy_drop_pN_um": info.energy_history[0] - info.energy_history[-1], **edge,
+               "wall_s": time.perf_counter() - t0}, info
 
 
 COMPRESSED_TIP = -0.2

@@ -204,6 +204,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "tolerance": Key(_NUM, 1e-8, _MECH, _positive),
         "max_iterations": Key(int, 30, _MECH, _at_least(1)),
         "max_cuts": Key(int, 8, _MECH, _non_negative),
+        # past a limit point of the tweezers' load path (coupling.mechanics.limit_point): jump to the energy's
+        # minimiser at the next target and go on, or stop there
+        "limit_points": Key(str, "jump", _MECH, _one_of("jump", "stop")),
         # where Newton fails in the coupled run's shell solve: pseudo-transient continuation (the membrane relaxing
         # in the fluid) or the residual homotopy r(a) = (1 - t) r(a0)
         "fallback": Key(str, "pseudo-transient", _ELECTRIC, _one_of("pseudo-transient", "homotopy")),

@@ -555,3 +555,105 @@ def solve_pseudo_transient(problem, a0, load, drag, options=NewtonOptions(), pt=
             return a, info(True)
     return a0, info(False, f"pseudo-transient: no convergence in {pt.max_iterations} steps "
                            f"(|r| {residuals[-1]:.3g}, needed {history.tolerance:.3g})")
+
+
+MINIMISER_ITERATIONS = 300
+"""Factorisations of K + mu D the energy minimiser may spend, refused steps included: a snap-through crosses a
+whole buckle of the membrane in steps that only lengthen where the quadratic model predicted the energy's fall
+(p = 3, 33 x 28: 14 from 80.625 to 81.25 pN, 27 from 80 pN; docs/bead_contact.md section 2f)."""
+
+SHIFT_FLOOR = 1e-6
+"""The smallest Levenberg-Marquardt shift mu (relative to K's diagonal) once one is needed; below it mu is 0
+(Newton)."""
+
+RHO_REJECT = 1e-4
+"""The least share of its predicted energy decrease a minimiser step must realise (Armijo's constant)."""
+
+POLISH_BAND = 1e3
+"""A step leaving the residual within this factor of the tolerance hands the minimiser over to _newton, whose
+stopping rule is the load path's (at the minimum the residual's round-off floor stops the shifted steps' progress)."""
+
+
+def _shifted_tangent(tangent, shift):
+    """K + diag(shift) with K's rank-one terms and ordering (TangentSolver's input)."""
+    return SimpleNamespace(sparse=sp.csr_matrix(tangent.sparse + sp.diags(shift)), rank_one=tuple(tangent.rank_one),
+                           ordering=getattr(tangent, "ordering", None))
+
+
+def _apply(tangent, x):
+    return tangent.sparse @ x + sum(c * v * (v @ x) for c, v in tangent.rank_one)
+
+
+def minimise_energy(problem, a0, load, options=NewtonOptions(), reference=None):
+    """A local minimiser of the total energy Pi(a) = problem.energy(a, load) from a0, where Newton from a0 has no
+    equilibrium nearby to converge to (past a limit point of the load path the system jumps: the quasi-static
+    snap-through lands on a minimiser of Pi at the new load, not on the saddle Newton's iteration is drawn to).
+
+    Levenberg-Marquardt steps d = (K + mu diag|K|)^-1 r: for mu large a short step along the gradient (scaled by K's
+    diagonal), a descent direction wherever K is indefinite; mu = 0 is Newton's. mu adapts to the ratio
+    rho = (Pi(a) - Pi(a + d)) / (r.d - d.K d / 2) of the actual to the quadratic model's predicted decrease: a step
+    that is infeasible, predicts no decrease or has rho below RHO_REJECT is refused and mu grows x4; a step taken
+    with rho below 1/4 grows it x4 too, above 3/4 shrinks it /4 (to 0 below SHIFT_FLOOR). Energy differences within
+    round-off are not trusted: there a step is taken when the residual falls. Once a step leaves the residual within
+    POLISH_BAND of the tolerance (relative to `reference`, default |r(a0)|), _newton finishes with
+    the load path's stopping rule (round-off stop and chord steps); where it fails the minimiser goes on.
+
+    Returns (a, info): info.iterations counts every factorisation, info.step_lengths the shift mu of each step
+    taken, info.energy_history is non-increasing but for round-off; on failure a0 and converged False.
+    """
+    a0 = np.array(a0, dtype=float)
+    start = _evaluate(problem, a0, load)
+    if start is None:
+        raise ValueError("a0 is infeasible or gives a non-finite energy/residual")
+    a, (energy, residual) = a0, start
+    history = _History(energy, residual, options, reference)
+    if history.at_rest:
+        return a, history.info(True)
+    reference = history.residuals[0] if reference is None else reference
+    factorisations, mu, tangent = 0, 0.0, None
+    while factorisations < MINIMISER_ITERATIONS:
+        if tangent is None:
+            tangent = problem.tangent(a, load)
+            scale = np.abs(tangent.sparse.diagonal())
+            scale = np.maximum(scale, 1e-12 * scale.max())  # a zero diagonal entry is still shifted
+        factorisations += 1
+        try:
+            solver = TangentSolver(_shifted_tangent(tangent, mu * scale))
+            d = solver.solve(residual)
+        except RuntimeError:  # a singular K + mu D: a larger shift regularises it
+            d = None
+        trial = None
+        if d is not None and np.all(np.isfinite(d)):
+            predicted = float(residual @ d - 0.5 * d @ _apply(tangent, d))
+            trial = _evaluate(problem, a + d, load) if predicted > 0 else None
+        if trial is None:
+            mu = max(4 * mu, SHIFT_FLOOR)
+            continue
+        actual = energy - trial[0]
+        roundoff = 64 * np.finfo(float).eps * max(abs(energy), 1.0)
+        if max(abs(actual), predicted) <= roundoff:
+            rho = 1.0 if np.linalg.norm(trial[1]) < history.residuals[-1] else -1.0
+        else:
+            rho = actual / predicted
+        if rho < RHO_REJECT:
+            mu = max(4 * mu, SHIFT_FLOOR)
+            continue
+        a, (energy, residual), tangent = a + d, trial, None
+        history.add(energy, residual)
+        history.steps.append(mu)
+        if rho < 0.25:
+            mu = max(4 * mu, SHIFT_FLOOR)
+        elif rho > 0.75:
+            mu = 0.0 if mu / 4 < SHIFT_FLOOR else mu / 4
+        if history.residuals[-1] > POLISH_BAND * history.tolerance:
+            continue
+        polished, last = _newton(problem, a, (energy, residual), load, options, reference=reference, roundoff=True,
+                                 chord=True)
+        if last.converged:
+            return polished, NewtonInfo(True, factorisations + last.iterations,
+                                        tuple(history.residuals) + last.residual_history[1:],
+                                        tuple(history.energies) + last.energy_history[1:],
+                                        tuple(history.steps) + (0.0,) * len(last.step_lengths))
+    return a0, replace(history.info(False, f"energy minimiser: no convergence in {MINIMISER_ITERATIONS} "
+                                           f"factorisations (|r| {history.residuals[-1]:.3g}, needed "
+                                           f"{history.tolerance:.3g})"), iterations=factorisations)
