@@ -126,11 +126,13 @@ def run_tweezers(scene: Scene | dict, out: Path, resume: bool = False, verbose: 
                     if minimised.converged:
                         output.results.setdefault("snap_throughs", []).append(jump)
                         if verbose:
+                            edge = (f"edge a/A {jump['edge_min_area_ratio_before']} -> "
+                                    f"{jump['edge_min_area_ratio_after']}, " if "edge_min_area_ratio_after" in jump
+                                    else "")
                             print(f"[tweezers]   limit point near {err.load:.6g} pN: the energy minimiser at "
                                   f"{target:g} pN jumps to the far branch in {jump['iterations']} factorisations, "
-                                  f"energy -{jump['energy_drop_pN_um']:.4g} pN um, edge a/A "
-                                  f"{jump['edge_min_area_ratio_before']} -> {jump['edge_min_area_ratio_after']}, "
-                                  f"{jump['wall_s']:.2f} s", flush=True)
+                                  f"energy -{jump['energy_drop_pN_um']:.4g} pN um, {edge}{jump['wall_s']:.2f} s",
+                                  flush=True)
                         on_step(target, a, minimised)
                         start, pending = (target, a), pending[pending > target]
                         continue
@@ -174,7 +176,8 @@ def contact_distribution(model: RigidBeadModel, a: np.ndarray) -> dict:
 
 
 LIMIT_POINT = "the load path has a limit point"
-"""How limit_point's message begins."""
+"""How limit_point's message begins: the driver's sign to jump (solver.limit_points) or to stop without advising
+more steps."""
 
 
 def limit_point(model: RigidBeadModel, err: LoadStepError, contact: str, previous: tuple) -> str:

@@ -581,6 +581,7 @@ def _shifted_tangent(tangent, shift):
 
 
 def _apply(tangent, x):
+    """K x for a tangent-like with only `sparse` and `rank_one` (solve_equilibrium's protocol)."""
     return tangent.sparse @ x + sum(c * v * (v @ x) for c, v in tangent.rank_one)
 
 
@@ -649,8 +650,9 @@ def minimise_energy(problem, a0, load, options=NewtonOptions(), reference=None):
             continue
         polished, last = _newton(problem, a, (energy, residual), load, options, reference=reference, roundoff=True,
                                  chord=True)
+        factorisations += last.iterations  # a failed polish costs its iterations too
         if last.converged:
-            return polished, NewtonInfo(True, factorisations + last.iterations,
+            return polished, NewtonInfo(True, factorisations,
                                         tuple(history.residuals) + last.residual_history[1:],
                                         tuple(history.energies) + last.energy_history[1:],
                                         tuple(history.steps) + (0.0,) * len(last.step_lengths))

@@ -27,7 +27,7 @@ def test_limit_points_takes_jump_or_stop_and_refuses_the_rest_in_one_line():
         typed(api.load_scene(SCENE, ["solver.limit_points='arc-length'"]))
 
 
-def test_a_stall_named_a_limit_point_is_passed_by_the_minimiser_and_the_run_goes_on(tmp_path, monkeypatch):
+def test_a_stall_named_a_limit_point_is_passed_by_the_minimiser_and_the_run_goes_on(tmp_path, monkeypatch, capsys):
     # the driver's bookkeeping, with a stall injected on a small net (p = 3, 13 x 10): the load path converges at
     # 12.5, 25 and 37.5 pN and then "stalls" toward 50 pN from its positive-definite state, which limit_point names a
     # limit point; the minimiser's 12.5-pN jump lands on the branch load control follows, and the run goes on to
@@ -44,7 +44,9 @@ def test_a_stall_named_a_limit_point_is_passed_by_the_minimiser_and_the_run_goes
         raise LoadStepError(f"load step to {loads[3]:g} stalled", load, a, stalled=True)
 
     monkeypatch.setattr(mechanics, "follow_load_path", stalling)
-    output = run_tweezers(scene, tmp_path / "jump", verbose=False)
+    output = run_tweezers(scene, tmp_path / "jump")
+    (line,) = [line for line in capsys.readouterr().out.splitlines() if "energy minimiser" in line]
+    assert line.startswith("[tweezers]   limit point near 37.5 pN: the energy minimiser at 50 pN jumps")
     (jump,) = output.results["snap_throughs"]
     assert (jump["from_pN"], jump["to_pN"]) == (37.5, 50.0) and jump["iterations"] > 0 and jump["energy_drop_pN_um"] > 0
     assert set(jump) >= {"edge_min_area_ratio_before", "edge_min_area_ratio_after", "wall_s"}
