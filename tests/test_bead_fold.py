@@ -79,3 +79,28 @@ def test_the_rigid_contact_at_p3_40x40_stops_at_its_limit_point_in_one_line(tmp_
     # stalled within the increment floor below the fold (12.5 pN / 2^8 = 0.049 pN), never beyond it
     assert FOLD_P3_N40 - 4 * 12.5 / 2 ** 8 < load < FOLD_P3_N40
     assert np.isclose(load, float(message.split("limit point near ")[1].split()[0]), rtol=1e-5)
+
+
+def test_a_run_stopped_at_a_limit_point_resumes_with_the_jump(tmp_path, monkeypatch):
+    # 'stop' names the way on (a resume with 'jump', a key a resume may change), and the resumed run ends where an
+    # uninterrupted one does: the converged steps before the stop are not the key's business
+    from coupling.run import main
+
+    scene = typed(api.load_scene(SCENE, RIGID + ["discretization.ctrl_per_dir=10"]))
+    plain = run_tweezers(scene, tmp_path / "plain", verbose=False)
+    follow = mechanics.follow_load_path
+
+    def stalling(model, a0, loads, **kwargs):
+        load, a, _ = follow(model, a0, loads[:3], **kwargs)[-1]
+        raise LoadStepError(f"load step to {loads[3]:g} stalled", load, a, stalled=True)
+
+    monkeypatch.setattr(mechanics, "follow_load_path", stalling)
+    stopped = typed(api.load_scene(SCENE, RIGID + ["discretization.ctrl_per_dir=10", "solver.limit_points='stop'"]))
+    with pytest.raises(RunFailed, match="limit point near 37.5") as stop:
+        run_tweezers(stopped, tmp_path / "stopped", verbose=False)
+    assert f"--resume {tmp_path / 'stopped'} --set solver.limit_points=jump" in str(stop.value)
+    monkeypatch.undo()
+    assert main(["--resume", str(tmp_path / "stopped"), "--set", "solver.limit_points=jump", "--quiet"]) == 0
+    resumed = api.Results.load(tmp_path / "stopped")
+    assert [s["load"] for s in resumed.steps] == [s["load"] for s in plain.steps]
+    assert abs(resumed.steps[-1]["axial_um"] - plain.steps[-1]["axial_um"]) < 1e-9
