@@ -107,18 +107,24 @@ class TangentSolver:
         return y - self._Z @ np.linalg.solve(self._small, self._c * (self._V.T @ y))
 
 
+def _shifted_tangent(tangent, shift):
+    """K + diag(shift) with K's rank-one terms and ordering (TangentSolver's input)."""
+    return SimpleNamespace(sparse=sp.csr_matrix(tangent.sparse + sp.diags(shift)), rank_one=tuple(tangent.rank_one),
+                           ordering=getattr(tangent, "ordering", None))
+
+
+def _apply(tangent, x):
+    """K x for a tangent-like with only `sparse` and `rank_one` (solve_equilibrium's protocol)."""
+    return tangent.sparse @ x + sum(c * v * (v @ x) for c, v in tangent.rank_one)
+
+
 def lowest_eigenpairs(tangent, k=1, shift=-1e-3):
     """The k eigenvalues of K = sparse + sum c v v^T nearest `shift` (below the spectrum of a positive-definite K:
     its lowest) and their unit eigenvectors, ascending; ARPACK's shift-invert with one TangentSolver of K - shift I."""
-    K, pairs = sp.csr_matrix(tangent.sparse), list(tangent.rank_one)
-    n = K.shape[0]
-    shifted = TangentSolver(SimpleNamespace(sparse=sp.csr_matrix(K - shift * sp.identity(n)), rank_one=pairs,
-                                            ordering=getattr(tangent, "ordering", None)))
-
-    def matvec(y):
-        return K @ y + sum(c * v * (v @ y) for c, v in pairs)
-
-    values, vectors = spla.eigsh(spla.LinearOperator((n, n), matvec=matvec, dtype=float), k=k, sigma=shift,
+    n = tangent.sparse.shape[0]
+    shifted = TangentSolver(_shifted_tangent(tangent, np.full(n, -shift)))
+    values, vectors = spla.eigsh(spla.LinearOperator((n, n), matvec=lambda y: _apply(tangent, y), dtype=float),
+                                 k=k, sigma=shift,
                                  OPinv=spla.LinearOperator((n, n), matvec=shifted.solve, dtype=float), which="LM")
     order = np.argsort(values)
     return values[order], vectors[:, order]
@@ -572,17 +578,6 @@ RHO_REJECT = 1e-4
 POLISH_BAND = 1e3
 """A step leaving the residual within this factor of the tolerance hands the minimiser over to _newton, whose
 stopping rule is the load path's (at the minimum the residual's round-off floor stops the shifted steps' progress)."""
-
-
-def _shifted_tangent(tangent, shift):
-    """K + diag(shift) with K's rank-one terms and ordering (TangentSolver's input)."""
-    return SimpleNamespace(sparse=sp.csr_matrix(tangent.sparse + sp.diags(shift)), rank_one=tuple(tangent.rank_one),
-                           ordering=getattr(tangent, "ordering", None))
-
-
-def _apply(tangent, x):
-    """K x for a tangent-like with only `sparse` and `rank_one` (solve_equilibrium's protocol)."""
-    return tangent.sparse @ x + sum(c * v * (v @ x) for c, v in tangent.rank_one)
 
 
 def minimise_energy(problem, a0, load, options=NewtonOptions(), reference=None):
