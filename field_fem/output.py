@@ -1,13 +1,12 @@
-"""ParaView output of the phasor potential: a VTU file written on rank 0 from the gathered solution.
+"""ParaView output of the phasor potential: the arrays of a VTU file, gathered on rank 0 from the solution.
 
 The parallel XDMF/HDF5 writer of dolfinx 0.5.2 deadlocked here between two ranks in the middle of a coupled run
 (one rank closing the file while the other still wrote a function), so the potential is gathered and written by
-rank 0 alone with meshio: linear tetrahedra per cell (vertex values), Phi_in and Phi_out in real and imaginary
-parts, and the region tag (1 cell interior, 2 fluid) as cell data. The coupled run writes the same arrays with its
-own writer (coupling.writer.write_vtu: importing meshio was most of the run's potential output, 0.36 s at load 5).
+rank 0 alone: linear tetrahedra per cell (vertex values), Phi_in and Phi_out in real and imaginary parts, and the
+region tag (1 cell interior, 2 fluid) as cell data. The file is written by coupling.writer.write_vtu
+(coupling.fields.fem.FieldSolver.write_potential), meshio's file without importing meshio, which was most of the
+run's potential output (0.36 s at load 5).
 """
-from pathlib import Path
-
 import numpy as np
 
 from field_fem import _dolfinx
@@ -25,18 +24,3 @@ def potential_cells(solution):
             "phi_abs_V": np.abs(np.where(np.repeat(tags, 4) == 1, phi_in, phi_out))}
     return points, np.arange(len(points)).reshape(-1, 4), data, tags
 
-
-def write_potential(solution, path):
-    """Write Phi_in (zero outside Omega_1) and Phi_out (zero outside Omega_2) to a .vtu file. Call on every rank."""
-    path = Path(path)
-    if path.suffix != ".vtu":
-        raise ValueError(f"path must end in .vtu, got {path}")
-    cells = potential_cells(solution)
-    if cells is not None:
-        import meshio
-
-        points, tetrahedra, data, tags = cells
-        meshio.write(str(path), meshio.Mesh(points, [("tetra", tetrahedra)], point_data=data,
-                                            cell_data={"region": [tags]}),
-                     file_format="vtu", binary=True, compression=None)
-    return path

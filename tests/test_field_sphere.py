@@ -184,8 +184,11 @@ def test_homogeneous_medium_with_electrode_gives_the_exact_linear_potential():
 def test_write_potential_vtu_holds_each_side_on_its_region(tmp_path):
     import meshio
 
-    path = output.write_potential(sphere_solution(2, CI_SIZES[0])["solution"], tmp_path / "phi.vtu")
-    mesh = meshio.read(path)
+    from coupling.writer import VTK_TETRA, write_vtu  # the coupled run's writer (FieldSolver.write_potential)
+
+    points, tetrahedra, data, tags = output.potential_cells(sphere_solution(2, CI_SIZES[0])["solution"])
+    write_vtu(tmp_path / "phi.vtu", points, tetrahedra, VTK_TETRA, data, {"region": tags})
+    mesh = meshio.read(tmp_path / "phi.vtu")
     region = np.repeat(mesh.cell_data["region"][0], 4)
     for name, tag, exact in (("phi_in", TAGS["cell"], SPHERE.phi_in), ("phi_out", TAGS["fluid"], SPHERE.phi_out)):
         x = mesh.points[region == tag]

@@ -23,8 +23,8 @@ def test_surface_vtu_is_the_file_meshio_writes(tmp_path):
 
 
 def test_tetrahedra_vtu_with_cell_data_is_the_file_meshio_writes(tmp_path):
-    # the coupled run's potential_<step>.vtu (coupling.fields.fem.FieldSolver.write_potential): the arrays
-    # field_fem.output.write_potential hands meshio, written without importing it
+    # the coupled run's potential_<step>.vtu (coupling.fields.fem.FieldSolver.write_potential): the arrays of
+    # field_fem.output.potential_cells, the file meshio writes, without importing it
     meshio = pytest.importorskip("meshio")
     rng = np.random.default_rng(4)
     points, tetrahedra = rng.random((48, 3)), np.arange(48).reshape(-1, 4)
