@@ -106,7 +106,8 @@ def edge_measures(model, a, u_e, width=0.02, per_span=8, n_v=41):
     deformed meridian tangents x_u on either side of the edge: 0 when clamped (C1), the hinge's turn when hinged."""
     breaks = np.unique(model.surface.knots[0])
     strip = breaks[(breaks > u_e) & (breaks <= u_e + width * (1 + 1e-12))]
-    spans = np.concatenate([[u_e], strip])
+    # no break in the strip (a coarse net: 7 x 7 at p = 2 has spans of 0.1 beyond the edge): the strip is one span
+    spans = np.concatenate([[u_e], strip if strip.size else [u_e + width]])
     t = (np.arange(per_span) + 0.5) / per_span
     u = (spans[:-1, None] + np.diff(spans)[:, None] * t).ravel()
     U, V = (g.ravel() for g in np.meshgrid(u, np.linspace(0.0, 1.0, n_v), indexing="ij"))

@@ -111,3 +111,21 @@ def test_a_coarse_net_fitted_into_a_finer_one_is_the_same_surface():
         fine = bead_axis_octant(3, m, m, D, hinged=True, target=coarse.evaluate)[0]
         u, v = np.random.default_rng(m).uniform(0, 1, (2, 2000))
         assert np.abs(fine.evaluate(u, v) - coarse.evaluate(u, v)).max() < 1e-12
+
+
+def test_edge_measures_on_a_net_with_no_knot_in_the_edge_strip():
+    """7 x 7 at p = 2: the first span beyond the contact edge is wider than the strip; at rest the membrane beside
+    the edge keeps its area exactly and has no kink."""
+    from coupling import api
+    from coupling.mechanics import iga_tweezers_setup
+    from coupling.scene import typed
+    from shell_iga.bead_patch import edge_knot
+
+    scene = typed(api.load_scene(SCENE, ["discretization.degree=2", "discretization.ctrl_per_dir=7",
+                                         "discretization.grade_toward='contact_knot'", "tweezers.contact='rigid'"]))
+    model = iga_tweezers_setup(scene)[0]
+    u_e = edge_knot(scene.tweezers.contact_diameter_um, scene.geometry.radius_um)
+    breaks = np.unique(model.surface.knots[0])
+    assert not np.any((breaks > u_e) & (breaks <= u_e + 0.02))  # the case: no break in the strip
+    rest = edge_measures(model, np.zeros(model.n_dof), u_e)
+    assert abs(rest["edge_min_area_ratio"] - 1.0) < 1e-12 and rest["edge_kink_deg"] < 1e-5
