@@ -104,3 +104,21 @@ def test_a_run_stopped_at_a_limit_point_resumes_with_the_jump(tmp_path, monkeypa
     resumed = api.Results.load(tmp_path / "stopped")
     assert [s["load"] for s in resumed.steps] == [s["load"] for s in plain.steps]
     assert abs(resumed.steps[-1]["axial_um"] - plain.steps[-1]["axial_um"]) < 1e-9
+
+
+def test_the_fold_benchmark_follows_a_stable_path_on_the_coarsest_net(capsys):
+    """benchmarks.bead_fold on 7 x 7 at p = 2 (no fold below 200 pN): at every target a positive-definite tangent
+    (banded Cholesky, lowest eigenvalue > 0) and a bead that moves further along the pull as the force grows."""
+    import re
+
+    from benchmarks.bead_fold import main
+
+    assert main(["2", "7", "--start", "25", "--steps", "12.5", "--to", "50"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("F ")]
+    loads = [float(re.search(r"^F\s+([\d.]+) pN", line)[1]) for line in lines]
+    assert loads == [12.5, 25.0, 37.5, 50.0]
+    assert all(" cholesky " in line for line in lines)
+    lowest = [float(re.search(r"eigenvalues \[\s*([-\d.e+]+)", line)[1]) for line in lines]
+    assert min(lowest) > 0.0
+    w = [float(re.search(r" w ([-\d.]+) um", line)[1]) for line in lines]
+    assert np.all(np.diff([0.0] + w) > 0.0)

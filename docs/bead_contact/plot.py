@@ -24,9 +24,10 @@ def curve(rows, p):
     return [n for n, _ in done], [a for _, a in done]
 
 
-def main():
-    grid = json.loads((HERE / "tweezers_grid.json").read_text())["runs"]
-    study = json.loads((HERE.parent / "study" / "study.json").read_text())["runs"]
+def main(grid_json=HERE / "tweezers_grid.json", study_json=HERE.parent / "study" / "study.json",
+         png=HERE / "fig4_both_contacts.png"):
+    grid = json.loads(Path(grid_json).read_text())["runs"]
+    study = json.loads(Path(study_json).read_text())["runs"]
     traction = [r for r in study if r["study"] == "tweezers" and r["grading_ratio"] == 1.0]
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
     for p, colour in zip(DEGREES, COLOURS):
@@ -43,7 +44,7 @@ def main():
         ax.legend(fontsize=7, ncol=2)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(HERE / "fig4_both_contacts.png", dpi=120)
+    fig.savefig(png, dpi=120)
 
 
 if __name__ == "__main__":
